@@ -15,6 +15,10 @@ Each figure is the median of ``--repeats`` runs, interleaved with the baseline. 
 divide by CPU seconds (this process and its worker processes), which other load on the machine
 barely disturbs; wall-clock rates are printed next to them. Scaling compares wall-clock rates.
 
+With ``--envs 256 1024`` (the default) every figure but the scaling is printed for each shard
+width; 1024 envs x 48 steps is the paper's shard. ``--depth`` adds the cost of the optional
+22 x 40 depth camera (sim only, same envs).
+
     python bench/bench_sim.py                       # mixed curriculum levels
     python bench/bench_sim.py --level 9             # every obstacle active (worst case)
 """
@@ -101,6 +105,10 @@ def _plain_steps(models, datas, steps, pnt, vec, gid, dist, base, sc):
                                sc.lidar.range_max)  # fmt: skip
 
 
+def with_depth(sc):
+    return dataclasses.replace(sc, depth=dataclasses.replace(sc.depth, enabled=True))
+
+
 def sim_only(sc, envs: int, steps: int) -> tuple[float, float]:
     env = SimEnvs(sc, envs, 0, BasicDriver(envs, sc.dt))
     env.start()
@@ -157,38 +165,49 @@ def end_to_end(level, envs, steps, shards, workers, warmup) -> tuple[float, floa
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--level", default="uniform", help="initial curriculum level, or 'uniform'")
-    ap.add_argument("--envs", type=int, default=256)
+    ap.add_argument("--envs", type=int, nargs="+", default=[256, 1024])
     ap.add_argument("--steps", type=int, default=48, help="recorded steps per shard")
     ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--baseline-envs", type=int, default=16)
     ap.add_argument("--baseline-steps", type=int, default=100)
+    ap.add_argument("--depth", action="store_true", help="also time the depth camera")
     args = ap.parse_args()
     level = args.level if args.level == "uniform" else int(args.level)
     sc = _scenario(level)
-    base, sim, e2e, wr = [], [], [], []
+    base = []
+    per_e = {E: {"sim": [], "e2e": [], "wr": [], "depth": []} for E in args.envs}
     for _ in range(args.repeats):
         base.append(plain_loop(sc, args.baseline_envs, args.baseline_steps))
-        sim.append(sim_only(sc, args.envs, args.steps))
-        wr.append(writer_only(sc, args.envs, args.steps))
-        e2e.append(end_to_end(level, args.envs, args.steps, 2, 1, 0))  # every step written
+        for E, r in per_e.items():
+            r["sim"].append(sim_only(sc, E, args.steps))
+            if args.depth:
+                r["depth"].append(sim_only(with_depth(sc), E, args.steps))
+            r["wr"].append(writer_only(sc, E, args.steps))
+            shards = max(1, 512 // E)  # at least 512 x 48 env-steps per figure
+            r["e2e"].append(end_to_end(level, E, args.steps, shards, 1, 0))  # every step written
 
     def med(xs, i):
         return statistics.median(x[i] for x in xs)
 
-    print(f"training arena, 360 beams, curriculum level {args.level}, E={args.envs}, "
-          f"median of {args.repeats}; env-steps/s per core (CPU time) | wall clock:")  # fmt: skip
-    rows = (("plain loop (4x mj_step + mj_multiRay, nothing written)", base),
-            ("ours, sim only (1 substep, batched rays, no writing)", sim),
-            ("ours, end to end (collect, MCAP writing)", e2e),
-            ("  of which: ShardWriter.write_step alone, samples/s", wr))  # fmt: skip
-    for name, xs in rows:
-        ratio = "" if xs is base or xs is wr else f"  x{med(xs, 0) / med(base, 0):.2f}"
-        print(f"  {name:56s} {med(xs, 0):8.0f} | {med(xs, 1):8.0f}{ratio}")
+    print(f"training arena, 360 beams, curriculum level {args.level}, median of {args.repeats}; "
+          f"env-steps/s per core (CPU time) | wall clock:")  # fmt: skip
+    print(f"  {'plain loop (4x mj_step + mj_multiRay, nothing written)':64s} "
+          f"{med(base, 0):8.0f} | {med(base, 1):8.0f}")  # fmt: skip
+    for E, r in per_e.items():
+        rows = [(f"E={E}: ours, sim only (1 substep, batched rays, no writing)", r["sim"]),
+                (f"E={E}: ours, end to end (collect, MCAP writing)", r["e2e"]),
+                (f"E={E}:   of which: ShardWriter.write_step alone, samples/s", r["wr"])]  # fmt: skip
+        if args.depth:
+            rows.insert(1, (f"E={E}: ours, sim only with the 22 x 40 depth camera", r["depth"]))
+        for name, xs in rows:
+            ratio = "" if xs is r["wr"] else f"  x{med(xs, 0) / med(base, 0):.2f}"
+            print(f"  {name:64s} {med(xs, 0):8.0f} | {med(xs, 1):8.0f}{ratio}")
+    E = args.envs[0]
     w1, w2 = [], []
     for _ in range(max(1, args.repeats // 2)):
-        w1.append(end_to_end(level, args.envs, 2 * args.steps, 4, 1, 0))
-        w2.append(end_to_end(level, args.envs, 2 * args.steps, 4, 2, 0))
-    print(f"scaling, 4 shards end to end, wall clock: 1 worker {med(w1, 1):8.0f}, 2 workers "
+        w1.append(end_to_end(level, E, 2 * args.steps, 4, 1, 0))
+        w2.append(end_to_end(level, E, 2 * args.steps, 4, 2, 0))
+    print(f"scaling, E={E}, 4 shards end to end, wall clock: 1 worker {med(w1, 1):8.0f}, 2 workers "
           f"{med(w2, 1):8.0f} env-steps/s (x{med(w2, 1) / med(w1, 1):.2f}); per core "
           f"{med(w1, 0):8.0f} | {med(w2, 0):8.0f}")  # fmt: skip
     print(f"load average during the run: {os.getloadavg()[0]:.2f} on {os.cpu_count()} CPUs")

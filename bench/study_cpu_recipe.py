@@ -17,9 +17,12 @@ Runs ``datasets/cpu_recipe.yaml`` (or ``--recipe``) and prints the issue's accur
 
 Stages whose outputs exist are reused: collection resumes (the collector is resumable), a
 run whose ``log.jsonl`` has ended under the same budget is not retrained, and evaluations are
-recomputed only with ``--reeval``. Runs are sequential, never two trainings at once.
+recomputed only with ``--reeval``. ``--parallel N`` trains N runs at a time (give each
+``--threads 1`` on a machine with N cores, so that every run gets the same compute); the time
+budget is wall clock, so runs that share cores see fewer samples.
 
     python bench/study_cpu_recipe.py --minutes 7 --out runs/cpu_study [--recipe FILE] [--workers 2]
+    python bench/study_cpu_recipe.py --out runs/cpu_study --parallel 2 --threads 1   # 2 cores
 """
 
 from __future__ import annotations
@@ -69,12 +72,16 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
                    help="override the recipe's val_max_samples (cheaper validations)")  # fmt: skip
     p.add_argument("--threads", type=int, default=None,
                    help="torch CPU threads per training (TrainConfig.num_threads; default: cores)")  # fmt: skip
+    p.add_argument("--parallel", type=int, default=1,
+                   help="training runs at a time (default 1)")  # fmt: skip
     p.add_argument("--reeval", action="store_true", help="recompute existing evaluations")
     args = p.parse_args(argv)
     if args.minutes is not None and not (math.isfinite(args.minutes) and args.minutes > 0):
         p.error(f"--minutes: must be > 0, got {args.minutes}")
     if args.workers < 1:
         p.error(f"--workers: must be >= 1, got {args.workers}")
+    if args.parallel < 1:
+        p.error(f"--parallel: must be >= 1, got {args.parallel}")
     return args
 
 
@@ -102,6 +109,29 @@ class Stages:
         self.rows.append((name, dt, "ran"))
         print(f"[{time.strftime('%H:%M:%S')}] {name}: {dt:.0f} s", flush=True)
         return proc.stdout
+
+    def run_many(self, jobs: list[tuple[str, list[str], Path]]) -> list[str]:
+        """Run (name, cmd, log) jobs at the same time; returns their stdout texts in order."""
+        procs = []
+        for name, cmd, log in jobs:
+            log.parent.mkdir(parents=True, exist_ok=True)
+            print(f"[{time.strftime('%H:%M:%S')}] {name}: {shlex.join(cmd)}", flush=True)
+            err = open(log, "w")  # noqa: SIM115 - closed below, once the job ends
+            p = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=err, text=True, cwd=REPO)
+            procs.append((name, log, err, p, time.perf_counter()))
+        outs = []
+        for name, log, err, p, t0 in procs:
+            stdout, _ = p.communicate()
+            dt = time.perf_counter() - t0
+            err.write(stdout)
+            err.close()
+            if p.returncode != 0:
+                tail = log.read_text().splitlines()[-15:]
+                sys.exit(f"{name} failed (exit {p.returncode}); see {log}:\n" + "\n".join(tail))
+            self.rows.append((name, dt, f"ran ({len(jobs)} at a time)"))
+            print(f"[{time.strftime('%H:%M:%S')}] {name}: {dt:.0f} s", flush=True)
+            outs.append(stdout)
+        return outs
 
     def skip(self, name: str) -> None:
         self.rows.append((name, 0.0, "reused"))
@@ -208,20 +238,24 @@ def main(argv: list[str] | None = None) -> int:
         stages.run(f"collect {s}", cmd, logs / f"collect_{s}.log")
         (data[s] / ".study_complete").write_text(shlex.join(cmd) + "\n")
 
-    # ---- 2. train, one run at a time
-    train_out: dict[str, dict] = {}
+    # ---- 2. train, --parallel runs at a time
+    todo = []
     for name, flags, _ in RUNS:
         run_dir = out / "runs" / name
         finished = run_finished(read_log(run_dir / "log.jsonl"), minutes, seed)
         if finished and (run_dir / "best.pt").exists() and (run_dir / "result.json").exists():
             stages.skip(f"train {name}")
-        else:
-            cmd = ["vopdata", "train", str(data["train"]), "--val", str(data["val"])]
-            cmd += ["--out", str(run_dir), "--config", str(config_path)]
-            cmd += ["--time-budget", f"{minutes:g}", "--seed", str(seed), *flags, "--json"]
-            stdout = stages.run(f"train {name}", cmd, logs / f"train_{name}.log")
-            (run_dir / "result.json").write_text(stdout.strip().splitlines()[-1] + "\n")
-        train_out[name] = json.loads((run_dir / "result.json").read_text())
+            continue
+        cmd = ["vopdata", "train", str(data["train"]), "--val", str(data["val"])]
+        cmd += ["--out", str(run_dir), "--config", str(config_path)]
+        cmd += ["--time-budget", f"{minutes:g}", "--seed", str(seed), *flags, "--json"]
+        todo.append((name, cmd, logs / f"train_{name}.log"))
+    for i in range(0, len(todo), args.parallel):
+        group = todo[i : i + args.parallel]
+        for (name, _, _), stdout in zip(group, stages.run_many(group), strict=True):
+            last = stdout.strip().splitlines()[-1]
+            (out / "runs" / name / "result.json").write_text(last + "\n")
+    train_out = {n: json.loads((out / "runs" / n / "result.json").read_text()) for n, _, _ in RUNS}
 
     # ---- 3. evaluate on the held-out test set (baselines once, on the same samples)
     evals: dict[str, dict] = {}

@@ -26,6 +26,8 @@ def register(subparsers) -> None:
     s.add_argument("--workers", type=int, default=1, help="local worker processes")
     s.add_argument("--lidar-noise", type=float, default=None, metavar="SIGMA",
                    help="LiDAR range noise sigma in m; 0 turns all LiDAR noise off")  # fmt: skip
+    s.add_argument("--depth", action="store_true",
+                   help="also record depth images (the recipe's depth camera, 22 x 40 by default)")  # fmt: skip
     s.add_argument("--ray", nargs="?", const="auto", default=None, metavar="ADDRESS",
                    help="run shards as Ray tasks on a cluster (default address: auto)")  # fmt: skip
     s.add_argument("--no-label", action="store_true", help="skip labelling after collection")
@@ -59,6 +61,7 @@ def run_sim(args) -> int:
         seed=args.seed,
         workers=args.workers,
         lidar_noise=args.lidar_noise,
+        depth=True if args.depth else None,
         ray_address=args.ray,
         label=not args.no_label,
         driver=args.driver,

@@ -5,9 +5,9 @@
 # `train` section is a TrainConfig that `vopdata train --config datasets/cpu_recipe.yaml`
 # reads (only the `train:` section).
 #
-#   vopdata collect sim --scenario training --out data/cpu/train --shards 40 --envs 64 --steps 48 --seed 0 --workers 2 --chain-shards 10 --warmup-steps 250 --initial-level uniform
+#   vopdata collect sim --scenario training --out data/cpu/train --shards 200 --envs 64 --steps 48 --seed 0 --workers 2 --chain-shards 10 --warmup-steps 250 --initial-level uniform
 #   vopdata collect sim --scenario training --out data/cpu/val   --shards 4  --envs 64 --steps 48 --seed 2 --workers 2 --chain-shards 2  --warmup-steps 250 --initial-level uniform
-#   vopdata collect sim --scenario training --out data/cpu/test  --shards 4  --envs 64 --steps 48 --seed 1 --workers 2 --chain-shards 2  --warmup-steps 250 --initial-level uniform
+#   vopdata collect sim --scenario training --out data/cpu/test  --shards 20 --envs 64 --steps 48 --seed 3 --workers 2 --chain-shards 2  --warmup-steps 250 --initial-level uniform
 #   vopdata train data/cpu/train --val data/cpu/val --out runs/cpu --config datasets/cpu_recipe.yaml
 #   vopdata eval runs/cpu/best.pt data/cpu/test --baselines --json > runs/cpu/eval.json
 #
@@ -21,18 +21,22 @@
 # inside a chain, so `vopdata train` splits DATA by chain when it holds out val itself; here
 # val is a separate collection).
 #
-# Budget (2 cores, measured by bench/study_cpu_recipe.py on a shared machine, load 2-3):
-# collecting and labelling the 122,880 + 2 x 12,288 samples took 73 s (43 + 15 + 15), loading
-# them into the trainer 16 s, and evaluating on the test set with both baselines 21 s. Training
-# stops after `time_budget_min` = 24 minutes (the time includes the validations, and the cosine
-# follows it), so the whole recipe should take about 27 minutes: an estimate from those parts,
-# since the 24-minute run itself has not been timed (the study used 6-minute budgets). The
-# default vopnet() (T = 5) trained at
-# about 330-400 samples/s with one torch thread, so 24 minutes is roughly 0.5M samples seen (the
-# paper: 491M); T = 1 is about 4x faster per step. `num_threads: 1` because on this shared
-# machine two threads were far slower (32 samples/s in bench/bench_model_step.py at load ~4);
-# on an idle machine try 2. Studies on the same
-# data and budget change one flag and the run folder:
+# Budget (2 cores, measured by `python bench/study_cpu_recipe.py --out runs/study24 --parallel 2
+# --threads 1`, which trains two runs at a time, one core each): collecting and labelling the
+# 614,400 + 12,288 + 61,440 samples took 100 s (73 + 11 + 16), loading them into the trainer
+# 36 s, training `time_budget_min` = 24 minutes (validations included; the cosine follows the
+# budget) and evaluating the test set with both baselines 125 s: 28 minutes in all. The default
+# vopnet() (T = 5) trained at about 520 samples/s on one thread: 745,856 samples seen, 1.2
+# epochs (the paper: 491M samples).
+#
+# Why 614,400 training samples: collection is cheap next to training (about 15,000 samples/s
+# against 500), and with this recipe's first pool of 122,880 the model overfitted: the same
+# 24 minutes reached test MSE 0.193, no better than 6 minutes, while its training batches read
+# 0.11. Why a 61,440-sample test set: a first 12,288-sample one (4 shards, seed 1) read 0.024
+# IoU below the validation set, while this one agrees with it within 0.002; 128 rollout
+# segments were too few.
+# `num_threads: 1` because two trainings share the 2 cores in the study; a lone run on an idle
+# machine may try 2. Studies on the same data and budget change one flag and the run folder:
 #
 #   --fraction 0.5 --out runs/cpu_half      # the 50%d study (same val set)
 #   --history 1    --out runs/cpu_t1        # baseline 1: the single-frame model
@@ -44,9 +48,9 @@
 
 collect:
   scenario: training
-  train: {shards: 40, envs: 64, steps: 48, seed: 0, workers: 2, chain_shards: 10, warmup_steps: 250, initial_level: uniform}  # 122,880 samples
+  train: {shards: 200, envs: 64, steps: 48, seed: 0, workers: 2, chain_shards: 10, warmup_steps: 250, initial_level: uniform}  # 614,400 samples
   val: {shards: 4, envs: 64, steps: 48, seed: 2, workers: 2, chain_shards: 2, warmup_steps: 250, initial_level: uniform}     # 12,288 samples
-  test: {shards: 4, envs: 64, steps: 48, seed: 1, workers: 2, chain_shards: 2, warmup_steps: 250, initial_level: uniform}    # 12,288 held out
+  test: {shards: 20, envs: 64, steps: 48, seed: 3, workers: 2, chain_shards: 2, warmup_steps: 250, initial_level: uniform}   # 61,440 held out
 
 train:
   history: 5                 # T: current frame + 4 previous

@@ -79,6 +79,16 @@ lidar:
   dropout: 0.0                            # per-beam probability of no return
   no_return: inf                          # inf (schema policy) or max
 
+depth:                                    # an optional forward depth camera (the paper's 22 x 40)
+  enabled: false                          # `vopdata collect sim --depth` turns it on
+  rows: 22
+  cols: 40
+  hfov_deg: 87.0                          # fields of view (a RealSense D435's)
+  vfov_deg: 58.0
+  mount_height: 0.5                       # m above the floor, at the base's x/y
+  pitch_deg: 0.0                          # > 0 tilts it down
+  range_max: 10.0                         # m of z-depth; farther or no hit is written as +inf
+
 driver:
   kind: basic                             # basic | torchscript (path: file.pt) | callable (path: module:function)
 

@@ -14,6 +14,7 @@ from vopdata.cli import main
 from vopdata.io import load_samples, shard_name
 from vopdata.io.shard import ShardWriter
 from vopdata.records import ScanGeometry
+from vopdata.schema import SCHEMA_VERSION
 
 
 def run_cli(capsys, *argv) -> tuple[int, str, str]:
@@ -26,7 +27,11 @@ def test_info_json_and_text(capsys, synthetic_dataset):
     rc, out, _ = run_cli(capsys, "info", str(synthetic_dataset), "--json")
     info = json.loads(out)
     assert rc == 0
-    assert info["schema_version"] == "1.0.0" and info["samples"] == 72 and info["shards"] == 2
+    assert (
+        info["schema_version"] == str(SCHEMA_VERSION)
+        and info["samples"] == 72
+        and info["shards"] == 2
+    )
     assert info["label_sets"] == [] and info["episodes"] == 18
     rc, out, _ = run_cli(capsys, "info", str(synthetic_dataset / shard_name(1)))
     assert rc == 0 and "samples         36" in out and "(no manifest)" in out

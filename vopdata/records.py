@@ -10,6 +10,7 @@ Frames and units (see ``schema/README.md`` for the message-level contract):
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from enum import IntEnum
 
@@ -67,6 +68,42 @@ class ScanGeometry:
 
 
 @dataclass(frozen=True)
+class DepthGeometry:
+    """A depth camera's pinhole model and mount (the optional ``/env_KKKK/depth`` images).
+
+    Pixel (row v, column u), row 0 at the top, looks along ``((u - cx) / fx, (v - cy) / fy, 1)``
+    in the optical frame (x right, y down, z forward). The camera sits at the robot base's x/y,
+    ``mount_height`` above the floor, looking along the robot's heading, tilted down by
+    ``pitch_deg``. Pixels hold z-depth in metres (distance along the optical axis, REP 118),
+    +inf where nothing is within ``range_max``.
+    """
+
+    rows: int = 22
+    cols: int = 40
+    hfov_deg: float = 87.0
+    vfov_deg: float = 58.0
+    mount_height: float = 0.5
+    pitch_deg: float = 0.0
+    range_max: float = 10.0
+
+    @property
+    def fx(self) -> float:
+        return 0.5 * self.cols / math.tan(math.radians(0.5 * self.hfov_deg))
+
+    @property
+    def fy(self) -> float:
+        return 0.5 * self.rows / math.tan(math.radians(0.5 * self.vfov_deg))
+
+    @property
+    def cx(self) -> float:
+        return 0.5 * (self.cols - 1)
+
+    @property
+    def cy(self) -> float:
+        return 0.5 * (self.rows - 1)
+
+
+@dataclass(frozen=True)
 class StepBatch:
     """One instant of ``E`` envs that step in lockstep: what a collector hands the writer.
 
@@ -84,6 +121,7 @@ class StepBatch:
         collision: (E,) the robot is in contact at this instant.
         termination: (E,) :class:`Termination` code, non-zero on an episode's last sample.
         curriculum_level: (E,) curriculum level 0..9.
+        depth: (E, rows, cols) float32 z-depth images (:class:`DepthGeometry`), or None.
     """
 
     time_ns: int
@@ -98,6 +136,7 @@ class StepBatch:
     collision: np.ndarray
     termination: np.ndarray
     curriculum_level: np.ndarray
+    depth: np.ndarray | None = None
 
 
 @dataclass(frozen=True)
@@ -149,6 +188,8 @@ class SampleArrays:
         scenario_names: names indexed by ``scenario``.
         shard_paths: source shard paths indexed by ``shard``.
         geometry: the scan layout shared by all samples.
+        depth: (N, rows, cols) float32 z-depth images (NaN where a sample has none), or None
+            unless every shard has images from one camera (``depth_geometry``).
     """
 
     time_ns: np.ndarray
@@ -172,6 +213,8 @@ class SampleArrays:
     scenario_names: tuple[str, ...] = ()
     shard_paths: tuple[str, ...] = ()
     geometry: ScanGeometry = ScanGeometry()
+    depth: np.ndarray | None = None
+    depth_geometry: DepthGeometry | None = None
 
     def __len__(self) -> int:
         return int(self.time_ns.shape[0])

@@ -15,11 +15,12 @@ from importlib import resources
 from vopdata.errors import SchemaVersionError
 
 SCAN = "sensor_msgs/msg/LaserScan"
+IMAGE = "sensor_msgs/msg/Image"  # the optional depth images (since 1.1.0)
 ROBOT = "vopdata_msgs/msg/RobotState"
 OBSTACLES = "vopdata_msgs/msg/ObstacleArray"
 INFO = "vopdata_msgs/msg/EpisodeInfo"
 LABEL = "vopdata_msgs/msg/SafeVelocityRegion"
-MESSAGE_TYPES = (SCAN, ROBOT, OBSTACLES, INFO, LABEL)
+MESSAGE_TYPES = (SCAN, ROBOT, OBSTACLES, INFO, LABEL, IMAGE)
 
 _SEPARATOR = "=" * 80
 _PRIMITIVES = {

@@ -17,7 +17,9 @@ Layout:
   below the floor. Box slots are compiled at the largest size of their group, so the compiled
   bounding volumes cover every size the slot takes per episode;
 * **robot**: a base body with x/y slide joints and a yaw hinge, driven by velocity servos (see
-  :mod:`vopdata.collectors.sim.robot`).
+  :mod:`vopdata.collectors.sim.robot`);
+* **floor**: only with the optional depth camera, a plane at z = 0 that only its rays see
+  (``DEPTH_ONLY_GROUP``); nothing else needs a floor.
 
 Contacts: obstacle and wall geoms have ``contype=0, conaffinity=1`` and robot geoms
 ``contype=1, conaffinity=0``, so the only contacts MuJoCo makes are robot-vs-arena ones and
@@ -42,11 +44,17 @@ from vopdata.collectors.sim.scenario import Scenario
 
 ROBOT_GROUP = 5  # geom group of every robot geom; excluded from LiDAR rays
 CONTACT_ONLY_GROUP = 4  # solids that collide but that rays ignore (walls: rays see their faces)
+DEPTH_ONLY_GROUP = 3  # seen by the depth camera only: the floor, which the planar LiDAR never meets
 ARENA_GROUP = 0
 PARK_Z = -100.0  # where inactive obstacle slots wait: far below every ray and contact
 
 #: geom group filter for LiDAR rays: everything but the robot's group.
 RAY_GEOMGROUP = np.array(
+    [0 if g in (ROBOT_GROUP, CONTACT_ONLY_GROUP, DEPTH_ONLY_GROUP) else 1 for g in range(6)],
+    dtype=np.uint8,
+)
+#: geom group filter for depth-camera rays: the LiDAR's and the floor.
+DEPTH_GEOMGROUP = np.array(
     [0 if g in (ROBOT_GROUP, CONTACT_ONLY_GROUP) else 1 for g in range(6)], dtype=np.uint8
 )
 
@@ -186,6 +194,13 @@ def build_arena(scenario: Scenario) -> ArenaModel:
             size=[half[0], half[2], 0.1], pos=[face[0], face[1], half[2]],
             zaxis=[face[2], face[3], 0.0], contype=0, conaffinity=0, group=ARENA_GROUP,
             rgba=[0.6, 0.6, 0.65, 1.0],
+        )  # fmt: skip
+
+    if sc.depth.enabled:
+        # Only with the camera on: every geom costs each LiDAR ray a check, even an excluded one.
+        world.add_geom(
+            name="floor", type=mujoco.mjtGeom.mjGEOM_PLANE, size=[0.0, 0.0, 0.1],
+            contype=0, conaffinity=0, group=DEPTH_ONLY_GROUP, rgba=[0.8, 0.8, 0.8, 1.0],
         )  # fmt: skip
 
     for i in range(layout.slots):

@@ -55,6 +55,7 @@ class CollectConfig:
         workers: local worker processes.
         lidar_noise: overrides ``lidar.noise_sigma``; ``0`` turns all LiDAR noise off
             (dropout too).
+        depth: overrides ``depth.enabled`` (record the recipe's depth camera).
         ray_address: run chains as Ray tasks on this cluster (``auto``, an address, ``local``).
         label: label the dataset after collecting.
         driver: overrides the recipe's driver: ``basic``, a ``.pt`` TorchScript file, or
@@ -72,6 +73,7 @@ class CollectConfig:
     seed: int = 0
     workers: int = 1
     lidar_noise: float | None = None
+    depth: bool | None = None
     ray_address: str | None = None
     label: bool = True
     driver: str | None = None
@@ -156,6 +158,8 @@ def plan_run(cfg: CollectConfig) -> RunPlan:
         if cfg.lidar_noise == 0:
             lid = replace(lid, dropout=0.0)
         sc = replace(sc, lidar=lid)
+    if cfg.depth is not None:
+        sc = replace(sc, depth=replace(sc.depth, enabled=bool(cfg.depth)))
     if cfg.driver is not None:
         sc = replace(sc, driver=_driver_override(cfg.driver, sc))
     if cfg.initial_level is not None:
@@ -278,8 +282,9 @@ def run_chain(plan: RunPlan, c: int, progress_queue=None) -> dict:
                 env.step()
             result["kept"].append(k)
         else:
+            depth = sc.depth.camera if sc.depth.enabled else None
             with ShardWriter(path, scenario=sc.name, geometry=geometry, generator=gen,
-                             robot_radius=sc.robot.radius) as w:  # fmt: skip
+                             robot_radius=sc.robot.radius, depth_geometry=depth) as w:  # fmt: skip
                 for _ in range(plan.steps):
                     w.write_step(env.step())
             result["written"].append(k)

@@ -29,6 +29,7 @@ import mujoco.batch
 import numpy as np
 
 from vopdata.collectors.sim.arena import ArenaModel, ModelVariants, build_arena
+from vopdata.collectors.sim.depth import DepthCamera
 from vopdata.collectors.sim.drivers import Driver, Observation
 from vopdata.collectors.sim.lidar import Lidar
 from vopdata.collectors.sim.obstacles import ObstacleField
@@ -142,6 +143,8 @@ class SimEnvs:
         self._qa, self._da = np.array(r.qpos_adr), np.array(r.dof_adr)
         self._act = np.array(r.actuators)
         self.lidar = Lidar(sc.lidar, self.arena, E)
+        self.depth = DepthCamera(sc.depth.camera, self.arena, E) if sc.depth.enabled else None
+        self._depth: np.ndarray | None = None
         self.obstacles = ObstacleField(sc, lay, E)
         self.tracker = VelocityTracker(sc.robot, sc.dt, E)
         self.levels = np.zeros(E, dtype=np.int64)
@@ -224,6 +227,8 @@ class SimEnvs:
         near = np.empty(self.E)
         self._ranges = self.lidar.ranges(dist, self.rng_sensor, vector=vec, clear=near)
         self._clear = near - self.sc.robot.radius
+        if self.depth is not None:
+            self._depth = self.depth.cast(self.batch, x, y, yaw)
         rows = self.obstacles.rows()
         self._visible = self.lidar.visible(dist, gid, x, y, yaw, rows)
         rows[..., OBS_VISIBLE] = self._visible
@@ -275,6 +280,7 @@ class SimEnvs:
             collision=collision.copy(),
             termination=term,
             curriculum_level=self.levels.astype(np.int8),
+            depth=self._depth,
         )
         self._account(out, gd)
         done = term != _NONE
@@ -325,6 +331,7 @@ class SimEnvs:
             "obs": {
                 "ranges": self._ranges, "visible": self._visible, "clear": self._clear,
                 "robot": self._robot, "vector": self._obs.vector, "rows": self._rows,
+                "depth": self._depth,
             },
         }  # fmt: skip
 
@@ -344,6 +351,6 @@ class SimEnvs:
         self.stats = LevelStats.from_dict(self.sc.curriculum.levels, s["stats"])
         o = s["obs"]
         self._ranges, self._visible, self._clear = o["ranges"], o["visible"], o["clear"]
-        self._robot, self._rows = o["robot"], o["rows"]
+        self._robot, self._rows, self._depth = o["robot"], o["rows"], o.get("depth")
         self._obs = Observation(o["vector"], float(self.sc.lidar.range_max))
         self._sync_mocap()

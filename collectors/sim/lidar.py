@@ -49,16 +49,15 @@ class Lidar:
         self.arena = arena
         B = cfg.beams
         a = beam_angles(B)
-        self._cos, self._sin = np.cos(a), np.sin(a)
+        self._dirs = np.stack([np.cos(a), np.sin(a), np.zeros(B)], axis=-1)  # (B, 3) robot frame
         self._pnt = np.zeros((envs, B, 3))
         self._vec = np.zeros((envs, B, 3))
         self._exclude = np.full((envs, B), arena.robot.base_body, dtype=np.int32)
 
     def _fill(self, x, y, yaw):
         n = x.shape[0]
-        _fill_rays(np.ascontiguousarray(x, dtype=np.float64), np.ascontiguousarray(y, dtype=np.float64),
-                   np.ascontiguousarray(yaw, dtype=np.float64), float(self.cfg.mount_height),
-                   self._cos, self._sin, self._pnt[:n], self._vec[:n])  # fmt: skip
+        fill_rays(x, y, yaw, float(self.cfg.mount_height), self._dirs, self._pnt[:n],
+                  self._vec[:n])  # fmt: skip
 
     def cast(self, batch, x: np.ndarray, y: np.ndarray, yaw: np.ndarray):
         """Raw hits for every env: distances (E, B) (-1 = no hit) and geom ids (E, B)."""
@@ -85,24 +84,24 @@ class Lidar:
 
         Args:
             dist: (E, B) raw distances of :meth:`cast` (-1 = no hit).
-            rng: the sensor's random stream (None: no noise).
+            rng: the sensor's random stream (None: no noise). Draws are made only for beams that
+                return, in beam order: a dropout draw (when ``dropout > 0``), then a Gaussian
+                draw for each kept beam (when ``noise_sigma > 0``).
             vector: optional (E, >= B) float32 array whose first B columns receive the ranges
                 with missing returns as ``range_max`` (the drivers' observation).
             clear: optional (E,) array receiving the nearest true (noise-free) return.
         """
         cfg = self.cfg
         E, B = dist.shape
-        noise = drop = _EMPTY
-        if cfg.noise_sigma > 0.0 and rng is not None:
-            noise = rng.standard_normal(dist.shape, dtype=np.float32)
-        if cfg.dropout > 0.0 and rng is not None:
-            drop = rng.random(dist.shape, dtype=np.float32)
+        sigma = float(cfg.noise_sigma) if rng is not None else 0.0
+        dropout = float(cfg.dropout) if rng is not None else 0.0
         out = np.empty(dist.shape, dtype=np.float32)
         miss = np.inf if cfg.no_return == "inf" else cfg.range_max
         vec = vector if vector is not None else np.empty((E, B), dtype=np.float32)
         near = clear if clear is not None else np.empty(E)
-        _ranges_kernel(dist, noise, drop, float(cfg.noise_sigma), float(cfg.dropout),
-                       float(cfg.range_min), float(cfg.range_max), float(miss), out, vec, near)  # fmt: skip
+        gen = rng if rng is not None else _NO_RNG
+        _ranges_kernel(dist, gen, sigma, dropout, float(cfg.range_min), float(cfg.range_max),
+                       float(miss), out, vec, near)  # fmt: skip
         return out
 
     def visible(self, dist, gid, x, y, yaw, rows) -> np.ndarray:
@@ -117,18 +116,19 @@ class Lidar:
         return out
 
 
-_EMPTY = np.zeros((0, 0), np.float32)
+_NO_RNG = np.random.default_rng(0)  # never drawn from: sigma = dropout = 0 without a stream
 
 
 @numba.njit(cache=True)
-def _ranges_kernel(dist, noise, drop, sigma, dropout, rmin, rmax, miss, out, vec, near):
+def _ranges_kernel(dist, rng, sigma, dropout, rmin, rmax, miss, out, vec, near):
     """Logged ranges: noisy returns clipped to [rmin, rmax]; misses and drops written as miss.
 
-    Also writes the ranges with misses as ``rmax`` into ``vec[:, :B]`` and the nearest true
-    return per env into ``near`` (inf when nothing is in range).
+    Noise is drawn here, only for the beams that return: drawing a full (E, B) array with numpy
+    cost more than the whole kernel. Also writes the ranges with misses as ``rmax`` into
+    ``vec[:, :B]`` and the nearest true return per env into ``near`` (inf when nothing is in
+    range).
     """
     E, B = dist.shape
-    use_noise, use_drop = noise.shape[0] > 0, drop.shape[0] > 0
     for e in range(E):
         m = np.inf
         for j in range(B):
@@ -139,30 +139,39 @@ def _ranges_kernel(dist, noise, drop, sigma, dropout, rmin, rmax, miss, out, vec
                 continue
             if d < m:
                 m = d
-            if use_drop and drop[e, j] < dropout:
+            if dropout > 0.0 and rng.random() < dropout:
                 out[e, j] = miss
                 vec[e, j] = rmax
                 continue
-            if use_noise:
-                d += sigma * noise[e, j]
+            if sigma > 0.0:
+                d += sigma * rng.standard_normal()
             d = min(max(d, rmin), rmax)
             out[e, j] = d
             vec[e, j] = d
         near[e] = m
 
 
+def fill_rays(x, y, yaw, z: float, dirs: np.ndarray, pnt: np.ndarray, vec: np.ndarray) -> None:
+    """World ray origins and directions (E, R, 3) for robots at world poses ``x, y, yaw`` (E,).
+
+    Every ray starts at the robot's (x, y) at height ``z``; ``dirs`` (R, 3) are unit directions
+    in the robot frame (x forward, y left, z up), turned by each robot's yaw.
+    """
+    f64 = lambda v: np.ascontiguousarray(v, dtype=np.float64)  # noqa: E731
+    _fill_rays(f64(x), f64(y), f64(yaw), float(z), dirs, pnt, vec)
+
+
 @numba.njit(cache=True)
-def _fill_rays(x, y, yaw, z, bc, bs, pnt, vec):
-    """Ray origins and world directions (E, B, 3) of every beam."""
+def _fill_rays(x, y, yaw, z, dirs, pnt, vec):
     for e in range(x.shape[0]):
         c, s = math.cos(yaw[e]), math.sin(yaw[e])
-        for j in range(bc.shape[0]):
+        for j in range(dirs.shape[0]):
             pnt[e, j, 0] = x[e]
             pnt[e, j, 1] = y[e]
             pnt[e, j, 2] = z
-            vec[e, j, 0] = c * bc[j] - s * bs[j]
-            vec[e, j, 1] = s * bc[j] + c * bs[j]
-            vec[e, j, 2] = 0.0
+            vec[e, j, 0] = c * dirs[j, 0] - s * dirs[j, 1]
+            vec[e, j, 1] = s * dirs[j, 0] + c * dirs[j, 1]
+            vec[e, j, 2] = dirs[j, 2]
 
 
 @numba.njit(cache=True)

@@ -25,6 +25,7 @@ from typing import Any
 import yaml
 
 from vopdata.errors import ScenarioError
+from vopdata.records import DepthGeometry
 
 __all__ = [
     "ArenaConfig",
@@ -34,6 +35,7 @@ __all__ = [
     "EpisodeConfig",
     "RobotConfig",
     "LidarConfig",
+    "DepthConfig",
     "DriverConfig",
     "CollectDefaults",
     "Scenario",
@@ -184,6 +186,19 @@ class LidarConfig:
 
 
 @dataclass(frozen=True)
+class DepthConfig:
+    """An optional forward depth camera, ray cast like the LiDAR (the paper's 22 x 40 image).
+
+    ``camera`` is the pinhole model and mount written into each shard (see
+    :class:`~vopdata.records.DepthGeometry`); in a recipe its fields sit directly under
+    ``depth:``. The default is a RealSense D435's field of view.
+    """
+
+    enabled: bool = False
+    camera: DepthGeometry = DepthGeometry()
+
+
+@dataclass(frozen=True)
 class DriverConfig:
     """Who drives: ``basic``, a TorchScript file (``torchscript`` + path) or ``module:function``
     (``callable`` + path). ``params`` go to the basic driver."""
@@ -215,6 +230,7 @@ class Scenario:
     lidar: LidarConfig
     driver: DriverConfig
     collect: CollectDefaults
+    depth: DepthConfig = DepthConfig()
 
     @property
     def dt(self) -> float:
@@ -492,6 +508,25 @@ def _lidar(ctx, raw) -> LidarConfig:
     )
 
 
+def _depth(ctx, raw) -> DepthConfig:
+    d = DepthGeometry()
+    raw = _section(ctx, raw, "depth", {"enabled", *asdict(d)})
+    enabled = raw.get("enabled", False)
+    if not isinstance(enabled, bool):
+        raise ctx.fail("depth.enabled", f"must be true or false, got {enabled!r}")
+    fov = {"lo": 0.0, "hi": 170.0, "lo_open": True}
+    camera = DepthGeometry(
+        rows=_num(ctx, raw, "depth.rows", d.rows, lo=1, integer=True),
+        cols=_num(ctx, raw, "depth.cols", d.cols, lo=1, integer=True),
+        hfov_deg=_num(ctx, raw, "depth.hfov_deg", d.hfov_deg, **fov),
+        vfov_deg=_num(ctx, raw, "depth.vfov_deg", d.vfov_deg, **fov),
+        mount_height=_num(ctx, raw, "depth.mount_height", d.mount_height, lo=0.0, lo_open=True),
+        pitch_deg=_num(ctx, raw, "depth.pitch_deg", d.pitch_deg, lo=-90.0, hi=90.0),
+        range_max=_num(ctx, raw, "depth.range_max", d.range_max, lo=0.0, lo_open=True),
+    )
+    return DepthConfig(enabled, camera)
+
+
 def _driver(ctx, raw, base_dir: Path) -> DriverConfig:
     raw = _section(ctx, raw, "driver", {"kind", "path", "params"})
     kind = _choice(ctx, raw, "driver.kind", "basic", ("basic", "torchscript", "callable"))
@@ -539,7 +574,7 @@ def _collect(ctx, raw) -> CollectDefaults:
 
 
 _TOP = {"name", "description", "arena", "obstacles", "motion", "curriculum", "episode", "robot",
-        "lidar", "driver", "collect"}  # fmt: skip
+        "lidar", "depth", "driver", "collect"}  # fmt: skip
 
 
 def scenario_from_dict(raw: Any, source: str = "<dict>", base_dir: Path | None = None) -> Scenario:
@@ -566,6 +601,7 @@ def scenario_from_dict(raw: Any, source: str = "<dict>", base_dir: Path | None =
         episode=_episode(ctx, raw.get("episode")),
         robot=_robot(ctx, raw.get("robot"), base_dir),
         lidar=_lidar(ctx, raw.get("lidar")),
+        depth=_depth(ctx, raw.get("depth")),
         driver=_driver(ctx, raw.get("driver"), base_dir),
         collect=_collect(ctx, raw.get("collect")),
     )

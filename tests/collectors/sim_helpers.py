@@ -97,3 +97,59 @@ def analytic_scan(robot, rows, beams: int, range_max: float) -> np.ndarray:
             best = min(best, _ray_segment(x, y, dx, dy, *s))
         out[j] = best if best <= range_max else np.inf
     return out
+
+
+def analytic_depth(robot, rows, heights, wall_height: float, camera) -> np.ndarray:
+    """z-depth image (rows, cols) of a pinhole ``camera`` (a DepthGeometry) on the robot.
+
+    The scene is the floor (z = 0) plus the obstacle ``rows`` (M, 11) as vertical prisms from the
+    floor up to ``heights`` (M,) (walls: ``wall_height``); NaN rows are skipped. Only prism sides
+    are intersected, which is exact while the camera is below every top. +inf where nothing is
+    hit within ``camera.range_max``.
+    """
+    x, y, yaw = float(robot[0]), float(robot[1]), float(robot[2])
+    z0 = camera.mount_height
+    p = np.radians(camera.pitch_deg)
+    # World <- optical: yaw about z, pitch down about the robot's y, optical axes to robot axes.
+    rz = np.array([[np.cos(yaw), -np.sin(yaw), 0], [np.sin(yaw), np.cos(yaw), 0], [0, 0, 1]])
+    ry = np.array([[np.cos(p), 0, np.sin(p)], [0, 1, 0], [-np.sin(p), 0, np.cos(p)]])
+    robot_from_optical = np.array([[0, 0, 1], [-1, 0, 0], [0, -1, 0]], dtype=float)
+    rot = rz @ ry @ robot_from_optical
+    axis = rot @ np.array([0.0, 0.0, 1.0])
+    prisms = []  # (kind, shape args, top)
+    for r, h in zip(rows, heights, strict=True):
+        if np.isnan(r[2]):
+            continue
+        kind, cx, cy, oyaw, sx, sy = int(r[1]), r[2], r[3], r[4], r[5], r[6]
+        if kind == 0:
+            prisms.append(("circle", (cx, cy, 0.5 * sx), h))
+            continue
+        c, s = np.cos(oyaw), np.sin(oyaw)
+        if kind == 1:
+            corners = [(cx + u * c - v * s, cy + u * s + v * c)
+                       for u, v in ((-sx / 2, -sy / 2), (sx / 2, -sy / 2), (sx / 2, sy / 2), (-sx / 2, sy / 2))]  # fmt: skip
+            prisms += [("seg", (*corners[i], *corners[(i + 1) % 4]), h) for i in range(4)]
+        else:
+            seg = (cx - sx / 2 * c, cy - sx / 2 * s, cx + sx / 2 * c, cy + sx / 2 * s)
+            prisms.append(("seg", seg, wall_height))
+    out = np.full((camera.rows, camera.cols), np.inf)
+    for v in range(camera.rows):
+        for u in range(camera.cols):
+            d = rot @ np.array([(u - camera.cx) / camera.fx, (v - camera.cy) / camera.fy, 1.0])
+            d /= np.linalg.norm(d)
+            best = -z0 / d[2] if d[2] < 0 else np.inf  # the floor
+            hxy = np.hypot(d[0], d[1])
+            if hxy > 1e-12:
+                dx, dy = d[0] / hxy, d[1] / hxy
+                for kind, args, top in prisms:
+                    t2 = (
+                        _ray_circle(x, y, dx, dy, *args)
+                        if kind == "circle"
+                        else _ray_segment(x, y, dx, dy, *args)
+                    )
+                    t = t2 / hxy  # fmt: skip
+                    if t < best and 0.0 <= z0 + t * d[2] <= top:
+                        best = t
+            z = best * float(d @ axis)
+            out[v, u] = z if z <= camera.range_max else np.inf
+    return out

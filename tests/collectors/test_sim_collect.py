@@ -207,6 +207,10 @@ def test_labels_of_a_collected_shard_match_safe_velocity_region(recipe, tmp_path
         ({"motion": {"speed_min": 2.0}}, r"motion\.speed_min: must be <= motion\.speed_max"),
         ({"lidar": {"beamz": 3}}, r"lidar\.beamz: unknown field \(allowed: beams"),
         ({"colect": {}}, r"tiny\.yaml: colect: unknown field"),
+        ({"depth": {"enabled": "yes"}}, r"depth\.enabled: must be true or false, got 'yes'"),
+        ({"depth": {"rows": 0}}, r"depth\.rows: must be an integer >= 1, got 0"),
+        ({"depth": {"hfov_deg": 180}}, r"depth\.hfov_deg: must be a number <= 170"),
+        ({"depth": {"fov": 60}}, r"depth\.fov: unknown field \(allowed: cols, enabled"),
     ],
 )
 def test_scenario_validation_errors_name_file_and_field(tmp_path, override, match):

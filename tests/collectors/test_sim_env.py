@@ -7,7 +7,7 @@ import dataclasses
 import mujoco
 import numpy as np
 import pytest
-from sim_helpers import analytic_scan, sim_recipes, write_recipe
+from sim_helpers import analytic_depth, analytic_scan, sim_recipes, write_recipe
 
 from vopdata.collectors.sim.arena import build_arena
 from vopdata.collectors.sim.drivers import BasicDriver, CallableDriver, observation_size
@@ -73,6 +73,51 @@ def test_ranges_match_analytic_cast_within_1cm(tmp_path):
             checked += 1
             hits += int(fin.sum())
     assert checked >= 20 and hits > 1000
+
+
+@pytest.mark.parametrize("pitch", [0.0, 15.0])
+def test_depth_images_match_analytic_cast_within_1cm(tmp_path, pitch):
+    # Level 9: every obstacle is out; the camera sees walls, obstacles and the floor.
+    path = write_recipe(tmp_path, curriculum={"initial_level": 9},
+                        depth={"enabled": True, "pitch_deg": pitch})  # fmt: skip
+    sc = load_scenario(path)
+    cam = sc.depth.camera
+    env = _envs(sc, E=3, seed=5)
+    env.start()
+    slot_geom = env.arena.slot_geom
+    S = len(slot_geom)
+    checked = hits = 0
+    for t in range(24):
+        b = env.step()
+        assert b.depth.shape == (3, cam.rows, cam.cols) and b.depth.dtype == np.float32
+        assert not np.isnan(b.depth).any() and (b.depth > 0).all()
+        if t % 6:
+            continue
+        for e in range(3):
+            if b.collision[e]:
+                continue
+            # Heights from the env's compiled model: cylinders' and this episode's boxes'.
+            model = env.batch.get_model(e)
+            heights = np.r_[2.0 * model.geom_size[slot_geom, 1 + env.arena.layout.is_box],
+                            np.zeros(b.obstacles.shape[1] - S)]  # fmt: skip
+            want = analytic_depth(b.robot[e], b.obstacles[e], heights, sc.arena.wall_height, cam)
+            got = b.depth[e].astype(np.float64)
+            np.testing.assert_array_equal(np.isinf(got), np.isinf(want))
+            fin = np.isfinite(want)
+            assert np.abs(got[fin] - want[fin]).max() < 0.01
+            checked += 1
+            hits += int(fin.sum())
+    assert checked >= 9 and hits > 3000
+
+
+def test_depth_is_off_by_default_and_adds_no_geom():
+    sc = load_scenario("training")
+    assert not sc.depth.enabled
+    on = dataclasses.replace(sc, depth=dataclasses.replace(sc.depth, enabled=True))
+    assert build_arena(on).model.ngeom == build_arena(sc).model.ngeom + 1  # the floor
+    env = _envs(sc, E=2)
+    env.start()
+    assert env.step().depth is None
 
 
 def test_multiray_and_batch_rays_agree():

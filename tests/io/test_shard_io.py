@@ -214,7 +214,8 @@ def _with_version(path, version: str):
 def test_newer_major_version_refused_minor_accepted(tmp_path):
     _write(tmp_path / "a.mcap")
     newer = _with_version(tmp_path / "a.mcap", "2.0.0")
-    with pytest.raises(SchemaVersionError, match=r"schema 2\.0\.0, newer than .* schema 1\.0\.0"):
+    ours = str(schema.SCHEMA_VERSION).replace(".", r"\.")
+    with pytest.raises(SchemaVersionError, match=rf"schema 2\.0\.0, newer than .* schema {ours};"):
         load_samples(newer, cache=False)
     minor = _with_version(tmp_path / "a.mcap", "1.7.0")
     assert len(load_samples(minor, cache=False)) == 12
@@ -344,3 +345,90 @@ def test_summary_reader_matches_mcap_summary(tmp_path):
     data = (tmp_path / "s.mcap").read_bytes()
     (tmp_path / "cut.mcap").write_bytes(data[:-100])
     assert read_summary(tmp_path / "cut.mcap") is None
+
+
+def _write_depth(path, camera, steps=4, envs=3, drop_env_at=None):
+    """Synthetic steps with depth images; ``drop_env_at`` = (t, e) leaves one image out."""
+    import dataclasses
+
+    rng = np.random.default_rng(7)
+    batches = []
+    with ShardWriter(path, scenario="synthetic", geometry=ScanGeometry(beams=36),
+                     depth_geometry=camera) as w:  # fmt: skip
+        for t in range(steps):
+            b = synthetic_batch(rng, t, envs, 36, 3, 5)
+            img = rng.uniform(0.2, 9.0, (envs, camera.rows, camera.cols)).astype(np.float32)
+            img[:, 0, :2] = np.inf  # no return
+            b = dataclasses.replace(b, depth=img)
+            batches.append(b)
+            w.write_step(b)
+    return batches
+
+
+def test_depth_images_round_trip_through_cache_rosbags_and_mcap(tmp_path):
+    from mcap.reader import make_reader
+    from mcap_ros2.decoder import DecoderFactory
+    from rosbags.highlevel import AnyReader
+
+    from vopdata.records import DepthGeometry
+
+    cam = DepthGeometry(rows=5, cols=7, pitch_deg=10.0)
+    path = tmp_path / "d.mcap"
+    batches = _write_depth(path, cam)
+    for cache in (False, True, True):  # decode, build the cache, read it back memory-mapped
+        a = load_samples(path, history=2, cache=cache)
+        assert a.depth_geometry == cam and a.depth.shape == (12, 5, 7)
+        for b in batches:
+            for e in b.env_ids:
+                i = int(np.flatnonzero((a.env == e) & (a.time_ns == b.time_ns))[0])
+                np.testing.assert_array_equal(a.depth[i], b.depth[e])
+    with AnyReader([path], default_typestore=schema.typestore()) as reader:
+        conns = [c for c in reader.connections if c.topic.endswith("/depth")]
+        assert len(conns) == 3 and {c.msgtype for c in conns} == {schema.IMAGE}
+        seen = 0
+        for conn, t, raw in reader.messages(connections=conns):
+            msg = reader.deserialize(raw, conn.msgtype)
+            env = int(conn.topic.split("/")[1][4:])
+            assert (msg.encoding, msg.height, msg.width, msg.step) == ("32FC1", 5, 7, 28)
+            assert msg.header.frame_id == "depth_camera" and msg.is_bigendian == 0
+            img = np.frombuffer(bytes(msg.data), "<f4").reshape(5, 7)
+            np.testing.assert_array_equal(img, batches[t // 20_000_000].depth[env])
+            seen += 1
+    assert seen == 12
+    with open(path, "rb") as f:
+        reader = make_reader(f, decoder_factories=[DecoderFactory()])
+        topics = [f"/env_{e:04d}/depth" for e in range(3)]
+        widths = [d.width for *_, d in reader.iter_decoded_messages(topics=topics)]
+    assert widths == [7] * 12
+
+
+def test_samples_without_a_depth_image_are_nan(tmp_path):
+    from vopdata.records import DepthGeometry
+
+    cam = DepthGeometry(rows=2, cols=3)
+    path = tmp_path / "d.mcap"
+    _write_depth(path, cam)
+    cols = decode_shard(path)
+    assert cols.depth_geometry == cam and not np.isnan(cols.arrays["depth"]).any()
+    # A shard without a camera has no depth; mixing the two gives no depth at all.
+    write_synthetic(tmp_path / "plain", shards=1, beams=36)
+    both = load_samples([path, tmp_path / "plain"], cache=False)
+    assert both.depth is None and both.depth_geometry is None
+
+
+def test_writer_refuses_depth_without_geometry_and_the_reverse(tmp_path):
+    import dataclasses
+
+    from vopdata.records import DepthGeometry
+
+    rng = np.random.default_rng(0)
+    b = synthetic_batch(rng, 0, 2, 36, 3, 5)
+    with pytest.raises(ValueError, match="batch.depth: give depth images exactly when"):
+        with ShardWriter(tmp_path / "a.mcap", scenario="s", geometry=ScanGeometry(beams=36),
+                         depth_geometry=DepthGeometry()) as w:  # fmt: skip
+            w.write_step(b)
+    with pytest.raises(ValueError, match=r"batch.depth: expected shape \(2, 22, 40\)"):
+        with ShardWriter(tmp_path / "b.mcap", scenario="s", geometry=ScanGeometry(beams=36),
+                         depth_geometry=DepthGeometry()) as w:  # fmt: skip
+            w.write_step(dataclasses.replace(b, depth=np.zeros((2, 4, 4), np.float32)))
+    assert not (tmp_path / "a.mcap").exists() and not (tmp_path / "b.mcap").exists()

@@ -42,6 +42,7 @@ def test_torchrun_two_processes_on_cpu(tiny_dataset, tmp_path):
     assert result["step"] == 4 and result["stopped"] == "max_steps"
     ckpt = load_checkpoint(out / "last.pt")
     assert ckpt["world_size"] == 2 and ckpt["step"] == 4 and ckpt["samples_seen"] == 4 * 16
+    assert len(ckpt["rng_per_rank"]) == 2  # each rank's own RNG states, for the resume
     # The same format as a single-process run: the plain model's keys, loadable as usual.
     model, _ = load_model_from_checkpoint(out / "best.pt")
     assert not any(k.startswith("module.") for k in ckpt["model_state"])
@@ -57,3 +58,20 @@ def test_ddp_batch_halves_cover_the_global_batch():
 
     plans = [BatchPlan(100, 16, seed=0, rank=r, world=2) for r in range(2)]
     assert [p.rows(3).numel() for p in plans] == [8, 8]
+
+
+def test_resume_gives_each_rank_its_own_rng_state():
+    from vopdata.train.loop import Distributed, restore_rng
+
+    states = []
+    for seed in (1, 2):
+        torch.manual_seed(seed)
+        states.append({"torch": torch.get_rng_state()})
+    ckpt = {"rng": states[0], "rng_per_rank": states}
+    restore_rng(ckpt, Distributed(rank=1, world=2))
+    assert torch.equal(torch.get_rng_state(), states[1]["torch"])
+    restore_rng(ckpt, Distributed(rank=0, world=2))
+    assert torch.equal(torch.get_rng_state(), states[0]["torch"])
+    # Another world size has no state per rank: rank 0's is used.
+    restore_rng(ckpt, Distributed(rank=2, world=3))
+    assert torch.equal(torch.get_rng_state(), states[0]["torch"])

@@ -14,6 +14,7 @@ from train.vopsynth import tiny_config
 
 from vopdata.errors import ConfigError
 from vopdata.models import load_model_from_checkpoint
+from vopdata.schema import SCHEMA_VERSION
 from vopdata.train import expand_paths, learning_rate, split_shards, train
 from vopdata.train.checkpoint import load_checkpoint
 from vopdata.train.log import read_log
@@ -48,7 +49,7 @@ def test_one_step_changes_weights_and_checkpoint_restores_exactly(split, tmp_pat
     assert res.step == 1
     ckpt = torch.load(tmp_path / "r" / "last.pt", weights_only=True)
     assert CKPT_KEYS <= set(ckpt)
-    assert ckpt["schema_version"] == "1.0.0" and ckpt["step"] == 1
+    assert ckpt["schema_version"] == str(SCHEMA_VERSION) and ckpt["step"] == 1
     assert ckpt["label_config"]["config_id"] == "d24_v4.5_h1.0_r0.35_exact"
     assert ckpt["train_config"]["batch_size"] == 16
     # The weights moved away from the seeded initialisation.

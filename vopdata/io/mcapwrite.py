@@ -13,6 +13,7 @@ import struct
 import zlib
 from typing import BinaryIO
 
+import numba
 import numpy as np
 
 MAGIC = b"\x89MCAP0\r\n"
@@ -42,6 +43,34 @@ def _put_u64(buf: np.ndarray, pos: np.ndarray, values: np.ndarray) -> None:
     buf[pos[:, None] + np.arange(8)] = raw
 
 
+@numba.njit(cache=True)
+def _assemble(buf, start, ch, t, blobs):
+    """Lay out Message records for ``blobs`` (n, L) at ``buf[start:]``, one after another.
+
+    Each record: opcode, u64 length, u16 channel, u32 sequence 0, u64 log and publish time
+    (little-endian), then the payload.
+    """
+    n, width = blobs.shape
+    size = _MSG_HEAD + width
+    body = size - 9  # the record's length field counts what follows opcode and length
+    for i in range(n):
+        p = start + i * size
+        buf[p] = OP_MESSAGE
+        for k in range(8):
+            buf[p + 1 + k] = (body >> (8 * k)) & 0xFF
+        c = ch[i]
+        buf[p + 9] = c & 0xFF
+        buf[p + 10] = (c >> 8) & 0xFF
+        for k in range(4):
+            buf[p + 11 + k] = 0
+        ti = t[i]
+        for k in range(8):
+            v = (ti >> np.uint64(8 * k)) & np.uint64(0xFF)
+            buf[p + 15 + k] = v
+            buf[p + 23 + k] = v
+        buf[p + _MSG_HEAD : p + size] = blobs[i]
+
+
 class BatchMcapWriter:
     """Writes an MCAP file; ``add_messages`` takes a whole batch of equal-size payloads.
 
@@ -61,7 +90,7 @@ class BatchMcapWriter:
         self._pos = 0
         self._schemas: list[bytes] = []  # record bytes, for the summary
         self._channels: list[bytes] = []
-        self._chunk: list[np.ndarray] = []
+        self._buf = np.empty(chunk_size + (1 << 20), np.uint8)  # the open chunk's records
         self._chunk_len = 0
         self._idx: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []  # channel, time, offset
         self._chunk_indexes: list[bytes] = []
@@ -118,18 +147,15 @@ class BatchMcapWriter:
             return
         ch = np.asarray(channels, dtype="<u2").reshape(n)
         t = np.asarray(log_time_ns, dtype="<u8").reshape(n)
-        rec = np.empty((n, _MSG_HEAD + width), np.uint8)  # (n, record size)
-        rec[:, 0] = OP_MESSAGE
-        rec[:, 1:9] = np.frombuffer(struct.pack("<Q", 22 + width), np.uint8)
-        rec[:, 9:11] = ch.view(np.uint8).reshape(n, 2)
-        rec[:, 11:15] = 0
-        tb = t.view(np.uint8).reshape(n, 8)
-        rec[:, 15:23] = tb
-        rec[:, 23:31] = tb
-        rec[:, 31:] = blobs
-        offsets = self._chunk_len + np.arange(n, dtype=np.int64) * rec.shape[1]
-        self._chunk.append(rec.reshape(-1))
-        self._chunk_len += rec.size
+        size = _MSG_HEAD + width  # bytes per Message record
+        need = self._chunk_len + n * size
+        if need > self._buf.shape[0]:
+            grown = np.empty(max(need, 2 * self._buf.shape[0]), np.uint8)
+            grown[: self._chunk_len] = self._buf[: self._chunk_len]
+            self._buf = grown
+        offsets = self._chunk_len + np.arange(n, dtype=np.int64) * size
+        _assemble(self._buf, self._chunk_len, ch, t, np.ascontiguousarray(blobs, np.uint8))
+        self._chunk_len = need
         self._idx.append((ch, t, offsets))
         tmin, tmax = int(t.min()), int(t.max())
         self._t0 = tmin if self._t0 is None else min(self._t0, tmin)
@@ -138,9 +164,9 @@ class BatchMcapWriter:
             self._flush_chunk()
 
     def _flush_chunk(self) -> None:
-        if not self._chunk:
+        if not self._idx:
             return
-        data = np.concatenate(self._chunk)  # (chunk bytes,) uint8; compressed without a copy
+        data = self._buf[: self._chunk_len]  # (chunk bytes,) uint8; compressed without a copy
         ch = np.concatenate([i[0] for i in self._idx]).astype(np.int64)
         t = np.concatenate([i[1] for i in self._idx])
         off = np.concatenate([i[2] for i in self._idx])
@@ -181,7 +207,7 @@ class BatchMcapWriter:
             "<QQQQ", tmin, tmax, chunk_start, chunk_len) + struct.pack("<I", len(emap)) + emap
             + struct.pack("<Q", self._pos - index_start) + _s("zstd")
             + struct.pack("<QQ", len(comp), len(data))))  # fmt: skip
-        self._chunk, self._chunk_len, self._idx = [], 0, []
+        self._chunk_len, self._idx = 0, []
 
     def finish(self) -> None:
         """Flush the last chunk and write the summary, footer and closing magic."""

@@ -24,6 +24,7 @@ from vopdata.io.shard import METADATA_NAME, TOPIC_RE, open_raw
 from vopdata.records import (
     OBSTACLE_FIELDS,
     OBSTACLE_MSG_FIELDS,
+    DepthGeometry,
     LabelMeta,
     SampleArrays,
     ScanGeometry,
@@ -44,6 +45,7 @@ class ShardColumns:
     damage: str | None = None
     schema_version: str = str(schema.SCHEMA_VERSION)  # as written in the shard
     topics: tuple[str, ...] = ()
+    depth_geometry: DepthGeometry | None = None  # set when the shard has depth images
 
 
 def decode_messages(raw: RawMessages, msgtype: str, rows: np.ndarray) -> dict[str, np.ndarray]:
@@ -199,6 +201,10 @@ def decode_shard(path: str | os.PathLike, raw: RawMessages | None = None) -> Sha
                 obs[at, :, col] = np.where(valid, v, np.nan)
         arrays["obstacles"] = obs
 
+    depth_geometry = None
+    if "depth" in by_kind:
+        depth_geometry, arrays["depth"] = _decode_depth(path, raw, meta, match("depth"), n)
+
     label_meta: dict[str, LabelMeta] = {}
     for kind in kinds:
         if not kind.startswith("label/"):
@@ -229,7 +235,28 @@ def decode_shard(path: str | os.PathLike, raw: RawMessages | None = None) -> Sha
         arrays = schema.migrate(arrays, version)
     topics = tuple(sorted(ch.topic for ch in raw.channels.values()))
     return ShardColumns(arrays, label_meta, names, geometry, has_obstacles, raw.damage,
-                        meta["schema_version"], topics)  # fmt: skip
+                        meta["schema_version"], topics, depth_geometry)  # fmt: skip
+
+
+def _decode_depth(path, raw, meta, matched, n) -> tuple[DepthGeometry, np.ndarray]:
+    """The depth camera and its images (n, rows, cols) float32, NaN for samples without one."""
+    if not meta.get("depth_geometry"):
+        raise ShardError(f"{path}: depth images without a depth_geometry in the vopdata "
+                         "metadata; re-collect this shard")  # fmt: skip
+    g = DepthGeometry(**json.loads(meta["depth_geometry"]))
+    rows, at = matched
+    out = np.full((n, g.rows, g.cols), np.nan, np.float32)
+    if len(rows):
+        dc = decode_messages(raw, schema.IMAGE, rows)
+        shape_ok = (dc["height"] == g.rows) & (dc["width"] == g.cols)
+        if not shape_ok.all() or dc["data"].shape[1] != 4 * g.rows * g.cols:
+            raise ShardError(f"{path}: a depth image's size differs from its depth_geometry "
+                             f"({g.rows} x {g.cols}); re-collect this shard")  # fmt: skip
+        if not all(_s(e) == "32FC1" for e in np.unique(dc["encoding"]).tolist()):
+            raise ShardError(f"{path}: depth images must be 32FC1; re-collect this shard")
+        data = np.ascontiguousarray(dc["data"], np.uint8).view("<f4")  # (m, rows * cols)
+        out[at] = data.reshape(-1, g.rows, g.cols)
+    return g, out
 
 
 def _covers_all(at: np.ndarray, n: int) -> bool:
@@ -304,6 +331,7 @@ def load_shard(path: str | os.PathLike, *, cache: bool = True) -> ShardColumns:
             info["damage"],
             info["schema_version"],
             tuple(info["topics"]),
+            DepthGeometry(**info["depth_geometry"]) if info.get("depth_geometry") else None,
         )
     cols = decode_shard(path)
     if cols.damage is None:
@@ -331,6 +359,7 @@ def _write_cache(entry: Path, cols: ShardColumns) -> None:
         "damage": cols.damage,
         "schema_version": cols.schema_version,
         "topics": list(cols.topics),
+        "depth_geometry": asdict(cols.depth_geometry) if cols.depth_geometry else None,
     }
     (tmp / "info.json").write_text(json.dumps(info))
     try:
@@ -428,6 +457,8 @@ def load_samples(
             else:
                 lab_parts[k].append(np.full((n, meta[k].directions, 2), np.nan, np.float32))
     out = {k: np.concatenate(v) if len(v) > 1 else np.array(v[0]) for k, v in cat.items()}
+    depth_geoms = {p.depth_geometry for p in parts}
+    has_depth = len(depth_geoms) == 1 and None not in depth_geoms
     # Episodes are unique per shard: a shard change starts a new history too.
     ep_key = out["episode"] + (out["shard"].astype(np.int64) << 40)
     env_key = out["env"].astype(np.int64) + (out["shard"].astype(np.int64) << 32)
@@ -442,4 +473,6 @@ def load_samples(
         labels={k: np.concatenate(v) for k, v in lab_parts.items()}, label_meta=meta,
         scenario_names=tuple(names), shard_paths=tuple(str(f) for f in files),
         geometry=parts[0].geometry,
+        depth=np.concatenate([p.arrays["depth"] for p in parts]) if has_depth else None,
+        depth_geometry=parts[0].depth_geometry if has_depth else None,
     )  # fmt: skip

@@ -6,6 +6,7 @@ Topics, one set per env ``k`` (``KKKK`` zero-padded to 4 digits):
 * ``/env_KKKK/robot``      ``vopdata_msgs/msg/RobotState``;
 * ``/env_KKKK/obstacles``  ``vopdata_msgs/msg/ObstacleArray`` (absent for untracked data);
 * ``/env_KKKK/info``       ``vopdata_msgs/msg/EpisodeInfo``;
+* ``/env_KKKK/depth``      ``sensor_msgs/msg/Image`` (32FC1 z-depth; optional, since 1.1.0);
 * ``/env_KKKK/label/ID``   ``vopdata_msgs/msg/SafeVelocityRegion``, one topic per label set.
 
 All messages of one sample share ``log_time`` (sim or bag time, int ns) and ``header.stamp``.
@@ -19,15 +20,23 @@ import re
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
+import numba
 import numpy as np
 
 from vopdata import __version__, cdr, schema
 from vopdata.errors import ShardError
 from vopdata.io.mcapraw import RawMessages, read_raw
 from vopdata.io.mcapwrite import BatchMcapWriter
-from vopdata.records import OBS_X, OBSTACLE_MSG_FIELDS, LabelMeta, ScanGeometry, StepBatch
+from vopdata.records import (
+    OBS_X,
+    OBSTACLE_MSG_FIELDS,
+    DepthGeometry,
+    LabelMeta,
+    ScanGeometry,
+    StepBatch,
+)
 
-TOPIC_RE = re.compile(r"^/env_(\d+)/(scan|robot|obstacles|info|label/(.+))$")
+TOPIC_RE = re.compile(r"^/env_(\d+)/(scan|robot|obstacles|info|depth|label/(.+))$")
 _KIND_TYPE = {
     "scan": schema.SCAN,
     "robot": schema.ROBOT,
@@ -36,7 +45,6 @@ _KIND_TYPE = {
     "label": schema.LABEL,
 }
 METADATA_NAME = "vopdata"
-_INTEGER_FIELDS = frozenset({"id", "kind", "dynamic"})
 CHUNK_SIZE = 4 * 1024 * 1024
 
 
@@ -77,6 +85,8 @@ class ShardWriter:
         generator: what produced the data (recorded in the shard's metadata).
         robot_radius: robot disk radius in metres, recorded in RobotState.
         extra_metadata: further string metadata for the ``vopdata`` record.
+        depth_geometry: the depth camera, when steps carry depth images (recorded in the
+            metadata; every :meth:`write_step` then needs ``batch.depth``).
     """
 
     def __init__(
@@ -88,8 +98,10 @@ class ShardWriter:
         generator: GeneratorInfo | None = None,
         robot_radius: float = 0.35,
         extra_metadata: dict[str, str] | None = None,
+        depth_geometry: DepthGeometry | None = None,
     ) -> None:
         self.path = Path(path)
+        self.depth_geometry = depth_geometry
         self.scenario = scenario
         self.geometry = geometry
         self.generator = generator
@@ -116,6 +128,8 @@ class ShardWriter:
             "geometry": json.dumps(asdict(self.geometry)),
             "generator": json.dumps(asdict(self.generator) if self.generator else None),
         }
+        if self.depth_geometry is not None:
+            meta["depth_geometry"] = json.dumps(asdict(self.depth_geometry))
         meta.update(self.extra_metadata)
         # Written first, so that a salvaged prefix of a damaged file still carries its version.
         self._writer.add_metadata(METADATA_NAME, meta)
@@ -219,6 +233,12 @@ class ShardWriter:
         self._emit(batch.env_ids, "robot", schema.ROBOT, batch.time_ns, r)
         if batch.obstacles is not None:
             self._write_obstacles(batch.env_ids, stamp, batch.time_ns, batch.obstacles)
+        if (batch.depth is None) != (self.depth_geometry is None):
+            raise ValueError(
+                "batch.depth: give depth images exactly when the writer has a depth_geometry"
+            )
+        if batch.depth is not None:
+            self._write_depth(batch.env_ids, stamp, batch.time_ns, batch.depth)
         scen = self.scenario.encode()
         goal = np.asarray(batch.goal, dtype=np.float32)
         info = self._encode(
@@ -241,19 +261,36 @@ class ShardWriter:
         )
         self._emit(batch.env_ids, "info", schema.INFO, batch.time_ns, info)
 
+    def _write_depth(self, env_ids, stamp, time_ns, depth: np.ndarray) -> None:
+        g = self.depth_geometry
+        e = len(env_ids)
+        img = np.ascontiguousarray(depth, dtype="<f4")
+        if img.shape != (e, g.rows, g.cols):
+            raise ValueError(f"batch.depth: expected shape {(e, g.rows, g.cols)}, got {img.shape}")
+        n = 4 * g.rows * g.cols
+        lay = cdr.layout_for_lengths(
+            schema.IMAGE, (("header.frame_id", 13), ("encoding", 6), ("data", n))
+        )
+        constant = {
+            "header.frame_id": b"depth_camera", "height": g.rows, "width": g.cols,
+            "encoding": b"32FC1", "is_bigendian": 0, "step": 4 * g.cols,
+        }  # fmt: skip
+        data = img.reshape(e, -1).view(np.uint8)  # (E, 4 * rows * cols) row-major, little-endian
+        blobs = self._encode(lay, e, constant, {**stamp, "data": data})
+        self._emit(env_ids, "depth", schema.IMAGE, time_ns, blobs)
+
     def _write_obstacles(self, env_ids, stamp, time_ns, obstacles: np.ndarray) -> None:
-        obs = np.asarray(obstacles, dtype=np.float32)  # (E, M, F)
+        obs = np.ascontiguousarray(obstacles, dtype=np.float32)  # (E, M, F)
         e, m_max = obs.shape[:2]
-        present = ~np.isnan(obs[..., OBS_X])  # (E, M)
-        counts = present.sum(axis=1)  # (E,)
-        # Present obstacles first, in their order; absent slots are cut off below.
-        order = np.argsort(~present, axis=1, kind="stable")  # (E, M)
-        obs = np.take_along_axis(obs, order[..., None], axis=1)  # (E, M, F)
-        cols = {}
-        for col, name in OBSTACLE_MSG_FIELDS.items() if m_max else ():
-            v = obs[..., col]  # (E, M)
-            # Absent slots are NaN, which no integer field can hold; they are cut off below.
-            cols[f"obstacles.{name}"] = np.nan_to_num(v) if name in _INTEGER_FIELDS else v
+        # Present obstacles first, in their order; absent slots (NaN x) become zeros, which
+        # integer fields can hold, and are cut off below.
+        counts = np.empty(e, np.int64)
+        obs = _compact_present(obs, OBS_X, counts)  # (E, M, F)
+        cols = (
+            {f"obstacles.{name}": obs[..., col] for col, name in OBSTACLE_MSG_FIELDS.items()}
+            if m_max
+            else {}
+        )
         # A message with m obstacles is a prefix of the one with M: encode every env once at
         # M, then cut each count group to its size and patch its count.
         lay = cdr.layout_for_lengths(
@@ -356,3 +393,21 @@ def open_raw(path: str | os.PathLike) -> RawMessages:
         )
     schema.check_readable(schema.Version.parse(meta["schema_version"]), str(path))
     return raw
+
+
+@numba.njit(cache=True)
+def _compact_present(obs, x_col, counts):
+    """(E, M, F) rows whose ``x_col`` is not NaN moved to the front in order, zeros after them.
+
+    Writes each env's number of present rows into ``counts`` (E,).
+    """
+    E, M, F = obs.shape
+    out = np.zeros_like(obs)
+    for e in range(E):
+        k = 0
+        for m in range(M):
+            if obs[e, m, x_col] == obs[e, m, x_col]:
+                out[e, k, :] = obs[e, m, :]
+                k += 1
+        counts[e] = k
+    return out

@@ -8,7 +8,8 @@ Keys of a checkpoint (``CHECKPOINT_FORMAT`` = "vopdata.vopnet", ``format_version
 * ``schema_version`` (str) and ``label_config`` (the trained-on :class:`LabelMeta` as a dict);
 * ``metrics`` (the latest validation metrics) and ``best`` (the best ones so far);
 * ``step``, ``epoch``, ``samples_seen``, ``elapsed_s``;
-* ``rng`` (torch CPU/CUDA generator states, python ``random`` and numpy's legacy state);
+* ``rng`` (torch CPU/CUDA generator states, python ``random`` and numpy's legacy state) of rank
+  0, and ``rng_per_rank`` (the same for every rank, in rank order; one entry without DDP);
 * ``data`` (the shard split), ``world_size`` and ``git_commit`` (str, or None outside git).
 
 Writes are atomic (temp file, then rename), so a run killed mid-save keeps its previous

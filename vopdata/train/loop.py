@@ -134,6 +134,31 @@ def _barrier(dist_info: Distributed) -> None:
         dist.barrier()
 
 
+def gather_rng_states(dist_info: Distributed) -> list[dict[str, Any]]:
+    """Every rank's RNG states, in rank order (a collective under DDP)."""
+    mine = rng_state()
+    if not dist_info.enabled:
+        return [mine]
+    import torch.distributed as dist
+
+    states: list[Any] = [None] * dist_info.world
+    dist.all_gather_object(states, mine)
+    return states
+
+
+def restore_rng(ckpt: dict[str, Any], dist_info: Distributed) -> None:
+    """Give this rank the RNG states it had when ``ckpt`` was saved.
+
+    A checkpoint from a run with another world size (or one without ``rng_per_rank``) has no
+    state for this rank; rank 0's is used then, so a resume stays reproducible per world size.
+    """
+    per_rank = ckpt.get("rng_per_rank") or []
+    if len(per_rank) == dist_info.world:
+        set_rng_state(per_rank[dist_info.rank])
+    else:
+        set_rng_state(ckpt["rng"])
+
+
 # --------------------------------------------------------------------------- pieces
 
 
@@ -369,7 +394,7 @@ def _train(config, split, out, dist_info, device, restart, on_step, verbose) -> 
             optimizer.load_state_dict(ckpt["optimizer_state"])
         except (RuntimeError, ValueError, KeyError) as exc:
             raise CheckpointError(f"{last_path}: does not fit this model ({exc})") from exc
-        set_rng_state(ckpt["rng"])
+        restore_rng(ckpt, dist_info)
         step = int(ckpt["step"])
         samples_seen = int(ckpt.get("samples_seen", 0))
         elapsed_prev = float(ckpt.get("elapsed_s", 0.0))
@@ -406,7 +431,8 @@ def _train(config, split, out, dist_info, device, restart, on_step, verbose) -> 
         if verbose and dist_info.main:
             print(msg, flush=True)
 
-    def checkpoint_body() -> dict[str, Any]:
+    def checkpoint_body(rng_per_rank: list[dict[str, Any]] | None = None) -> dict[str, Any]:
+        rng = rng_per_rank if rng_per_rank is not None else [rng_state()]
         return {
             **common,
             "model_state": model.state_dict(),
@@ -417,7 +443,8 @@ def _train(config, split, out, dist_info, device, restart, on_step, verbose) -> 
             "epoch": plan.epoch_of(max(0, step - 1)),
             "samples_seen": samples_seen,
             "elapsed_s": elapsed,
-            "rng": rng_state(),
+            "rng": rng[0],
+            "rng_per_rank": rng,
         }
 
     def run_validation() -> None:
@@ -446,8 +473,9 @@ def _train(config, split, out, dist_info, device, restart, on_step, verbose) -> 
         _barrier(dist_info)
 
     def save_last() -> None:
+        rng = gather_rng_states(dist_info)  # a collective: every rank takes part
         if dist_info.main:
-            save_checkpoint(last_path, checkpoint_body())
+            save_checkpoint(last_path, checkpoint_body(rng))
         _barrier(dist_info)
 
     header = {
