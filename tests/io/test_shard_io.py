@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import shutil
 
@@ -13,7 +14,7 @@ from vopdata import schema
 from vopdata.errors import SchemaVersionError, ShardError
 from vopdata.io import GeneratorInfo, ShardWriter, load_samples, open_raw, shard_name
 from vopdata.io.reader import decode_shard, history_indices
-from vopdata.records import OBS_KIND, OBS_X, ScanGeometry
+from vopdata.records import OBS_KIND, OBS_X, DepthGeometry, ScanGeometry
 
 
 def _write(path, steps=6, envs=2, beams=16, m=3, seed=1, scenario="synthetic"):
@@ -347,10 +348,8 @@ def test_summary_reader_matches_mcap_summary(tmp_path):
     assert read_summary(tmp_path / "cut.mcap") is None
 
 
-def _write_depth(path, camera, steps=4, envs=3, drop_env_at=None):
-    """Synthetic steps with depth images; ``drop_env_at`` = (t, e) leaves one image out."""
-    import dataclasses
-
+def _write_depth(path, camera, steps=4, envs=3):
+    """Synthetic steps with random depth images (a few pixels without a return)."""
     rng = np.random.default_rng(7)
     batches = []
     with ShardWriter(path, scenario="synthetic", geometry=ScanGeometry(beams=36),
@@ -369,8 +368,6 @@ def test_depth_images_round_trip_through_cache_rosbags_and_mcap(tmp_path):
     from mcap.reader import make_reader
     from mcap_ros2.decoder import DecoderFactory
     from rosbags.highlevel import AnyReader
-
-    from vopdata.records import DepthGeometry
 
     cam = DepthGeometry(rows=5, cols=7, pitch_deg=10.0)
     path = tmp_path / "d.mcap"
@@ -402,9 +399,7 @@ def test_depth_images_round_trip_through_cache_rosbags_and_mcap(tmp_path):
     assert widths == [7] * 12
 
 
-def test_samples_without_a_depth_image_are_nan(tmp_path):
-    from vopdata.records import DepthGeometry
-
+def test_depth_only_when_every_shard_has_the_same_camera(tmp_path):
     cam = DepthGeometry(rows=2, cols=3)
     path = tmp_path / "d.mcap"
     _write_depth(path, cam)
@@ -417,10 +412,6 @@ def test_samples_without_a_depth_image_are_nan(tmp_path):
 
 
 def test_writer_refuses_depth_without_geometry_and_the_reverse(tmp_path):
-    import dataclasses
-
-    from vopdata.records import DepthGeometry
-
     rng = np.random.default_rng(0)
     b = synthetic_batch(rng, 0, 2, 36, 3, 5)
     with pytest.raises(ValueError, match="batch.depth: give depth images exactly when"):
@@ -432,3 +423,21 @@ def test_writer_refuses_depth_without_geometry_and_the_reverse(tmp_path):
                          depth_geometry=DepthGeometry()) as w:  # fmt: skip
             w.write_step(dataclasses.replace(b, depth=np.zeros((2, 4, 4), np.float32)))
     assert not (tmp_path / "a.mcap").exists() and not (tmp_path / "b.mcap").exists()
+
+
+def test_depth_images_without_their_camera_are_a_one_line_error(tmp_path, capsys):
+    from vopdata.cli import main
+
+    path = tmp_path / "d.mcap"
+    rng = np.random.default_rng(0)
+    b = synthetic_batch(rng, 0, 2, 36, 3, 5)
+    b = dataclasses.replace(b, depth=np.ones((2, 2, 3), np.float32))
+    with ShardWriter(path, scenario="s", geometry=ScanGeometry(beams=36),
+                     depth_geometry=DepthGeometry(rows=2, cols=3),
+                     extra_metadata={"depth_geometry": ""}) as w:  # fmt: skip
+        w.write_step(b)
+    with pytest.raises(ShardError, match=r"d\.mcap: depth images without a depth_geometry"):
+        decode_shard(path)
+    assert main(["info", str(path)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "re-collect this shard" in err
