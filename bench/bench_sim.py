@@ -39,7 +39,7 @@ import mujoco
 import numpy as np
 
 from vopdata.collectors.sim.arena import RAY_GEOMGROUP, build_arena
-from vopdata.collectors.sim.collect import CollectConfig, collect, plan_run
+from vopdata.collectors.sim.collect import CollectConfig, collect
 from vopdata.collectors.sim.drivers import BasicDriver
 from vopdata.collectors.sim.env import SimEnvs
 from vopdata.collectors.sim.lidar import beam_angles
@@ -143,18 +143,9 @@ def writer_only(sc, envs: int, steps: int) -> tuple[float, float]:
 def end_to_end(level, envs, steps, shards, workers, warmup) -> tuple[float, float]:
     out = Path(tempfile.mkdtemp(prefix="bench_sim_"))
     try:
-        recipe = out / "bench.yaml"
-        import yaml
-
-        raw = yaml.safe_load(
-            (Path(__file__).resolve().parents[1] / "datasets/training.yaml").read_text()
-        )
-        raw["curriculum"]["initial_level"] = level
-        recipe.write_text(yaml.safe_dump(raw))
-        cfg = CollectConfig(scenario=str(recipe), out=str(out / "ds"), shards=shards, envs=envs,
+        cfg = CollectConfig(scenario="training", out=str(out / "ds"), shards=shards, envs=envs,
                             steps=steps, chain_shards=1, warmup_steps=warmup, workers=workers,
-                            label=False, progress=False)  # fmt: skip
-        plan_run(cfg)
+                            initial_level=level, label=False, progress=False)  # fmt: skip
         with _Timer() as t:
             res = collect(cfg)
         return res.env_steps / t.cpu, res.env_steps / t.wall

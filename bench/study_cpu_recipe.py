@@ -150,9 +150,10 @@ def collect_cmd(recipe: dict, split: str, out: Path, workers: int) -> list[str]:
 
 
 def read_log(path: Path) -> list[dict]:
-    if not path.exists():
-        return []
-    return [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
+    """The run's log records (none before it starts); a torn last line is skipped."""
+    from vopdata.train.log import read_log as read_run_log
+
+    return read_run_log(path) if path.exists() else []
 
 
 def run_finished(log: list[dict], minutes: float, seed: int) -> bool:

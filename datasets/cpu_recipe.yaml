@@ -23,9 +23,12 @@
 #
 # Budget (2 cores, measured by `python bench/study_cpu_recipe.py --out runs/study24 --parallel 2
 # --threads 1`, which trains two runs at a time, one core each): collecting and labelling the
-# 614,400 + 12,288 + 61,440 samples took 100 s (73 + 11 + 16), loading them into the trainer
+# 614,400 + 12,288 + 61,440 samples took 100 s (73 + 11, and 16 for the test set, timed on its
+# own with `time vopdata collect sim ...`), loading them into the trainer
 # 36 s, training `time_budget_min` = 24 minutes (validations included; the cosine follows the
-# budget) and evaluating the test set with both baselines 125 s: 28 minutes in all. The default
+# budget) and evaluating the test set with both baselines 125 s (also timed on its own): about
+# 28 minutes added up
+# (a lone recipe run has not been timed end to end). The default
 # vopnet() (T = 5) trained at about 520 samples/s on one thread: 745,856 samples seen, 1.2
 # epochs (the paper: 491M samples).
 #

@@ -403,8 +403,7 @@ class VOPNet(nn.Module):
 
     def __init__(self, config: VOPNetConfig) -> None:
         super().__init__()
-        config.validate()
-        self.config = config
+        self.config = config  # validated when it was built
         # Plain attributes the scripted forward reads (TorchScript cannot read a dataclass).
         self.beams = config.beams
         self.history = config.history
@@ -438,7 +437,6 @@ class VOPNet(nn.Module):
             nn.Dropout(config.dropout),
             nn.Linear(config.hidden, 2 * config.directions),
         )
-        self.feature_width = n
         self._init_weights()
 
     def _init_weights(self) -> None:
@@ -487,7 +485,6 @@ class VOPNet(nn.Module):
             x = preprocess_scans(scans, self.range_max, None)
         # Weights may be fp16 (exported with --half); preprocessing stays fp32.
         x = x.to(self.decoder[0].weight.dtype)  # (B, 3, T, N)
-        # channels_last makes PyTorch's CPU depthwise convs ~20% faster at batch 1.
         # channels_last: PyTorch's CPU depthwise convs run ~15% faster in it at batch 1.
         x = self.features(x.contiguous(memory_format=torch.channels_last))  # (B, C, T, N')
         x = self.attention(x)  # (B, C, T, N')

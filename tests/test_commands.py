@@ -84,6 +84,28 @@ def test_validate_finds_nan_scans_and_time_and_episode_problems(capsys, tmp_path
     assert "step gaps" in out
 
 
+def test_validate_names_the_env_with_late_and_resumed_episodes(capsys, tmp_path):
+    import dataclasses
+
+    from synthetic import synthetic_batch
+
+    rng = np.random.default_rng(0)
+    # (episode ids, steps) of envs 0 and 1 at t = 0..4: env 0 starts episode 1 at step 2 and
+    # then goes back to episode 0; env 1 is clean.
+    plan = [([0, 1000], [0, 0]), ([0, 1000], [1, 1]), ([0, 1000], [2, 2]),
+            ([1, 1001], [2, 0]), ([0, 1001], [3, 1])]  # fmt: skip
+    with ShardWriter(tmp_path / "ep.mcap", scenario="s", geometry=ScanGeometry(beams=8)) as w:
+        for t, (eps, steps) in enumerate(plan):
+            b = synthetic_batch(rng, t, 2, 8, 2, 100)
+            w.write_step(dataclasses.replace(b, episode_ids=np.array(eps), steps=np.array(steps)))
+    rc, out, _ = run_cli(capsys, "validate", str(tmp_path / "ep.mcap"))
+    lines = out.strip().splitlines()
+    assert rc == 1
+    assert "ep.mcap: env 0: an episode id resumes after another episode" in lines
+    assert "ep.mcap: env 0: 2 episodes do not start at step 0" in lines
+    assert not any("env 1" in line for line in lines)
+
+
 def test_label_then_relabel_side_by_side_and_replace(capsys, synthetic_dataset):
     rc, out, _ = run_cli(capsys, "label", str(synthetic_dataset), "--no-progress",
                          "--directions", "24")  # fmt: skip

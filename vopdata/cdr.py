@@ -156,34 +156,21 @@ def layout_for_lengths(msgtype: str, lengths: tuple[tuple[str, int], ...]) -> La
     return _finish(msgtype, w, w.walk(msgtype, 0, "", ""))
 
 
-def decode_batch(layout: Layout, blobs: np.ndarray) -> tuple[dict[str, np.ndarray], np.ndarray]:
-    """Decode a batch of same-size messages into columns.
-
-    Args:
-        layout: the batch's layout, e.g. from :func:`layout_of_message` on its first row.
-        blobs: (N, layout.size) uint8, one serialised message per row.
-
-    Returns:
-        ``(columns, ok)``: ``columns[name]`` is (N,) for scalars, (N, count) for primitive
-        sequences and (N, K) for fields of a sequence of K nested messages; ``ok`` (N,) is False
-        for rows whose lengths differ from the layout (their columns are garbage).
-    """
-    assert blobs.ndim == 2 and blobs.shape[1] == layout.size, (blobs.shape, layout.size)
-    flat = blobs.reshape(-1)
-    starts = np.arange(blobs.shape[0], dtype=np.int64) * layout.size
-    return decode_rows(layout, flat, starts)
-
-
 def _take(buf: np.ndarray, starts: np.ndarray, width: int) -> np.ndarray:
     idx = starts[:, None] + np.arange(width)  # (N, width)
     return buf[idx]
 
 
 def decode_rows(layout: Layout, buf: np.ndarray, starts: np.ndarray, take=_take):
-    """Like :func:`decode_batch`, for messages at ``buf[starts[i]:]`` of a flat uint8 buffer.
+    """Decode same-layout messages at ``buf[starts[i]:]`` of a flat uint8 buffer into columns.
 
     ``take(buf, starts, width) -> (N, width) uint8`` gathers bytes; pass a compiled one for speed.
     Only each field's own bytes are copied, once.
+
+    Returns:
+        ``(columns, ok)``: ``columns[name]`` is (N,) for scalars, (N, count) for primitive
+        sequences and (N, K) for fields of a sequence of K nested messages; ``ok`` (N,) is False
+        for rows whose lengths differ from the layout (their columns are garbage).
     """
     out: dict[str, np.ndarray] = {}
     elements = [leaf for leaf in layout.leaves.values() if leaf.per_element]

@@ -297,12 +297,9 @@ def evaluate(
         history = 5
     else:
         from vopdata.models import load_model_from_checkpoint
+        from vopdata.train.loop import resolve_device
 
-        dev = torch.device(
-            "cuda"
-            if device == "auto" and torch.cuda.is_available()
-            else ("cpu" if device == "auto" else device)
-        )
+        dev = resolve_device(device)
         model, ckpt = load_model_from_checkpoint(source, map_location=dev)
         ckpt_label = ckpt["label_config"]["config_id"]
         if label_set is not None and label_set != ckpt_label:
@@ -343,13 +340,10 @@ def evaluate(
             )
             # data_t keeps exactly the labelled rows, sorted: locate ours by binary search.
             idx = torch.from_numpy(np.searchsorted(data_t.rows.numpy(), rows).astype(np.int64))
+            from vopdata.train.loop import amp_context
+
             dev = next(model.parameters()).device
-            amp = nullcontext
-            if dev.type == "cuda" and torch.cuda.is_bf16_supported():
-
-                def amp():
-                    return torch.autocast("cuda", dtype=torch.bfloat16)
-
+            amp = amp_context("auto", dev)
             return predict(
                 model, data_t, idx, batch_size=batch_size, device=dev, autocast=amp
             ).numpy()

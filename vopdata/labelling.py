@@ -20,7 +20,6 @@ from vopdata.errors import ConfigError
 from vopdata.io import list_shards, open_raw, write_manifest
 from vopdata.io.reader import decode_shard
 from vopdata.io.shard import METADATA_NAME, TOPIC_RE, ShardWriter
-from vopdata.records import ScanGeometry
 
 
 @dataclass(frozen=True)
@@ -47,7 +46,6 @@ class LabelReport:
 
 def label_shard(path: str, config, replace: bool = False) -> ShardLabelResult:
     """Add (or replace) one label set in one shard, atomically."""
-    import json
 
     from vopdata.labels import labels_from_records
 
@@ -68,8 +66,7 @@ def label_shard(path: str, config, replace: bool = False) -> ShardLabelResult:
     robot = np.asarray(cols.arrays["robot"], dtype=np.float64)
     obstacles = np.asarray(cols.arrays["obstacles"], dtype=np.float64)
     labels = labels_from_records(robot, obstacles, config)  # (n, d, 2)
-    shard_meta = dict(raw.metadata[METADATA_NAME])
-    geometry = ScanGeometry(**json.loads(shard_meta.get("geometry", "{}")))
+    shard_meta = dict(raw.metadata[METADATA_NAME])  # copied as it is, version included
 
     def keep(topic: str) -> bool:
         m = TOPIC_RE.match(topic)
@@ -80,7 +77,7 @@ def label_shard(path: str, config, replace: bool = False) -> ShardLabelResult:
     with ShardWriter(
         path,
         scenario=shard_meta.get("scenario", ""),
-        geometry=geometry,
+        geometry=cols.geometry,
         extra_metadata=shard_meta,
     ) as w:
         w.copy_raw(raw, keep)

@@ -48,7 +48,7 @@ DEPTH_ONLY_GROUP = 3  # seen by the depth camera only: the floor, which the plan
 ARENA_GROUP = 0
 PARK_Z = -100.0  # where inactive obstacle slots wait: far below every ray and contact
 
-#: geom group filter for LiDAR rays: everything but the robot's group.
+#: geom group filter for LiDAR rays: every group but the robot's, contact-only and depth-only.
 RAY_GEOMGROUP = np.array(
     [0 if g in (ROBOT_GROUP, CONTACT_ONLY_GROUP, DEPTH_ONLY_GROUP) else 1 for g in range(6)],
     dtype=np.uint8,
@@ -76,10 +76,6 @@ class SlotLayout:
     @property
     def slots(self) -> int:
         return int(self.group.shape[0])
-
-    @property
-    def rows(self) -> int:
-        return self.slots + int(self.walls.shape[0])
 
 
 @dataclass(frozen=True)
@@ -110,9 +106,6 @@ class ModelVariants:
         self.arena = arena
         self._sizes = [np.array(g.sizes, dtype=np.float64) for g in scenario.obstacles]
         self._cache: dict[bytes, mujoco.MjModel] = {}
-
-    def __len__(self) -> int:
-        return len(self._cache)
 
     def get(self, key: np.ndarray) -> mujoco.MjModel:
         k = np.asarray(key, dtype=np.int8).tobytes()

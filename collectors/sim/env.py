@@ -154,7 +154,7 @@ class SimEnvs:
         self.step_index = 0
         self.stats = LevelStats(sc.curriculum.levels)
         self._obs: Observation | None = None
-        self._ranges = self._visible = self._clear = None
+        self._ranges = self._clear = None
 
     # -- episodes ---------------------------------------------------------------------------
     def start(self) -> None:
@@ -230,8 +230,7 @@ class SimEnvs:
         if self.depth is not None:
             self._depth = self.depth.cast(self.batch, x, y, yaw)
         rows = self.obstacles.rows()
-        self._visible = self.lidar.visible(dist, gid, x, y, yaw, rows)
-        rows[..., OBS_VISIBLE] = self._visible
+        rows[..., OBS_VISIBLE] = self.lidar.visible(dist, gid, x, y, yaw, rows)
         self._rows = rows
         self._robot = robot
         c, s = np.cos(yaw), np.sin(yaw)
@@ -282,7 +281,7 @@ class SimEnvs:
             curriculum_level=self.levels.astype(np.int8),
             depth=self._depth,
         )
-        self._account(out, gd)
+        self._account(out)
         done = term != _NONE
         # Curriculum: promotion / demotion on the final goal distance.
         c = sc.curriculum
@@ -299,7 +298,7 @@ class SimEnvs:
         self._observe()
         return out
 
-    def _account(self, b: StepBatch, gd: np.ndarray) -> None:
+    def _account(self, b: StepBatch) -> None:
         st, lv = self.stats, b.curriculum_level.astype(np.int64)
         L = st.levels
         st.samples += np.bincount(lv, minlength=L)
@@ -329,7 +328,7 @@ class SimEnvs:
             "driver": self.driver.get_state(),
             "stats": self.stats.to_dict(),
             "obs": {
-                "ranges": self._ranges, "visible": self._visible, "clear": self._clear,
+                "ranges": self._ranges, "clear": self._clear,
                 "robot": self._robot, "vector": self._obs.vector, "rows": self._rows,
                 "depth": self._depth,
             },
@@ -350,7 +349,7 @@ class SimEnvs:
         self.driver.set_state(s["driver"])
         self.stats = LevelStats.from_dict(self.sc.curriculum.levels, s["stats"])
         o = s["obs"]
-        self._ranges, self._visible, self._clear = o["ranges"], o["visible"], o["clear"]
+        self._ranges, self._clear = o["ranges"], o["clear"]
         self._robot, self._rows, self._depth = o["robot"], o["rows"], o.get("depth")
         self._obs = Observation(o["vector"], float(self.sc.lidar.range_max))
         self._sync_mocap()

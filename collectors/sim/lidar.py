@@ -10,11 +10,11 @@ Two MuJoCo back ends give identical distances (both intersect every geom with
 
 * ``batch`` (default): :meth:`mujoco.batch.Batch.ray`, every beam of every env in one C call;
 * ``multiray``: one ``mujoco.mj_multiRay`` call per env on a per-env ``MjData`` (the textbook
-  path; used by the tests and the bench's plain loop).
+  path; the tests check the two agree).
 
-Noise model (all off with ``noise_sigma = dropout = 0``, e.g. ``--lidar-noise 0``): Gaussian
-range noise of standard deviation ``noise_sigma`` on every return, then each beam is dropped
-with probability ``dropout``; noisy ranges are clipped to ``[range_min, range_max]``. A beam
+Noise model (all off with ``noise_sigma = dropout = 0``, e.g. ``--lidar-noise 0``): each beam
+that returns is dropped with probability ``dropout``, and a kept one gets Gaussian range noise
+of standard deviation ``noise_sigma``; noisy ranges are clipped to ``[range_min, range_max]``. A beam
 with no hit within ``range_max`` (or dropped) is written as ``+inf`` (the schema policy) or as
 ``range_max`` (``no_return: max``). Sensor noise uses its own random stream, so the world and the
 driver's draws do not depend on whether noise is on.

@@ -236,11 +236,10 @@ class ObstacleField:
         quat[..., 3] = np.sin(0.5 * self.yaw)
         return pos, quat
 
-    def rows(self, visible: np.ndarray | None = None) -> np.ndarray:
+    def rows(self) -> np.ndarray:
         """Logged obstacle rows (E, S + W, OBSTACLE_FIELDS); NaN rows for inactive slots.
 
-        Args:
-            visible: (E, S + W) visible fractions, or None to write NaN.
+        The visible fraction is NaN here; the env fills it in from the scan.
         """
         E, S = self.active.shape
         W = self._wall_rows.shape[0]
@@ -257,7 +256,7 @@ class ObstacleField:
         o[..., OBS_VY] = self.vel[..., 1]
         o[..., OBS_DYNAMIC] = self.layout.dynamic
         out[:, S:] = self._wall_rows
-        out[..., OBS_VISIBLE] = np.nan if visible is None else visible
+        out[..., OBS_VISIBLE] = np.nan
         o[~self.active] = np.nan
         return out
 

@@ -160,7 +160,7 @@ class RobotConfig:
     """A planar base: x/y slide joints and a yaw hinge driven by velocity servos.
 
     ``mjcf`` plugs in any MJCF file (relative to the recipe) whose body ``base_body`` becomes the
-    base; ``None`` uses the built-in disk robot (``collectors/sim/assets/planar_base.xml``).
+    base; ``None`` uses the built-in sphere robot (:func:`~vopdata.collectors.sim.robot.builtin_robot_xml`).
     """
 
     mjcf: str | None = None

@@ -80,3 +80,20 @@ def test_torch_matches_numpy_and_is_differentiable():
     iou32 = interval_iou_torch(p.detach().float(), g.float())
     assert iou32.dtype == torch.float32
     np.testing.assert_allclose(iou32.numpy(), interval_iou(pred, gt), atol=1e-5)
+
+
+def test_per_sample_metrics_match_region_metrics_row_by_row():
+    from vopdata.labels.metrics import per_sample_metrics
+
+    rng = np.random.default_rng(3)
+    lo = rng.uniform(0, 3, (40, 12, 1))
+    pred = np.concatenate([lo, lo + rng.uniform(-0.5, 2, lo.shape)], axis=-1)  # some empty
+    gt = np.concatenate([lo * 0.8, lo + rng.uniform(-0.5, 2, lo.shape)], axis=-1)
+    pred[3] = 0.0  # nothing predicted safe: FS is 0
+    gt[5] = 0.0  # nothing truly safe: FU is 0
+    fast = per_sample_metrics(pred, gt)
+    for i in range(len(pred)):
+        slow = region_metrics(pred[i], gt[i])
+        for k in ("iou", "mse", "fs", "fu"):
+            assert fast[k][i] == pytest.approx(slow[k], abs=1e-12), (i, k)
+    assert fast["fs"][3] == 0.0 and fast["fu"][5] == 0.0

@@ -9,7 +9,6 @@ import subprocess
 import sys
 from pathlib import Path
 
-import pytest
 import torch
 from train.vopsynth import tiny_config
 
@@ -52,12 +51,15 @@ def test_torchrun_two_processes_on_cpu(tiny_dataset, tmp_path):
     assert len(starts) == 1 and starts[0]["world_size"] == 2  # rank 0 alone writes the log
 
 
-@pytest.mark.skipif(not torch.distributed.is_available(), reason="torch.distributed missing")
 def test_ddp_batch_halves_cover_the_global_batch():
     from vopdata.train.data import BatchPlan
 
     plans = [BatchPlan(100, 16, seed=0, rank=r, world=2) for r in range(2)]
     assert [p.rows(3).numel() for p in plans] == [8, 8]
+    # Disjoint halves whose union is the single-process batch of the same step.
+    halves = [set(p.rows(3).tolist()) for p in plans]
+    assert not halves[0] & halves[1]
+    assert halves[0] | halves[1] == set(BatchPlan(100, 16, seed=0).rows(3).tolist())
 
 
 def test_resume_gives_each_rank_its_own_rng_state():

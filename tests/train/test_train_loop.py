@@ -63,12 +63,18 @@ def test_one_step_changes_weights_and_checkpoint_restores_exactly(split, tmp_pat
         if init[k].is_floating_point() and not torch.equal(init[k], ckpt["model_state"][k])
     ]
     assert moved, "one step changed no weight"
-    # The rebuilt model holds exactly the saved weights and reproduces the saved predictions.
+    # The rebuilt model holds exactly the saved weights and predicts like a model built by hand
+    # from the saved config and state (in eval mode, as the loader promises).
+    from vopdata.models import VOPNet, VOPNetConfig
+
     model, _ = load_model_from_checkpoint(tmp_path / "r" / "last.pt")
     _assert_same_state(model.state_dict(), ckpt["model_state"])
     x = torch.rand(3, 5, 36) * 10
-    again, _ = load_model_from_checkpoint(tmp_path / "r" / "last.pt")
-    assert torch.equal(model(x), again(x))
+    again = VOPNet(VOPNetConfig.from_dict(dict(ckpt["model_config"])))
+    again.load_state_dict(ckpt["model_state"])
+    again.eval()
+    with torch.no_grad():
+        assert torch.equal(model(x), again(x))
     assert ckpt["metrics"]["step"] == 1 and math.isfinite(ckpt["metrics"]["iou"])
 
 

@@ -26,7 +26,7 @@ def dataset_info(path: str) -> dict:
     versions: set[str] = set()
     damaged = []
     for f in files:
-        cols = load_shard(f)  # one read per shard (and none when cached)
+        cols = load_shard(f)  # decoded once; a cached shard is only hashed
         versions.add(cols.schema_version)
         topics.update(
             "/env_*/" + t.split("/", 2)[2] if t.startswith("/env_") else t for t in cols.topics

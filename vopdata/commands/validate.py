@@ -9,8 +9,7 @@ import numpy as np
 
 from vopdata.errors import VopdataError
 
-# Scans: +inf means "no return" (REP 117); NaN, -inf and negative ranges are invalid.
-LABEL_TOLERANCE = 1e-4
+LABEL_TOLERANCE = 1e-4  # m/s of slack on label bounds (float32 storage)
 
 
 def validate_shard(path: Path) -> list[str]:
@@ -37,18 +36,21 @@ def validate_shard(path: Path) -> list[str]:
     scan_rows = np.flatnonzero(env_of[raw.channel] >= 0)
     envs = env_of[raw.channel[scan_rows]]
     times = raw.log_time_ns[scan_rows]
-    for e in np.unique(envs).tolist():
-        t = times[envs == e]
-        bad = np.flatnonzero(np.diff(t) <= 0)
-        if bad.size:
-            out.append(f"{name}: env {e}: log time not increasing at scan {int(bad[0]) + 1} "
-                       f"({int(t[bad[0]])} -> {int(t[bad[0] + 1])} ns)")  # fmt: skip
+    order = np.argsort(envs, kind="stable")  # per env, in file order
+    e_s, t_s = envs[order], times[order]
+    first = np.searchsorted(e_s, e_s)  # (n,) where each row's env begins
+    bad = np.flatnonzero((e_s[1:] == e_s[:-1]) & (np.diff(t_s) <= 0))  # row i -> i + 1
+    for e in np.unique(e_s[bad]).tolist():
+        i = int(bad[e_s[bad] == e][0])
+        out.append(f"{name}: env {e}: log time not increasing at scan {i + 1 - int(first[i])} "
+                   f"({int(t_s[i])} -> {int(t_s[i + 1])} ns)")  # fmt: skip
     try:
         cols = decode_shard(path, raw)
     except VopdataError as exc:
         return out + [str(exc)]
     a = cols.arrays
     scans = a["scans"]
+    # +inf means "no return" (REP 117); NaN, -inf and negative ranges are invalid.
     for what, mask in (("NaN", np.isnan(scans)), ("-inf", np.isneginf(scans)),
                        ("negative", scans < 0)):  # fmt: skip
         if mask.any():
@@ -68,22 +70,26 @@ def validate_shard(path: Path) -> list[str]:
         if bad.any():
             out.append(f"{name}: label {cid}: {int(bad.sum())} intervals outside "
                        f"0 <= v_lo <= v_hi <= v_max={meta.v_max}")  # fmt: skip
-    env, ep, step = a["env"], a["episode"], a["step"]
-    for e in np.unique(env).tolist():
-        sel = env == e
-        eps, st = ep[sel], step[sel]
-        change = np.r_[True, eps[1:] != eps[:-1]]
-        if len(np.unique(eps)) != int(change.sum()):
+    # Rows are sorted by (env, time): episode runs per env, without a loop over envs.
+    env, ep, step = a["env"].astype(np.int64), a["episode"], a["step"]
+    new_env = np.r_[True, env[1:] != env[:-1]]  # (n,)
+    change = new_env | np.r_[True, ep[1:] != ep[:-1]]  # (n,) an episode run starts here
+    envs_u, env_idx = np.unique(env, return_inverse=True)
+    runs = np.bincount(env_idx[change], minlength=len(envs_u))  # episode runs per env
+    pairs = np.unique(np.stack([env, ep.astype(np.int64)]), axis=1)  # distinct (env, episode)
+    distinct = np.bincount(np.searchsorted(envs_u, pairs[0]), minlength=len(envs_u))
+    # A shard is a window of a running sim: only its first episode per env may start late.
+    late = np.bincount(env_idx[change & ~new_env & (step != 0)], minlength=len(envs_u))
+    gap = np.r_[False, (~change[1:]) & (np.diff(step) != 1)]  # (n,) at the row after a gap
+    gaps = np.bincount(env_idx[gap], minlength=len(envs_u))
+    for k in np.flatnonzero((distinct != runs) | (late > 0) | (gaps > 0)).tolist():
+        e = int(envs_u[k])
+        if distinct[k] != runs[k]:
             out.append(f"{name}: env {e}: an episode id resumes after another episode")
-        # A shard is a window of a running sim: only its first episode per env may start late.
-        starts = st[change][1:]
-        if (starts != 0).any():
-            out.append(
-                f"{name}: env {e}: {int((starts != 0).sum())} episodes do not start at step 0"
-            )
-        gaps = (~change[1:]) & (np.diff(st) != 1)
-        if gaps.any():
-            out.append(f"{name}: env {e}: {int(gaps.sum())} step gaps inside episodes")
+        if late[k]:
+            out.append(f"{name}: env {e}: {int(late[k])} episodes do not start at step 0")
+        if gaps[k]:
+            out.append(f"{name}: env {e}: {int(gaps[k])} step gaps inside episodes")
     return out
 
 

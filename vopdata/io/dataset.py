@@ -102,5 +102,5 @@ def read_manifest(folder: str | os.PathLike) -> dict | None:
     except json.JSONDecodeError as exc:
         raise DatasetError(
             f"{f}: not valid JSON ({exc.msg} at line {exc.lineno}); delete it and run "
-            "`vopdata validate --fix-manifest` or re-collect"
+            "`vopdata label` on the folder, which rebuilds it, or re-collect"
         ) from None

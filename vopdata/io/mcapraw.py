@@ -8,7 +8,6 @@ cut short or a chunk with a bad CRC stops the walk there, and ``damage`` says wh
 
 from __future__ import annotations
 
-import json
 import struct
 import zlib
 from dataclasses import dataclass, field
@@ -19,9 +18,11 @@ import numpy as np
 
 from vopdata.errors import ShardError
 
+# MCAP magic and record opcodes (the writer imports them from here).
 MAGIC = b"\x89MCAP0\r\n"
 OP_HEADER, OP_FOOTER, OP_SCHEMA, OP_CHANNEL, OP_MESSAGE, OP_CHUNK = 1, 2, 3, 4, 5, 6
-OP_STATISTICS, OP_METADATA, OP_DATA_END = 0x0B, 0x0C, 0x0F
+OP_MESSAGE_INDEX, OP_CHUNK_INDEX, OP_STATISTICS, OP_METADATA = 7, 8, 0x0B, 0x0C
+OP_METADATA_INDEX, OP_SUMMARY_OFFSET, OP_DATA_END = 0x0D, 0x0E, 0x0F
 
 
 @dataclass(frozen=True)
@@ -189,7 +190,9 @@ def read_raw(path: Path) -> RawMessages:
         mv = memoryview(buf)
         footer = False
         chunks: list[tuple[int, int]] = []
-        for op, s, ln in zip(ops.tolist(), starts.tolist(), lens.tolist(), strict=True):
+        other = np.flatnonzero(ops != OP_MESSAGE)  # messages are taken as columns below
+        for op, s, ln in zip(ops[other].tolist(), starts[other].tolist(), lens[other].tolist(),
+                             strict=True):  # fmt: skip
             if op == OP_SCHEMA:
                 (sid,) = struct.unpack_from("<H", mv, s)
                 name, p = _str(mv, s + 2)
@@ -265,12 +268,6 @@ def read_raw(path: Path) -> RawMessages:
             np.concatenate([m[i] for m in msg_parts]) for i in range(4)
         )
     return out
-
-
-def metadata_json(raw: RawMessages, name: str, key: str):
-    """A JSON value stored in a Metadata record's string map, or None."""
-    value = raw.metadata.get(name, {}).get(key)
-    return None if value is None else json.loads(value)
 
 
 def read_summary(path: Path) -> tuple[dict[int, str], dict[int, int]] | None:

@@ -37,13 +37,6 @@ from vopdata.records import (
 )
 
 TOPIC_RE = re.compile(r"^/env_(\d+)/(scan|robot|obstacles|info|depth|label/(.+))$")
-_KIND_TYPE = {
-    "scan": schema.SCAN,
-    "robot": schema.ROBOT,
-    "obstacles": schema.OBSTACLES,
-    "info": schema.INFO,
-    "label": schema.LABEL,
-}
 METADATA_NAME = "vopdata"
 CHUNK_SIZE = 4 * 1024 * 1024
 

@@ -736,17 +736,6 @@ def _box_part(x, y, yaw, sx, sy, k, corners):
 
 
 @njit(cache=True, error_model="numpy")
-def _finish(b, blocked, lo, hi, out):
-    for j in range(lo.shape[0]):
-        if blocked or hi[j] <= lo[j]:
-            out[b, j, 0] = 0.0
-            out[b, j, 1] = 0.0
-        else:
-            out[b, j, 0] = lo[j]
-            out[b, j, 1] = hi[j]
-
-
-@njit(cache=True, error_model="numpy")
 def kernel_arrays(robots, circles, boxes, segments, corners, r_a, ux_t, uy_t, v_max, tau, out):
     """Labels for world-frame obstacle arrays (see ``safe_velocity_regions``).
 

@@ -32,6 +32,7 @@ __all__ = [
     "false_safe",
     "false_unsafe",
     "region_metrics",
+    "per_sample_metrics",
     "interval_iou_torch",
     "mse_torch",
     "false_safe_torch",
@@ -112,6 +113,28 @@ def region_metrics(pred: np.ndarray, gt: np.ndarray) -> dict[str, float]:
         "fs": false_safe(pred, gt),
         "fu": false_unsafe(pred, gt),
     }
+
+
+def per_sample_metrics(pred: np.ndarray, gt: np.ndarray) -> dict[str, np.ndarray]:
+    """:func:`region_metrics` of every sample at once.
+
+    Args:
+        pred: (n, d, 2) predicted intervals. gt: (n, d, 2) ground truth, same shape.
+
+    Returns:
+        ``{"iou", "mse", "fs", "fu"}`` -> (n,) float64, row i equal to
+        ``region_metrics(pred[i], gt[i])``.
+    """
+    lp, lg, li = _lengths_np(pred, gt)  # (n, d) each
+    union = lp + lg - li
+    with np.errstate(divide="ignore", invalid="ignore"):
+        iou = np.where(union > 0.0, li / np.where(union > 0.0, union, 1.0), 1.0)
+    diff = np.asarray(pred, np.float64) - np.asarray(gt, np.float64)  # (n, d, 2)
+    tp, tg = lp.sum(axis=1), lg.sum(axis=1)  # (n,)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        fs = np.where(tp > 0.0, (lp - li).sum(axis=1) / np.where(tp > 0.0, tp, 1.0), 0.0)
+        fu = np.where(tg > 0.0, (lg - li).sum(axis=1) / np.where(tg > 0.0, tg, 1.0), 0.0)
+    return {"iou": iou.mean(axis=1), "mse": (diff**2).mean(axis=(1, 2)), "fs": fs, "fu": fu}
 
 
 # --------------------------------------------------------------------------- torch versions

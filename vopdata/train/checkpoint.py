@@ -28,7 +28,7 @@ import numpy as np
 import torch
 
 from vopdata.errors import CheckpointError
-from vopdata.models import read_checkpoint
+from vopdata.models import REQUIRED_CHECKPOINT_KEYS, read_checkpoint
 
 __all__ = [
     "CHECKPOINT_FORMAT",
@@ -42,8 +42,6 @@ __all__ = [
 
 CHECKPOINT_FORMAT = "vopdata.vopnet"
 CHECKPOINT_VERSION = 1
-
-_REQUIRED = ("model_config", "model_state", "train_config", "label_config", "step")
 
 
 def save_checkpoint(path: str | Path, ckpt: dict[str, Any]) -> Path:
@@ -78,7 +76,7 @@ def load_checkpoint(path: str | Path, map_location: str | torch.device = "cpu") 
             f"{path}: checkpoint format {ckpt['format_version']} is newer than this vopdata's "
             f"{CHECKPOINT_VERSION}; upgrade vopdata"
         )
-    missing = [k for k in _REQUIRED if k not in ckpt]
+    missing = [k for k in REQUIRED_CHECKPOINT_KEYS if k not in ckpt]
     if missing:
         raise CheckpointError(f"{path}: checkpoint lacks {missing[0]!r}")
     return ckpt

@@ -24,7 +24,7 @@ import os
 import time
 from collections.abc import Callable
 from contextlib import nullcontext
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
@@ -75,7 +75,6 @@ class TrainResult:
     dropped_train: int
     dropped_val: int
     samples_seen: int = 0
-    extra: dict[str, Any] = field(default_factory=dict)
 
 
 # --------------------------------------------------------------------------- distributed
@@ -162,7 +161,9 @@ def restore_rng(ckpt: dict[str, Any], dist_info: Distributed) -> None:
 # --------------------------------------------------------------------------- pieces
 
 
-def resolve_device(name: str, dist_info: Distributed) -> torch.device:
+def resolve_device(name: str, dist_info: Distributed | None = None) -> torch.device:
+    """``auto``, ``cpu`` or ``cuda[:k]`` as a device; ``cuda`` means this rank's local GPU."""
+    dist_info = dist_info or Distributed()
     if name == "auto":
         name = "cuda" if torch.cuda.is_available() else "cpu"
     if name.startswith("cuda"):
@@ -174,14 +175,14 @@ def resolve_device(name: str, dist_info: Distributed) -> torch.device:
     return torch.device(name)
 
 
-def amp_context(config: TrainConfig, device: torch.device):
-    """bf16 autocast on CUDA devices that support it (amp auto/bf16), fp32 otherwise."""
-    if config.amp == "off" or device.type != "cuda":
-        if config.amp == "bf16" and device.type != "cuda":
+def amp_context(amp: str, device: torch.device):
+    """bf16 autocast on CUDA devices that support it (``amp`` auto/bf16), fp32 otherwise."""
+    if amp == "off" or device.type != "cuda":
+        if amp == "bf16" and device.type != "cuda":
             raise ConfigError("amp='bf16': needs a CUDA device; use amp='auto' or 'off' on CPU")
         return nullcontext
     if not torch.cuda.is_bf16_supported():
-        if config.amp == "bf16":
+        if amp == "bf16":
             raise ConfigError("amp='bf16': this CUDA device does not support bfloat16")
         return nullcontext
     return lambda: torch.autocast(device_type="cuda", dtype=torch.bfloat16)
@@ -237,13 +238,6 @@ def _schema_version() -> str:
     return str(SCHEMA_VERSION)
 
 
-def _load_side(paths, config: TrainConfig, what: str):
-    from vopdata.io import load_samples
-
-    arr = load_samples(list(paths), history=config.history, label_set=config.label_set)
-    return arr
-
-
 def _check_resume(ckpt: dict, config: TrainConfig, split: ShardSplit, path: Path) -> None:
     old = dict(ckpt["train_config"])
     new = config.to_dict()
@@ -282,7 +276,6 @@ def validate(
     """Validation metrics (iou, mse, fs, fu, loss) over ``data`` (evenly thinned to max_samples)."""
     from vopdata.evaluate import predict
     from vopdata.labels.metrics import region_metrics
-    from vopdata.losses import vop_loss
 
     n = len(data)
     if max_samples is not None and n > max_samples:
@@ -292,7 +285,8 @@ def validate(
     pred = predict(model, data, idx, batch_size=batch_size, device=device, autocast=autocast)
     target = data.labels[idx.to(data.labels.device)].cpu()
     out = region_metrics(pred.numpy(), target.numpy())
-    out["loss"] = float(vop_loss(pred, target, alpha=alpha))
+    # The loss from the same metrics: L = alpha * (1 - IoU) + (1 - alpha) * MSE.
+    out["loss"] = alpha * (1.0 - out["iou"]) + (1.0 - alpha) * out["mse"]
     out["samples"] = int(idx.numel())
     return out
 
@@ -357,8 +351,10 @@ def _train(config, split, out, dist_info, device, restart, on_step, verbose) -> 
     _barrier(dist_info)
 
     # ---- data: both sides of the split, one label set, unlabelled samples dropped
-    train_arr = _load_side(split.train, config, "DATA")
-    val_arr = _load_side(split.val, config, "--val")
+    from vopdata.io import load_samples
+
+    train_arr = load_samples(list(split.train), history=config.history, label_set=config.label_set)
+    val_arr = load_samples(list(split.val), history=config.history, label_set=config.label_set)
     label_set = choose_label_set(train_arr, config.label_set, "DATA")
     if label_set not in val_arr.labels:
         raise DatasetError(
@@ -405,13 +401,13 @@ def _train(config, split, out, dist_info, device, restart, on_step, verbose) -> 
         from torch.nn.parallel import DistributedDataParallel as DDP
 
         net = DDP(model, device_ids=[device.index] if device.type == "cuda" else None)
-    autocast = amp_context(config, device)
+    autocast = amp_context(config.amp, device)
     plan = BatchPlan(
         len(train_data), config.batch_size, config.seed, dist_info.rank, dist_info.world
     )
     global_batch = plan.batch_size
 
-    from vopdata.losses import vop_loss
+    from vopdata.losses import vop_loss_terms
 
     # rerun cannot append to an .rrd: a resumed run writes its own file next to the first.
     rrd = out / ("scalars.rrd" if ckpt is None else f"scalars-from-{step}.rrd")
@@ -510,7 +506,6 @@ def _train(config, split, out, dist_info, device, restart, on_step, verbose) -> 
     window_t, window_n = time.perf_counter(), 0
     sums = {"loss": 0.0, "iou": 0.0, "mse": 0.0, "n": 0}
     model.train()
-    from vopdata.labels.metrics import interval_iou_torch
 
     while step < config.max_steps:
         elapsed = _all_max(elapsed_prev + time.perf_counter() - t0, dist_info, device)
@@ -529,7 +524,10 @@ def _train(config, split, out, dist_info, device, restart, on_step, verbose) -> 
         with autocast():
             pred = net(scans, odom) if odom is not None else net(scans)
         pred = pred.float()
-        loss = vop_loss(pred, target, alpha=config.alpha)
+        l_iou, l_mse = vop_loss_terms(pred, target)
+        loss = (
+            config.alpha * l_iou + (1.0 - config.alpha) * l_mse
+        )  # = vop_loss(); the terms are logged
         optimizer.zero_grad(set_to_none=True)
         loss.backward()
         if config.grad_clip > 0:
@@ -541,12 +539,10 @@ def _train(config, split, out, dist_info, device, restart, on_step, verbose) -> 
         samples_seen += global_batch
         window_n += global_batch
         # Running sums stay on the device; reading them (a sync) happens only at log time.
-        with torch.no_grad():
-            p = pred.detach()
-            sums["loss"] = sums["loss"] + loss.detach()
-            sums["iou"] = sums["iou"] + interval_iou_torch(p, target).mean()
-            sums["mse"] = sums["mse"] + ((p - target) ** 2).mean()
-            sums["n"] += 1
+        sums["loss"] = sums["loss"] + loss.detach()
+        sums["iou"] = sums["iou"] + (1.0 - l_iou.detach())
+        sums["mse"] = sums["mse"] + l_mse.detach()
+        sums["n"] += 1
         if step % config.log_every == 0 or step == config.max_steps:
             now = time.perf_counter()
             n = max(1, sums["n"])
@@ -592,7 +588,7 @@ def _train(config, split, out, dist_info, device, restart, on_step, verbose) -> 
         out=out,
         step=step,
         stopped=stopped,
-        metrics={k: v for k, v in metrics.items()},
+        metrics=dict(metrics),
         best=dict(best),
         samples_seen=samples_seen,
         **{k: header[k] for k in ("train_samples", "val_samples", "dropped_train", "dropped_val")},

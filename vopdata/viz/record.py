@@ -43,7 +43,7 @@ from pathlib import Path
 
 import numpy as np
 
-from vopdata.labels.metrics import region_metrics
+from vopdata.labels.metrics import per_sample_metrics
 from vopdata.records import ROBOT_VX, ROBOT_VY, ROBOT_X, ROBOT_Y, ROBOT_YAW
 from vopdata.viz import geometry as geo
 from vopdata.viz.episode import Episode, describe
@@ -131,12 +131,7 @@ def step_metrics(ep: Episode) -> tuple[np.ndarray, dict[str, np.ndarray]]:
     if not ep.metrics_ok:
         return np.zeros(0, np.int64), {k: np.zeros(0) for k in names}
     rows = np.flatnonzero(np.isfinite(ep.labels).all(axis=(1, 2)))
-    out = {k: np.empty(len(rows)) for k in names}
-    for j, i in enumerate(rows):
-        m = region_metrics(ep.pred[i], ep.labels[i])  # (d, 2) each
-        for k in names:
-            out[k][j] = m[k]
-    return rows, out
+    return rows, per_sample_metrics(ep.pred[rows], ep.labels[rows])
 
 
 def build_layers(ep: Episode, *, vo: bool = False) -> list[Layer]:

@@ -184,12 +184,10 @@ def _velocity_panel(img, ep: Episode, i: int, cfg: StillConfig, metrics: dict | 
         _fill_wedges(layer, panel, ep.pred[i], _bgr("pred"))
         alpha = 0.5 if ep.labels is not None else 0.9
         img[:] = cv2.addWeighted(layer, alpha, img, 1 - alpha, 0)
-        # The predicted region's boundary: v_hi and v_lo over all directions, closed.
-        ang = -np.pi + np.arange(ep.pred.shape[1]) * (2.0 * np.pi / ep.pred.shape[1])
-        unit = np.stack([np.cos(ang), np.sin(ang)], axis=-1)  # (d, 2)
-        for k in (1, 0):
-            edge = panel.px(ep.pred[i][:, k : k + 1] * unit)
-            cv2.polylines(img, [edge], True, (0, 100, 230), 2, cv2.LINE_AA)
+        # The predicted region's boundary (outer v_hi, inner v_lo), as the rerun view draws it.
+        strips, _ = geo.region_boundaries(ep.pred[i : i + 1])  # (2, d + 1, 2) or none
+        for edge in strips:
+            cv2.polylines(img, [panel.px(edge)], True, (0, 100, 230), 2, cv2.LINE_AA)
     cv2.polylines(img, [panel.px(geo.ring(vmax))], True, _bgr("ring"), 2, cv2.LINE_AA)
     own = geo.robot_velocity_in_robot_frame(ep.robot[i : i + 1])[0]
     _arrow(img, panel, (0.0, 0.0), own, _bgr("robot"), 2)
