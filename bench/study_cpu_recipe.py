@@ -93,22 +93,10 @@ class Stages:
 
     def run(self, name: str, cmd: list[str], log: Path, stdout: Path | None = None) -> str:
         """Run ``cmd``; stderr (and stdout unless captured) to ``log``; returns stdout text."""
-        log.parent.mkdir(parents=True, exist_ok=True)
-        print(f"[{time.strftime('%H:%M:%S')}] {name}: {shlex.join(cmd)}", flush=True)
-        t0 = time.perf_counter()
-        with open(log, "w") as err:
-            proc = subprocess.run(cmd, stdout=subprocess.PIPE, stderr=err, text=True, cwd=REPO)
-        dt = time.perf_counter() - t0
-        with open(log, "a") as err:
-            err.write(proc.stdout)
-        if proc.returncode != 0:
-            tail = log.read_text().splitlines()[-15:]
-            sys.exit(f"{name} failed (exit {proc.returncode}); see {log}:\n" + "\n".join(tail))
+        (out,) = self.run_many([(name, cmd, log)])
         if stdout is not None:
-            stdout.write_text(proc.stdout)
-        self.rows.append((name, dt, "ran"))
-        print(f"[{time.strftime('%H:%M:%S')}] {name}: {dt:.0f} s", flush=True)
-        return proc.stdout
+            stdout.write_text(out)
+        return out
 
     def run_many(self, jobs: list[tuple[str, list[str], Path]]) -> list[str]:
         """Run (name, cmd, log) jobs at the same time; returns their stdout texts in order."""
@@ -128,7 +116,9 @@ class Stages:
             if p.returncode != 0:
                 tail = log.read_text().splitlines()[-15:]
                 sys.exit(f"{name} failed (exit {p.returncode}); see {log}:\n" + "\n".join(tail))
-            self.rows.append((name, dt, f"ran ({len(jobs)} at a time)"))
+            self.rows.append(
+                (name, dt, "ran" if len(jobs) == 1 else f"ran ({len(jobs)} at a time)")
+            )
             print(f"[{time.strftime('%H:%M:%S')}] {name}: {dt:.0f} s", flush=True)
             outs.append(stdout)
         return outs

@@ -48,6 +48,9 @@ OBSTACLE_MSG_FIELDS = {
 # Column layout of a robot state row: world-frame pose and world-frame velocity.
 ROBOT_X, ROBOT_Y, ROBOT_YAW, ROBOT_VX, ROBOT_VY, ROBOT_WZ = range(6)
 ROBOT_FIELDS = 6
+# RobotState message fields of the ROBOT_* columns, and of the command's (vx, vy, wz).
+ROBOT_MSG_FIELDS = ("x", "y", "yaw", "vx", "vy", "wz")
+COMMAND_MSG_FIELDS = ("cmd_vx", "cmd_vy", "cmd_wz")
 
 
 @dataclass(frozen=True)

@@ -22,8 +22,11 @@ from vopdata.errors import DatasetError, ShardError
 from vopdata.io.mcapraw import RawMessages, gather_rows
 from vopdata.io.shard import METADATA_NAME, TOPIC_RE, open_raw
 from vopdata.records import (
+    COMMAND_MSG_FIELDS,
     OBSTACLE_FIELDS,
     OBSTACLE_MSG_FIELDS,
+    ROBOT_FIELDS,
+    ROBOT_MSG_FIELDS,
     DepthGeometry,
     LabelMeta,
     SampleArrays,
@@ -148,12 +151,12 @@ def decode_shard(path: str | os.PathLike, raw: RawMessages | None = None) -> Sha
         return _join(env, t, msg_env[rows], raw.log_time_ns[rows], rows)
 
     rows, at = match("robot")
-    robot = np.full((n, 6), np.nan, np.float32)
+    robot = np.full((n, ROBOT_FIELDS), np.nan, np.float32)
     command = np.full((n, 3), np.nan, np.float32)
     if len(rows):
         rc = decode_messages(raw, schema.ROBOT, rows)
-        robot[at] = np.stack([rc[k] for k in ("x", "y", "yaw", "vx", "vy", "wz")], axis=1)
-        command[at] = np.stack([rc[k] for k in ("cmd_vx", "cmd_vy", "cmd_wz")], axis=1)
+        robot[at] = np.stack([rc[k] for k in ROBOT_MSG_FIELDS], axis=1)
+        command[at] = np.stack([rc[k] for k in COMMAND_MSG_FIELDS], axis=1)
     arrays["robot"], arrays["command"] = robot, command
 
     rows, at = match("info")

@@ -28,8 +28,10 @@ from vopdata.errors import ShardError
 from vopdata.io.mcapraw import RawMessages, read_raw
 from vopdata.io.mcapwrite import BatchMcapWriter
 from vopdata.records import (
+    COMMAND_MSG_FIELDS,
     OBS_X,
     OBSTACLE_MSG_FIELDS,
+    ROBOT_MSG_FIELDS,
     DepthGeometry,
     LabelMeta,
     ScanGeometry,
@@ -219,8 +221,8 @@ class ShardWriter:
             {"header.frame_id": b"world", "radius": self.robot_radius},
             {
                 **stamp,
-                **{k: robot[:, i] for i, k in enumerate(("x", "y", "yaw", "vx", "vy", "wz"))},
-                **{k: cmd[:, i] for i, k in enumerate(("cmd_vx", "cmd_vy", "cmd_wz"))},
+                **{k: robot[:, i] for i, k in enumerate(ROBOT_MSG_FIELDS)},
+                **{k: cmd[:, i] for i, k in enumerate(COMMAND_MSG_FIELDS)},
             },
         )
         self._emit(batch.env_ids, "robot", schema.ROBOT, batch.time_ns, r)

@@ -38,6 +38,23 @@ import math
 import numpy as np
 from numba import njit
 
+from vopdata.records import (
+    OBS_KIND,
+    OBS_SIZE_X,
+    OBS_SIZE_Y,
+    OBS_VX,
+    OBS_VY,
+    OBS_X,
+    OBS_Y,
+    OBS_YAW,
+    ObstacleKind,
+)
+
+# Obstacle-row columns and kinds as plain ints: numba folds module globals into constants.
+_KIND, _X, _Y, _YAW, _SX, _SY = OBS_KIND, OBS_X, OBS_Y, OBS_YAW, OBS_SIZE_X, OBS_SIZE_Y
+_VX, _VY = OBS_VX, OBS_VY
+_CIRCLE, _BOX = float(ObstacleKind.CIRCLE), float(ObstacleKind.BOX)
+
 # Columns of a packed robot-frame obstacle row, shape (B, M, PACKED_FIELDS), as built by
 # ``region.pack_scene`` for the dense reference.
 P_X, P_Y, P_COS, P_SIN, P_HX, P_HY, P_R, P_WX, P_WY = range(9)
@@ -827,22 +844,22 @@ def kernel_records(robots, obstacles, corners, r_a, ux_t, uy_t, v_max, tau, out)
         for i in range(n_m * n_sub):
             m = i // n_sub
             k = i % n_sub
-            if obstacles[b, m, 2] != obstacles[b, m, 2]:
+            if obstacles[b, m, _X] != obstacles[b, m, _X]:
                 continue
-            kind = obstacles[b, m, 1]
-            if kind != 1.0 and k > 0:
+            kind = obstacles[b, m, _KIND]
+            if kind != _BOX and k > 0:
                 continue  # only boxes split into corners
-            sx = obstacles[b, m, 5]
-            vx = obstacles[b, m, 7]
-            vy = obstacles[b, m, 8]
-            if kind == 0.0:
-                x, y, ca, sa, hx, hy = obstacles[b, m, 2], obstacles[b, m, 3], 1.0, 0.0, 0.0, 0.0
+            sx = obstacles[b, m, _SX]
+            vx = obstacles[b, m, _VX]
+            vy = obstacles[b, m, _VY]
+            if kind == _CIRCLE:
+                x, y, ca, sa, hx, hy = obstacles[b, m, _X], obstacles[b, m, _Y], 1.0, 0.0, 0.0, 0.0
                 rad = 0.5 * sx
             else:
-                sy = obstacles[b, m, 6] if kind == 1.0 else 0.0
+                sy = obstacles[b, m, _SY] if kind == _BOX else 0.0
                 x, y, ca, sa, hx, hy = _box_part(
-                    obstacles[b, m, 2], obstacles[b, m, 3], obstacles[b, m, 4], sx, sy, k,
-                    corners and kind == 1.0,
+                    obstacles[b, m, _X], obstacles[b, m, _Y], obstacles[b, m, _YAW], sx, sy, k,
+                    corners and kind == _BOX,
                 )  # fmt: skip
                 rad = 0.0
             if _world_obstacle(
