@@ -23,8 +23,25 @@ class ShardError(VopdataError):
     """A shard file is unreadable: wrong kind of file, truncated or corrupt."""
 
 
+class DamagedShardError(ShardError):
+    """Nothing usable survives in a damaged shard (``damage`` says where it broke)."""
+
+    def __init__(self, message: str, damage: str):
+        super().__init__(message)
+        self.damage = damage
+
+
 class DatasetError(VopdataError):
     """A dataset folder or manifest is inconsistent."""
+
+
+class DamagedDataError(DatasetError):
+    """Shards to be used failed their checks, and ``--skip-damaged`` was not given (or nothing
+    readable is left). ``damage`` lists the :class:`~vopdata.records.ShardDamage` found."""
+
+    def __init__(self, message: str, damage=()):
+        super().__init__(message)
+        self.damage = tuple(damage)
 
 
 class ScenarioError(ConfigError):

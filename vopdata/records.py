@@ -131,6 +131,31 @@ class LabelMeta:
 
 
 @dataclass(frozen=True)
+class ShardDamage:
+    """A shard that failed its checks, and how much of it could still be read.
+
+    Attributes:
+        path: the shard.
+        reason: what is wrong (a damaged chunk, a truncation, a sha256 that differs from the
+            manifest).
+        samples_read: samples decoded from its complete chunks.
+        samples_expected: samples the manifest lists for it, or None without a manifest entry.
+    """
+
+    path: str
+    reason: str
+    samples_read: int
+    samples_expected: int | None = None
+
+    @property
+    def samples_lost(self) -> int | None:
+        """Samples the manifest promised that could not be read (None when unknown)."""
+        if self.samples_expected is None:
+            return None
+        return max(self.samples_expected - self.samples_read, 0)
+
+
+@dataclass(frozen=True)
 class SampleArrays:
     """Columnar samples of one or more shards, sorted by (shard, env, time).
 
@@ -161,6 +186,7 @@ class SampleArrays:
         geometry: the scan layout shared by all samples.
         depth: (N, rows, cols) float32 z-depth images (NaN where a sample has none), or None
             unless every shard has images from one camera (``depth_geometry``).
+        damage: the damaged shards whose readable part was used (``skip_damaged=True``).
     """
 
     time_ns: np.ndarray
@@ -186,6 +212,7 @@ class SampleArrays:
     geometry: ScanGeometry = ScanGeometry()
     depth: np.ndarray | None = None
     depth_geometry: DepthGeometry | None = None
+    damage: tuple[ShardDamage, ...] = ()
 
     def __len__(self) -> int:
         return int(self.time_ns.shape[0])

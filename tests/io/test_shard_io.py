@@ -11,8 +11,15 @@ import pytest
 from synthetic import synthetic_batch, write_synthetic
 
 from vopdata import schema
-from vopdata.errors import SchemaVersionError, ShardError
-from vopdata.io import GeneratorInfo, ShardWriter, load_samples, open_raw, shard_name
+from vopdata.errors import DamagedDataError, SchemaVersionError, ShardError
+from vopdata.io import (
+    GeneratorInfo,
+    ShardWriter,
+    load_samples,
+    open_raw,
+    shard_name,
+    write_manifest,
+)
 from vopdata.io.reader import decode_shard, history_indices
 from vopdata.records import DepthGeometry, ScanGeometry
 from vopdata.schema import OBS_KIND, OBS_X
@@ -251,6 +258,10 @@ def test_cache_is_used_and_rebuilt_on_change(tmp_path):
     shutil.rmtree(tmp_path / "other", ignore_errors=True)
     write_synthetic(tmp_path / "other", shards=1, seed=5)
     shutil.copy(tmp_path / "other" / shard_name(0), path)
+    # A shard replaced behind the manifest's back is refused as modified ...
+    with pytest.raises(DamagedDataError, match="sha256 differs from manifest.json"):
+        load_samples(path)
+    write_manifest(tmp_path / "ds")  # ... until the manifest records the new file
     changed = load_samples(path)
     assert not np.array_equal(changed.scans, first.scans)
     assert len(list((tmp_path / "ds" / ".vopdata-cache").iterdir())) == 2

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 
 from vopdata.evaluate.core import BASELINES
 
@@ -52,6 +53,12 @@ def register(subparsers) -> argparse.ArgumentParser:
     p.add_argument(
         "--max-samples", type=int, default=None, help="evaluate at most N evenly spaced samples"
     )
+    p.add_argument(
+        "--skip-damaged",
+        action="store_true",
+        help="evaluate the readable part of shards that fail their checks, instead of refusing "
+        "them; says how many samples it skipped",
+    )
     p.set_defaults(func=run)
     return p
 
@@ -74,7 +81,15 @@ def run(args: argparse.Namespace) -> int:
         batch_size=args.batch_size,
         device=args.device,
         max_samples=args.max_samples,
+        skip_damaged=args.skip_damaged,
     )
+    if result.get("damaged"):
+        from vopdata.io.reader import damage_summary
+        from vopdata.records import ShardDamage
+
+        lost = [ShardDamage(**{k: v for k, v in d.items() if k != "samples_lost"})
+                for d in result["damaged"]]  # fmt: skip
+        print(damage_summary(lost), file=sys.stderr)
     if args.json:
         print(json.dumps(result))
     else:

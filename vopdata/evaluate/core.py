@@ -171,6 +171,7 @@ def evaluate(
     batch_size: int = 1024,
     device: str = "auto",
     max_samples: int | None = None,
+    skip_damaged: bool = False,
 ) -> dict[str, Any]:
     """Evaluate a model, or a baseline (``"baseline:static"``, ``"baseline:cluster"``).
 
@@ -185,6 +186,8 @@ def evaluate(
         batch_size: samples per forward pass.
         device: "auto", "cpu" or "cuda[:K]" for the model (a ``.pt2`` runs on the CPU).
         max_samples: evaluate at most this many evenly spaced labelled samples.
+        skip_damaged: evaluate the readable part of damaged shards instead of refusing them
+            (the result's ``damaged`` then lists them).
 
     Returns:
         A JSON-able dict with ``iou``, ``mse``, ``fs``, ``fu``, ``samples`` and the breakdowns
@@ -224,7 +227,7 @@ def evaluate(
     # The tracking baseline always associates over 5 frames; a shorter model history is the
     # tail of the same rows (see make_train_arrays).
     load_t = max(history, 5) if (baselines or predictor is None) else history
-    arr = load_samples(shards, history=load_t, label_set=label_set)
+    arr = load_samples(shards, history=load_t, label_set=label_set, skip_damaged=skip_damaged)
     label_set = choose_label_set(arr, label_set, "DATA")
     meta: LabelMeta = arr.label_meta[label_set]
     if predictor is not None:
@@ -273,6 +276,8 @@ def evaluate(
         "shards": len(shards),
         "dropped_unlabelled": dropped,
     }
+    if arr.damage:
+        result["damaged"] = [asdict(d) | {"samples_lost": d.samples_lost} for d in arr.damage]
     result.update(evaluate_predictions(run_one(main_name), gt, arr, rows, meta.robot_radius))
     if predictor is not None and predictor.step is not None:
         result["checkpoint_step"] = predictor.step

@@ -44,7 +44,7 @@ def run_info(args: argparse.Namespace) -> int:
         f"samples         {info['samples']}",
         f"envs            {info['envs']}",
         f"episodes        {info['episodes']}",
-        f"label sets      {', '.join(info['label_sets']) or 'none'}",
+        f"label sets      {_coverage(info) or 'none'}",
         f"bytes/sample    {bps:.0f}" if bps else "bytes/sample    -",
         f"scenario mix    {mix}",
         f"topics          {', '.join(info['topics'])}",
@@ -61,6 +61,16 @@ def run_info(args: argparse.Namespace) -> int:
         lines.append(f"damaged         {d}")
     print("\n".join(lines))
     return 0
+
+
+def _coverage(info: dict) -> str:
+    """Each label set with the share of shards and samples that carry it."""
+    parts = []
+    for k, c in info["label_coverage"].items():
+        shards = "all shards" if c["shards"] == info["shards"] else (
+            f"{c['shards']} of {info['shards']} shards")  # fmt: skip
+        parts.append(f"{k} ({shards}, {c['samples']} of {info['samples']} samples)")
+    return "; ".join(parts)
 
 
 def _size(n: int) -> str:

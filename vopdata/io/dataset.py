@@ -92,10 +92,49 @@ def write_manifest(
         "shards": shards,
         "label_sets": {k: v for k, v in labels.items() if k in present},
     }
-    tmp = folder / f".{MANIFEST}.tmp{os.getpid()}"
-    tmp.write_text(json.dumps(manifest, indent=2, sort_keys=True) + "\n")
-    os.replace(tmp, folder / MANIFEST)
-    return folder / MANIFEST
+    return _write_json_atomic(folder / MANIFEST, manifest)
+
+
+def update_manifest_entry(shard: str | os.PathLike, *, label_configs=None) -> Path | None:
+    """Refresh one shard's entry in its folder's ``manifest.json``, atomically.
+
+    Labelling calls this as each shard is rewritten, so an interrupted run leaves a manifest that
+    agrees with every shard on disk. A folder without a manifest is left without one.
+
+    Args:
+        shard: the shard whose entry (sample count, size, sha256, label sets) is refreshed.
+        label_configs: label-set id -> config dict, merged into the manifest's ``label_sets``.
+    """
+    shard = Path(shard)
+    folder = shard.parent
+    manifest = read_manifest(folder)
+    if manifest is None:
+        return None
+    entry = shard_summary(shard)
+    shards = [s for s in manifest.get("shards", []) if s.get("path") != shard.name] + [entry]
+    shards.sort(key=lambda s: s["path"])
+    labels = dict(manifest.get("label_sets", {}))
+    labels.update(label_configs or {})
+    present = {k for s in shards for k in s.get("label_sets", [])}
+    manifest.update(
+        shards=shards,
+        samples=sum(s.get("samples", 0) for s in shards),
+        label_sets={k: v for k, v in labels.items() if k in present},
+    )
+    return _write_json_atomic(folder / MANIFEST, manifest)
+
+
+def _write_json_atomic(path: Path, body: dict) -> Path:
+    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
+    try:
+        with open(tmp, "w") as f:
+            f.write(json.dumps(body, indent=2, sort_keys=True) + "\n")
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)
+    return path
 
 
 def read_manifest(folder: str | os.PathLike) -> dict | None:

@@ -7,6 +7,7 @@ from pathlib import Path
 
 import numpy as np
 
+from vopdata.errors import DamagedShardError
 from vopdata.io.reader import cache_entries
 from vopdata.schema import Version, parse_topic
 
@@ -20,12 +21,17 @@ def dataset_info(path: str) -> dict:
     manifest = read_manifest(root) if root.is_dir() else None
     samples = envs = episodes = 0
     topics: set[str] = set()
-    label_sets: set[str] = set()
+    label_shards: Counter = Counter()  # label-set id -> shards that hold it
+    label_samples: Counter = Counter()  # label-set id -> samples with a label of it
     scenario_mix: Counter = Counter()
     versions: set[str] = set()
     damaged = []
     for f in files:
-        cols = load_shard(f)  # decoded once; a cached shard is only hashed
+        try:
+            cols = load_shard(f)  # decoded once; a cached shard is only hashed
+        except DamagedShardError as exc:
+            damaged.append(f"{f.name}: {exc.damage}; nothing readable")
+            continue
         versions.add(cols.schema_version)
         topics.update(f"/env_*/{p.kind}" if (p := parse_topic(t)) else t for t in cols.topics)
         a = cols.arrays
@@ -34,7 +40,10 @@ def dataset_info(path: str) -> dict:
         envs += len(np.unique(a["env"]))
         key = np.asarray(a["env"]).astype(np.int64) << 40 | np.asarray(a["episode"])
         episodes += len(np.unique(key))
-        label_sets.update(cols.label_meta)
+        for k in cols.label_meta:
+            label_shards[k] += 1
+            lab = np.asarray(a[f"label/{k}"])
+            label_samples[k] += int((~np.isnan(lab).any(axis=(1, 2))).sum())
         names = cols.scenario_names or ("",)
         for i, c in zip(*np.unique(np.asarray(a["scenario"]), return_counts=True), strict=True):
             scenario_mix[names[int(i)]] += int(c)
@@ -51,7 +60,12 @@ def dataset_info(path: str) -> dict:
         "envs": envs,
         "episodes": episodes,
         "topics": sorted(topics),
-        "label_sets": sorted(label_sets),
+        "label_sets": sorted(label_shards),
+        # Per label set: shards holding it and labelled samples, of the readable part.
+        "label_coverage": {
+            k: {"shards": label_shards[k], "samples": label_samples[k]}
+            for k in sorted(label_shards)
+        },
         "bytes": size,
         "bytes_per_sample": size / samples if samples else None,
         "scenario_mix": dict(scenario_mix),

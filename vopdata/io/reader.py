@@ -17,12 +17,12 @@ from pathlib import Path
 import numpy as np
 
 from vopdata import schema
-from vopdata.errors import DatasetError, ShardError
+from vopdata.errors import DamagedDataError, DamagedShardError, DatasetError, ShardError
 from vopdata.io import cdr
-from vopdata.io.dataset import list_shards, sha256_file
+from vopdata.io.dataset import MANIFEST, list_shards, read_manifest, sha256_file
 from vopdata.io.mcapraw import RawMessages, gather_rows
 from vopdata.io.shard import open_raw
-from vopdata.records import DepthGeometry, LabelMeta, SampleArrays, ScanGeometry
+from vopdata.records import DepthGeometry, LabelMeta, SampleArrays, ScanGeometry, ShardDamage
 from vopdata.schema import (
     COMMAND_MSG_FIELDS,
     METADATA_NAME,
@@ -128,8 +128,8 @@ def decode_shard(path: str | os.PathLike, raw: RawMessages | None = None) -> Sha
         by_kind[k] = rows[np.lexsort((raw.log_time_ns[rows], msg_env[rows]))]
     if "scan" not in by_kind or len(by_kind["scan"]) == 0:
         if raw.damage:
-            raise ShardError(f"{path}: no complete chunk with scans survives ({raw.damage}); "
-                             "re-collect this shard")  # fmt: skip
+            raise DamagedShardError(f"{path}: no complete chunk with scans survives "
+                                    f"({raw.damage}); re-collect this shard", raw.damage)  # fmt: skip
         raise ShardError(f"{path}: no /env_*/scan messages; a shard needs LiDAR scans")
     scan_rows = by_kind["scan"]
     env = msg_env[scan_rows]
@@ -321,12 +321,20 @@ def cache_entries(path: str | os.PathLike) -> list[Path]:
     return sorted(p for p in root.glob(f"{path.stem}-*") if p.is_dir()) if root.is_dir() else []
 
 
-def load_shard(path: str | os.PathLike, *, cache: bool = True) -> ShardColumns:
-    """Decode a shard, through the cache when possible (rebuilt when the shard's sha256 changes)."""
+def load_shard(
+    path: str | os.PathLike, *, cache: bool = True, digest: str | None = None
+) -> ShardColumns:
+    """Decode a shard, through the cache when possible (rebuilt when the shard's sha256 changes).
+
+    Args:
+        path: the shard.
+        cache: use and fill the decoded-shard cache.
+        digest: the shard's sha256 when the caller has already computed it.
+    """
     path = Path(path)
     if not cache or not cache_enabled():
         return decode_shard(path)
-    digest = sha256_file(path)
+    digest = digest or sha256_file(path)
     entry = cache_dir(path) / f"{path.stem}-{digest[:20]}-v{CACHE_VERSION}"
     info_file = entry / "info.json"
     if info_file.is_file():
@@ -383,6 +391,53 @@ def _write_cache(entry: Path, cols: ShardColumns) -> None:
 # --- samples -----------------------------------------------------------------------------------
 
 
+def _load_checked(files: list[Path], *, cache: bool) -> tuple[list, list[ShardDamage]]:
+    """Each shard decoded (None where nothing survives), and the damage found on the way."""
+    manifests: dict[Path, dict] = {}
+    parts, damage = [], []
+    for f in files:
+        folder = f.parent
+        if folder not in manifests:
+            manifests[folder] = read_manifest(folder) or {}
+        entry = next((s for s in manifests[folder].get("shards", []) if s.get("path") == f.name),
+                     None)  # fmt: skip
+        expected = entry.get("samples") if entry else None
+        digest = sha256_file(f) if entry or (cache and cache_enabled()) else None
+        try:
+            cols = load_shard(f, cache=cache, digest=digest)
+        except DamagedShardError as exc:
+            parts.append(None)
+            damage.append(ShardDamage(str(f), exc.damage, 0, expected))
+            continue
+        parts.append(cols)
+        n = int(cols.arrays["scans"].shape[0])
+        if cols.damage:
+            damage.append(ShardDamage(str(f), cols.damage, n, expected))
+        elif entry and entry.get("sha256") and digest != entry["sha256"]:
+            damage.append(ShardDamage(str(f), f"sha256 differs from {MANIFEST}", n, expected))
+    return parts, damage
+
+
+def damage_message(damage) -> str:
+    """One line naming each damaged shard, and what to do."""
+    names = "; ".join(f"{Path(d.path).name} ({d.reason})" for d in damage)
+    folder = Path(damage[0].path).parent
+    return (f"{len(damage)} damaged shard{'s' if len(damage) > 1 else ''}: {names}; run "
+            f"`vopdata validate {folder}` and re-collect {'them' if len(damage) > 1 else 'it'}, "
+            "or pass --skip-damaged to use only the readable part")  # fmt: skip
+
+
+def damage_summary(damage) -> str:
+    """What ``skip_damaged`` left out, for the verbs to print."""
+    lost = [d.samples_lost for d in damage]
+    known = sum(x for x in lost if x is not None)
+    unknown = sum(1 for x in lost if x is None)
+    what = f"{known} samples" + (f" (and an unknown number in {unknown} shards without a "
+                                  "manifest entry)" if unknown else "")  # fmt: skip
+    names = ", ".join(Path(d.path).name for d in damage)
+    return f"--skip-damaged: skipped {what} of {len(damage)} damaged shards ({names})"
+
+
 def history_indices(env: np.ndarray, episode: np.ndarray, step: np.ndarray, t: int):
     """History rows for samples sorted by (env, time).
 
@@ -406,17 +461,29 @@ def history_indices(env: np.ndarray, episode: np.ndarray, step: np.ndarray, t: i
 
 
 def load_samples(
-    paths, *, history: int = 5, label_set: str | None = None, cache: bool = True
+    paths,
+    *,
+    history: int = 5,
+    label_set: str | None = None,
+    cache: bool = True,
+    skip_damaged: bool = False,
 ) -> SampleArrays:
     """Load shards into one :class:`SampleArrays` (the training path).
+
+    A shard is damaged when a chunk of it is corrupt or missing, or when its sha256 differs from
+    its folder's manifest. Damaged shards are refused unless ``skip_damaged``; then their
+    complete chunks are used, a shard with none is left out, and ``SampleArrays.damage`` says
+    what was lost.
 
     Args:
         paths: shard files or dataset folders.
         history: T, frames per history (current one included).
         label_set: load only this label-set id (``None``: all present).
         cache: use and fill the decoded-shard cache.
+        skip_damaged: use the readable part of damaged shards instead of refusing them.
 
     Raises:
+        DamagedDataError: a shard is damaged and ``skip_damaged`` is False.
         DatasetError: no shards, or the shards' scan geometries differ.
     """
     if history < 1:
@@ -425,7 +492,15 @@ def load_samples(
              for f in list_shards(p)]  # fmt: skip
     if not files:
         raise DatasetError(f"{paths}: no shards found")
-    parts = [load_shard(f, cache=cache) for f in files]
+    parts, damage = _load_checked(files, cache=cache)
+    if damage and not skip_damaged:
+        raise DamagedDataError(damage_message(damage), damage)
+    if damage:
+        dead = {d.path for d in damage if d.samples_read == 0}
+        keep = [i for i, f in enumerate(files) if str(f) not in dead]
+        files, parts = [files[i] for i in keep], [parts[i] for i in keep]
+        if not files:
+            raise DamagedDataError(f"{damage_message(damage)}: nothing readable is left", damage)
     beams = {p.arrays["scans"].shape[1] for p in parts}
     if len(beams) > 1:
         raise DatasetError(f"{paths}: shards have different beam counts {sorted(beams)}")
@@ -484,5 +559,5 @@ def load_samples(
         scenario_names=tuple(names), shard_paths=tuple(str(f) for f in files),
         geometry=parts[0].geometry,
         depth=np.concatenate([p.arrays["depth"] for p in parts]) if has_depth else None,
-        depth_geometry=parts[0].depth_geometry if has_depth else None,
+        depth_geometry=parts[0].depth_geometry if has_depth else None, damage=tuple(damage),
     )  # fmt: skip

@@ -117,14 +117,18 @@ class ShardWriter:
         return self
 
     def __exit__(self, exc_type, exc, tb) -> None:
+        finished = False
         try:
             if exc_type is None:
                 self._writer.finish()
                 self._file.flush()
                 os.fsync(self._file.fileno())
+                finished = True
         finally:
             self._file.close()
-            if exc_type is None:
+            # Renamed only once complete: an error or Ctrl-C inside finish() itself must not
+            # put a file without its footer in place of the shard.
+            if finished:
                 os.replace(self.tmp_path, self.path)
             else:
                 self.tmp_path.unlink(missing_ok=True)

@@ -9,7 +9,7 @@ resume where it stopped. Shards run in parallel on local processes or as Ray tas
 from __future__ import annotations
 
 import os
-from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass
 from multiprocessing import get_context
 from pathlib import Path
@@ -18,6 +18,7 @@ import numpy as np
 
 from vopdata.errors import ConfigError, ShardError
 from vopdata.io import list_shards, open_raw, write_manifest
+from vopdata.io.dataset import update_manifest_entry
 from vopdata.io.reader import decode_shard
 from vopdata.io.shard import ShardWriter
 from vopdata.schema import METADATA_NAME, parse_topic
@@ -122,34 +123,51 @@ def label_dataset(
         for stale in Path(s).parent.glob(Path(s).name + ".tmp*"):
             stale.unlink(missing_ok=True)
     bar = tqdm(total=len(shards), desc=f"label {config.config_id}", disable=not progress)
-    results: list[ShardLabelResult] = []
-    if ray_address is not None:
-        results = _run_ray(shards, config, replace, ray_address, bar)
-    elif workers == 1 or len(shards) == 1:
-        for s in shards:
-            results.append(label_shard(s, config, replace))
-            bar.update()
-    else:
-        with ProcessPoolExecutor(min(workers, len(shards)), mp_context=get_context("spawn")) as ex:
-            for r in ex.map(label_shard, shards, [config] * len(shards), [replace] * len(shards)):
-                results.append(r)
-                bar.update()
-    bar.close()
+    done: dict[str, ShardLabelResult] = {}
+    configs = {config.config_id: config.to_dict()}
+
+    def finished(r: ShardLabelResult) -> None:
+        # Each rewritten shard is recorded at once: a run stopped later (Ctrl-C, a crash)
+        # leaves a manifest that agrees with every shard on disk.
+        if r.status == "labelled" and root.is_dir():
+            update_manifest_entry(r.path, label_configs=configs)
+        done[r.path] = r
+        bar.update()
+
+    try:
+        if ray_address is not None:
+            _run_ray(shards, config, replace, ray_address, finished)
+        elif workers == 1 or len(shards) == 1:
+            for s in shards:
+                finished(label_shard(s, config, replace))
+        else:
+            ctx = get_context("spawn")
+            with ProcessPoolExecutor(min(workers, len(shards)), mp_context=ctx) as ex:
+                futures = [ex.submit(label_shard, s, config, replace) for s in shards]
+                for fut in as_completed(futures):
+                    finished(fut.result())
+    except BaseException:
+        # Interrupted (Ctrl-C) or failed: a shard may have been rewritten after the last
+        # manifest update, so rebuild the manifest from what is on disk before stopping.
+        if root.is_dir():
+            write_manifest(root, label_configs=configs)
+        raise
+    finally:
+        bar.close()
+    results = [done[s] for s in shards]
     if root.is_dir():
-        write_manifest(root, label_configs={config.config_id: config.to_dict()})
+        write_manifest(root, label_configs=configs)
     return LabelReport(config.config_id, tuple(results))
 
 
-def _run_ray(shards, config, replace, address, bar) -> list[ShardLabelResult]:
+def _run_ray(shards, config, replace, address, finished) -> None:
     from vopdata.ray_init import init_ray
 
     ray = init_ray(address)
     task = ray.remote(label_shard)
     pending = {task.remote(s, config, replace): s for s in shards}
-    done: dict[str, ShardLabelResult] = {}
     while pending:
         ready, _ = ray.wait(list(pending), num_returns=1)
         for ref in ready:
-            done[pending.pop(ref)] = ray.get(ref)
-            bar.update()
-    return [done[s] for s in shards]
+            pending.pop(ref)
+            finished(ray.get(ref))

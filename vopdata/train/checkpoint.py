@@ -45,7 +45,10 @@ def save_checkpoint(path: str | Path, ckpt: dict[str, Any]) -> Path:
     tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
     body = {"format": CHECKPOINT_FORMAT, "format_version": CHECKPOINT_VERSION, **ckpt}
     try:
-        torch.save(body, tmp)
+        with open(tmp, "wb") as f:
+            torch.save(body, f)
+            f.flush()
+            os.fsync(f.fileno())  # the rename must not reach the disk before the bytes
         os.replace(tmp, path)
     finally:
         if tmp.exists():

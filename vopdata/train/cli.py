@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import signal
 
 __all__ = ["add_arguments", "register", "run", "config_from_args"]
 
@@ -71,6 +72,20 @@ def add_arguments(p: argparse.ArgumentParser) -> argparse.ArgumentParser:
     p.add_argument(
         "--restart", action="store_true", help="discard RUN's checkpoints and start over"
     )
+    p.add_argument(
+        "--ckpt-every",
+        type=int,
+        default=None,
+        metavar="STEPS",
+        help="write RUN/last.pt every this many steps (TrainConfig.ckpt_every: 250); Ctrl-C "
+        "and SIGTERM also write it, at the step they stop",
+    )
+    p.add_argument(
+        "--skip-damaged",
+        action="store_true",
+        help="train on the readable part of shards that fail their checks, instead of refusing "
+        "them; says how many samples it skipped",
+    )
     p.add_argument("--quiet", action="store_true", help="no progress lines")
     p.add_argument("--json", action="store_true", help="print the result as one JSON object")
     return p
@@ -105,6 +120,7 @@ def config_from_args(args: argparse.Namespace):
         device=args.device,
         amp=args.amp,
         rerun=args.rerun,
+        ckpt_every=args.ckpt_every,
     )
 
 
@@ -124,7 +140,14 @@ def run(args: argparse.Namespace) -> int:
         seed=config.seed,
         groups=shard_groups(shards),
     )
-    result = train(config, split, args.out, restart=args.restart, verbose=not args.quiet)
+    result = train(
+        config,
+        split,
+        args.out,
+        restart=args.restart,
+        verbose=not args.quiet,
+        skip_damaged=args.skip_damaged,
+    )
     if args.json and Distributed.from_env().main:
         print(
             json.dumps(
@@ -142,4 +165,5 @@ def run(args: argparse.Namespace) -> int:
                 }
             )
         )
-    return 0
+    # A run stopped by a signal exits as a process killed by it would (128 + signal number).
+    return 128 + int(getattr(signal, result.stopped)) if result.stopped.startswith("SIG") else 0

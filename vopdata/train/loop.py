@@ -10,6 +10,11 @@ Under ``torchrun`` (``WORLD_SIZE`` > 1) every process loads the same shards and 
 slice of each global batch; gradients are averaged by DDP (gloo on CPU, NCCL on CUDA). Rank 0
 validates and writes the files, in the same format as a single-process run.
 
+Ctrl-C (SIGINT) and SIGTERM (what schedulers and spot instances send before they stop a job)
+end the current step, write ``last.pt`` at that step and return with ``stopped`` naming the
+signal; under torchrun every rank stops at the same step (the stop flag travels with the
+per-step all-reduce) and rank 0 writes. A second Ctrl-C aborts at once.
+
 Determinism: on CPU, the same data, config and seed give bit-identical weights, and a run
 killed and resumed from ``last.pt`` ends with the same weights as one that never stopped:
 the batch order and the learning rate are pure functions of the step, and the model,
@@ -21,6 +26,8 @@ from __future__ import annotations
 
 import math
 import os
+import signal
+import threading
 import time
 from collections.abc import Callable
 from contextlib import nullcontext
@@ -31,7 +38,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from vopdata.errors import CheckpointError, ConfigError, DatasetError
+from vopdata.errors import CheckpointError, ConfigError, DamagedDataError, DatasetError
 from vopdata.models import read_checkpoint
 from vopdata.models.runtime import amp_context, predict, resolve_device
 from vopdata.train.checkpoint import (
@@ -61,7 +68,8 @@ class TrainResult:
     Attributes:
         out: the run folder.
         step: optimiser steps completed.
-        stopped: "max_steps", "time_budget" or "complete" (nothing left to do on resume).
+        stopped: "max_steps", "time_budget", "complete" (nothing left to do on resume), or
+            "SIGINT" / "SIGTERM" (stopped by that signal; ``last.pt`` holds this step).
         metrics: the final validation metrics.
         best: the best validation metrics (with their ``step``).
         train_samples / val_samples: labelled samples used; dropped_*: unlabelled ones dropped.
@@ -117,15 +125,57 @@ def _init_distributed(dist_info: Distributed, device: torch.device) -> bool:
     return True
 
 
-def _all_max(value: float, dist_info: Distributed, device: torch.device) -> float:
-    """The maximum of ``value`` over all ranks (identity without DDP)."""
+def _all_max(values: list[float], dist_info: Distributed, device: torch.device) -> list[float]:
+    """The element-wise maximum of ``values`` over all ranks (identity without DDP)."""
     if not dist_info.enabled:
-        return value
+        return values
     import torch.distributed as dist
 
-    t = torch.tensor([value], dtype=torch.float64, device=device)
+    t = torch.tensor(values, dtype=torch.float64, device=device)
     dist.all_reduce(t, op=dist.ReduceOp.MAX)
-    return float(t.item())
+    return t.tolist()
+
+
+def _dense_grads(model: torch.nn.Module) -> None:
+    """Give weights with a size-1 dimension gradients in their own (contiguous) layout.
+
+    The CPU depthwise convolution returns the (C, 1, k, k) weight's gradient with stride 1 on
+    the size-1 axis, which DDP's reducer finds different from its bucket view, and warns "Grad
+    strides do not match bucket view strides" once per rank. A hook that copies such
+    gradients into the contiguous layout before they are accumulated removes the cause.
+    """
+    for p in model.parameters():
+        if p.requires_grad and 1 in p.shape[:-1]:
+            p.register_hook(lambda g: g.clone(memory_format=torch.contiguous_format))
+
+
+class StopSignals:
+    """While active, SIGINT and SIGTERM set ``signum`` instead of killing the process.
+
+    The loop reads the flag between steps, so a stop always lands on a completed step. A
+    second SIGINT raises KeyboardInterrupt at once (for a user who does not want to wait).
+    Outside the main thread signals cannot be caught; there it does nothing.
+    """
+
+    SIGNALS = (signal.SIGINT, signal.SIGTERM)
+
+    def __init__(self) -> None:
+        self.signum = 0
+        self._old: dict[int, Any] = {}
+
+    def _handle(self, signum, _frame) -> None:
+        if self.signum and signum == signal.SIGINT:
+            raise KeyboardInterrupt
+        self.signum = signum
+
+    def __enter__(self) -> StopSignals:
+        if threading.current_thread() is threading.main_thread():
+            self._old = {s: signal.signal(s, self._handle) for s in self.SIGNALS}
+        return self
+
+    def __exit__(self, *exc) -> None:
+        for s, old in self._old.items():
+            signal.signal(s, old)
 
 
 def _barrier(dist_info: Distributed) -> None:
@@ -276,6 +326,7 @@ def train(
     restart: bool = False,
     on_step: Callable[[int], None] | None = None,
     verbose: bool = True,
+    skip_damaged: bool = False,
 ) -> TrainResult:
     """Train (or resume) a VOP-Net run in ``out``.
 
@@ -288,6 +339,7 @@ def train(
         on_step: called with the completed step count after every step (tests use it to kill
             a run in the middle).
         verbose: print one progress line per log record (rank 0).
+        skip_damaged: train on the readable part of damaged shards instead of refusing them.
 
     Returns:
         A :class:`TrainResult`.
@@ -302,7 +354,8 @@ def train(
     torch.set_num_threads(threads)
     created_group = _init_distributed(dist_info, device)
     try:
-        return _train(config, split, out, dist_info, device, restart, on_step, verbose)
+        return _train(config, split, out, dist_info, device, restart, on_step, verbose,
+                      skip_damaged)  # fmt: skip
     finally:
         if created_group:
             import torch.distributed as dist
@@ -310,7 +363,9 @@ def train(
             dist.destroy_process_group()
 
 
-def _train(config, split, out, dist_info, device, restart, on_step, verbose) -> TrainResult:
+def _train(
+    config, split, out, dist_info, device, restart, on_step, verbose, skip_damaged
+) -> TrainResult:
     t_setup = time.perf_counter()
     last_path, best_path, log_path = out / "last.pt", out / "best.pt", out / "log.jsonl"
     ckpt = None
@@ -319,9 +374,27 @@ def _train(config, split, out, dist_info, device, restart, on_step, verbose) -> 
         _check_resume(ckpt, config, split, last_path)
     # ---- data: both sides of the split, one label set, unlabelled samples dropped
     from vopdata.io import load_samples
+    from vopdata.io.reader import damage_message, damage_summary
 
-    train_arr = load_samples(list(split.train), history=config.history, label_set=config.label_set)
-    val_arr = load_samples(list(split.val), history=config.history, label_set=config.label_set)
+    def load(files):
+        # Both sides are read before refusing, so that one line names every damaged shard.
+        try:
+            arr = load_samples(
+                files, history=config.history, label_set=config.label_set, skip_damaged=True
+            )
+        except DamagedDataError as exc:  # nothing readable is left on this side
+            return None, exc.damage
+        return arr, arr.damage
+
+    (train_arr, d_train), (val_arr, d_val) = load(list(split.train)), load(list(split.val))
+    damage = (*d_train, *d_val)
+    if damage and not skip_damaged:
+        raise DamagedDataError(damage_message(damage), damage)
+    if train_arr is None or val_arr is None:
+        side = "training" if train_arr is None else "validation"
+        raise DamagedDataError(f"{damage_message(damage)}: no {side} shard is readable", damage)
+    if damage and verbose and dist_info.main:
+        print(damage_summary(damage), flush=True)
     label_set = choose_label_set(train_arr, config.label_set, "DATA")
     if label_set not in val_arr.labels:
         # The validation shards may be held out of DATA: say which files, not only "--val".
@@ -379,6 +452,7 @@ def _train(config, split, out, dist_info, device, restart, on_step, verbose) -> 
     if dist_info.enabled:
         from torch.nn.parallel import DistributedDataParallel as DDP
 
+        _dense_grads(model)
         net = DDP(model, device_ids=[device.index] if device.type == "cuda" else None)
     autocast = amp_context(config.amp, device)
     plan = BatchPlan(
@@ -469,8 +543,14 @@ def _train(config, split, out, dist_info, device, restart, on_step, verbose) -> 
         )
     else:
         log.write("resume", step=step, **header)
+    if ckpt is not None:
+        say(f"resuming at step {step} from {last_path}")
+    elif restart:
+        say(f"--restart: starting {out} over at step 0")
+    else:
+        say(f"no checkpoint in {out}: starting at step 0")
     say(
-        f"{'resume at step ' + str(step) if ckpt else 'start'}: {len(train_data)} train samples "
+        f"{'resume' if ckpt else 'start'}: {len(train_data)} train samples "
         f"({len(split.train)} shards, {train_data.dropped} unlabelled dropped), {len(val_data)} val "
         f"({len(split.val)} shards, {val_data.dropped} dropped), label set {label_set}, "
         f"{dist_info.world} process(es) on {device}"
@@ -484,74 +564,85 @@ def _train(config, split, out, dist_info, device, restart, on_step, verbose) -> 
     sums = {"loss": 0.0, "iou": 0.0, "mse": 0.0, "n": 0}
     model.train()
 
-    while step < config.max_steps:
-        elapsed = _all_max(elapsed_prev + time.perf_counter() - t0, dist_info, device)
-        if budget_s is not None and elapsed >= budget_s:
-            stopped = "time_budget"
-            break
-        lr = learning_rate(config, step, elapsed)
-        for group in optimizer.param_groups:
-            group["lr"] = lr
-        idx = plan.rows(step).to(train_data.history.device)
-        scans, target, odom = train_data.gather(idx)
-        scans = scans.to(device, non_blocking=True)
-        target = target.to(device, non_blocking=True)
-        if odom is not None:
-            odom = odom.to(device, non_blocking=True)
-        with autocast():
-            pred = net(scans, odom) if odom is not None else net(scans)
-        pred = pred.float()
-        l_iou, l_mse = vop_loss_terms(pred, target)
-        loss = (
-            config.alpha * l_iou + (1.0 - config.alpha) * l_mse
-        )  # = vop_loss(); the terms are logged
-        optimizer.zero_grad(set_to_none=True)
-        loss.backward()
-        if config.grad_clip > 0:
-            grad_norm = torch.nn.utils.clip_grad_norm_(model.parameters(), config.grad_clip)
-        else:
-            grad_norm = torch.tensor(float("nan"))
-        optimizer.step()
-        step += 1
-        samples_seen += global_batch
-        window_n += global_batch
-        # Running sums stay on the device; reading them (a sync) happens only at log time.
-        sums["loss"] = sums["loss"] + loss.detach()
-        sums["iou"] = sums["iou"] + (1.0 - l_iou.detach())
-        sums["mse"] = sums["mse"] + l_mse.detach()
-        sums["n"] += 1
-        if step % config.log_every == 0 or step == config.max_steps:
-            now = time.perf_counter()
-            n = max(1, sums["n"])
-            rec = {
-                "step": step,
-                "epoch": plan.epoch_of(step - 1),
-                "samples_seen": samples_seen,
-                "loss": float(sums["loss"]) / n,
-                "iou": float(sums["iou"]) / n,
-                "mse": float(sums["mse"]) / n,
-                "lr": lr,
-                "grad_norm": float(grad_norm),
-                "samples_per_s": window_n / max(1e-9, now - window_t),
-                "elapsed_s": elapsed_prev + now - t0,
-            }
-            log.write("train", **rec)
-            say(
-                f"train step {step:>7}  loss {rec['loss']:.4f}  iou {rec['iou']:.4f}  "
-                f"lr {lr:.2e}  {rec['samples_per_s']:.0f} samples/s"
+    # Signals are caught only around the loop: before it, Ctrl-C simply interrupts the setup.
+    with StopSignals() as stop:
+        while step < config.max_steps:
+            # One all-reduce per step carries both the wall time and any rank's stop signal.
+            elapsed, signum = _all_max(
+                [elapsed_prev + time.perf_counter() - t0, float(stop.signum)], dist_info, device
             )
-            window_t, window_n = now, 0
-            sums = {"loss": 0.0, "iou": 0.0, "mse": 0.0, "n": 0}
-        elapsed = elapsed_prev + time.perf_counter() - t0
-        if step % config.eval_every == 0 and step < config.max_steps:
-            run_validation()
-        if step % config.ckpt_every == 0 and step < config.max_steps:
-            save_last()
-        if on_step is not None:
-            on_step(step)
+            if signum:
+                stopped = signal.Signals(int(signum)).name
+                break
+            if budget_s is not None and elapsed >= budget_s:
+                stopped = "time_budget"
+                break
+            lr = learning_rate(config, step, elapsed)
+            for group in optimizer.param_groups:
+                group["lr"] = lr
+            idx = plan.rows(step).to(train_data.history.device)
+            scans, target, odom = train_data.gather(idx)
+            scans = scans.to(device, non_blocking=True)
+            target = target.to(device, non_blocking=True)
+            if odom is not None:
+                odom = odom.to(device, non_blocking=True)
+            with autocast():
+                pred = net(scans, odom) if odom is not None else net(scans)
+            pred = pred.float()
+            l_iou, l_mse = vop_loss_terms(pred, target)
+            loss = (
+                config.alpha * l_iou + (1.0 - config.alpha) * l_mse
+            )  # = vop_loss(); the terms are logged
+            optimizer.zero_grad(set_to_none=True)
+            loss.backward()
+            if config.grad_clip > 0:
+                grad_norm = torch.nn.utils.clip_grad_norm_(model.parameters(), config.grad_clip)
+            else:
+                grad_norm = torch.tensor(float("nan"))
+            optimizer.step()
+            step += 1
+            samples_seen += global_batch
+            window_n += global_batch
+            # Running sums stay on the device; reading them (a sync) happens only at log time.
+            sums["loss"] = sums["loss"] + loss.detach()
+            sums["iou"] = sums["iou"] + (1.0 - l_iou.detach())
+            sums["mse"] = sums["mse"] + l_mse.detach()
+            sums["n"] += 1
+            if step % config.log_every == 0 or step == config.max_steps:
+                now = time.perf_counter()
+                n = max(1, sums["n"])
+                rec = {
+                    "step": step,
+                    "epoch": plan.epoch_of(step - 1),
+                    "samples_seen": samples_seen,
+                    "loss": float(sums["loss"]) / n,
+                    "iou": float(sums["iou"]) / n,
+                    "mse": float(sums["mse"]) / n,
+                    "lr": lr,
+                    "grad_norm": float(grad_norm),
+                    "samples_per_s": window_n / max(1e-9, now - window_t),
+                    "elapsed_s": elapsed_prev + now - t0,
+                }
+                log.write("train", **rec)
+                say(
+                    f"train step {step:>7}  loss {rec['loss']:.4f}  iou {rec['iou']:.4f}  "
+                    f"lr {lr:.2e}  {rec['samples_per_s']:.0f} samples/s"
+                )
+                window_t, window_n = now, 0
+                sums = {"loss": 0.0, "iou": 0.0, "mse": 0.0, "n": 0}
+            elapsed = elapsed_prev + time.perf_counter() - t0
+            if step % config.eval_every == 0 and step < config.max_steps:
+                run_validation()
+            if step % config.ckpt_every == 0 and step < config.max_steps:
+                save_last()
+            if on_step is not None:
+                on_step(step)
 
     elapsed = elapsed_prev + time.perf_counter() - t0
-    if stopped != "complete":
+    if stopped in ("SIGINT", "SIGTERM"):
+        save_last()  # at once: a scheduler's grace period is short, so no validation first
+        say(f"{stopped}: saved {last_path} at step {step}; run the same command to resume")
+    elif stopped != "complete":
         run_validation()
         save_last()
     log.write(

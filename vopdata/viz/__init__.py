@@ -83,6 +83,7 @@ class VizConfig:
         fps: video frame rate (default: real time from the sample spacing, at most 60).
         viewer: ``"none"``, ``"spawn"`` (open a native viewer on the file) or ``"serve"``
             (serve the file to a web viewer; blocks until interrupted).
+        skip_damaged: use the readable part of damaged shards instead of refusing them.
     """
 
     path: str
@@ -98,6 +99,7 @@ class VizConfig:
     mp4: str | None = None
     fps: float | None = None
     viewer: str = "none"
+    skip_damaged: bool = False
 
     def __post_init__(self) -> None:
         if not Path(self.path).exists():
@@ -175,6 +177,7 @@ def visualize(config: VizConfig) -> VizResult:
         history=predictor.history if predictor else 1,
         label_set=config.label_set,
         predictor=predictor,
+        skip_damaged=config.skip_damaged,
     )
     if config.png_steps is not None:  # checked before anything is written
         missing = sorted(set(config.png_steps) - {int(s) for s in ep.step})

@@ -49,6 +49,9 @@ def register(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
     p.add_argument("--fps", type=float, help="video frame rate (default: real time, at most 60)")
     p.add_argument("--label-set", metavar="ID", help="label set to show (default: the model's)")
     p.add_argument("--vo", action="store_true", help="draw each obstacle's VO outline")
+    p.add_argument("--skip-damaged", action="store_true",
+                   help="use the readable part of shards that fail their checks, instead of "
+                   "refusing them")  # fmt: skip
     p.set_defaults(func=run)
     return p
 
@@ -71,6 +74,7 @@ def config_from_args(args: argparse.Namespace):
         mp4=args.mp4,
         fps=args.fps,
         viewer="spawn" if args.spawn else "serve" if args.serve else "none",
+        skip_damaged=args.skip_damaged,
     )
 
 

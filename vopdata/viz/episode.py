@@ -8,13 +8,13 @@ model sees in training and evaluation (the first frame repeats at an episode's s
 from __future__ import annotations
 
 import os
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from vopdata.errors import CheckpointError, DatasetError
+from vopdata.errors import CheckpointError, DamagedDataError, DatasetError
 from vopdata.records import LabelMeta, ScanGeometry
 from vopdata.schema import ROBOT_X, ROBOT_Y, ROBOT_YAW
 
@@ -132,6 +132,7 @@ def load_episode(
     history: int = 1,
     label_set: str | None = None,
     predictor: Predictor | None = None,
+    skip_damaged: bool = False,
 ) -> Episode:
     """Select one episode of a shard or dataset folder.
 
@@ -147,6 +148,7 @@ def load_episode(
         history: T of the model (``history_scans`` then has T frames).
         label_set: label-set id to show (default: see :func:`_pick_label_set`).
         predictor: the model, used to pick a matching label set.
+        skip_damaged: use the readable part of damaged shards instead of refusing them.
 
     Raises:
         DatasetError: no shards, or no sample matches the selection.
@@ -155,8 +157,16 @@ def load_episode(
 
     shards = list_shards(path)
     seen: list[str] = []
+    skipped = []
     for shard in shards:
-        arr = load_samples(shard, history=history)
+        try:
+            arr = load_samples(shard, history=history, skip_damaged=skip_damaged)
+        except DamagedDataError:
+            if not skip_damaged:
+                raise
+            seen.append(f"{Path(shard).name}: damaged, nothing readable")
+            continue
+        skipped.extend(arr.damage)
         envs = np.unique(arr.env)
         k = int(arr.env[0]) if env is None and len(arr) else env
         if k is None or k not in envs:
@@ -183,7 +193,12 @@ def load_episode(
                 f"{k} in {Path(shard).name} has steps {int(st.min())}..{int(st.max())}"
             )
         rows = rows[keep]
-        return _episode_from(arr, rows, str(shard), k, e, label_set, predictor)
+        ep = _episode_from(arr, rows, str(shard), k, e, label_set, predictor)
+        if skipped:
+            from vopdata.io.reader import damage_summary
+
+            ep = replace(ep, notes=(*ep.notes, damage_summary(skipped)))
+        return ep
     want = f"env {env}" if env is not None else "the first env"
     want += f", episode {episode}" if episode is not None else ""
     raise DatasetError(f"{path}: no samples for {want} ({'; '.join(seen[:3])})")
@@ -235,8 +250,6 @@ def with_predictions(ep: Episode, predictor: Predictor) -> Episode:
     Raises:
         CheckpointError: the model's T or N does not fit the data.
     """
-    from dataclasses import replace
-
     if ep.history_scans.shape[1] != predictor.history:
         raise CheckpointError(
             f"{predictor.path}: model wants T={predictor.history} frames, episode was loaded "
