@@ -70,7 +70,9 @@ def main(argv: list[str] | None = None) -> int:
     except BrokenPipeError:  # an OSError, but no error of the user's
         return _closed_pipe()
     except OSError as exc:  # a file the user named cannot be read or written
-        print(f"vopdata {args.command}: error: {exc}", file=sys.stderr)
+        from vopdata.io.outputs import explain_os_error
+
+        print(f"vopdata {args.command}: error: {explain_os_error(exc)}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print(f"vopdata {args.command}: interrupted", file=sys.stderr)

@@ -12,6 +12,7 @@ import time
 from pathlib import Path
 
 from vopdata.errors import VopdataError
+from vopdata.io.outputs import check_output
 
 # The embedded default (datasets/demo.yaml: 32 envs x 150 steps per shard, curriculum levels
 # spread uniformly): small enough for 2 cores, big enough to learn something.
@@ -38,7 +39,7 @@ def run(args: argparse.Namespace) -> int:
         if needed not in available:
             raise VopdataError(f"demo: the `{needed}` stage is not installed; "
                                "pip install 'vopdata[all]'")  # fmt: skip
-    out = Path(args.out)
+    out = check_output(args.out, flag="--out", kind="folder")
     data, test, runs = out / "data", out / "heldout", out / "run"
     outputs: list[tuple[str, Path]] = []
 

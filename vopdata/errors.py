@@ -44,6 +44,10 @@ class DamagedDataError(DatasetError):
         self.damage = tuple(damage)
 
 
+class OutputError(VopdataError):
+    """An output cannot be written: the message names the path and what to do."""
+
+
 class ScenarioError(ConfigError):
     """A scenario recipe file is invalid."""
 

@@ -38,6 +38,7 @@ import numpy as np
 
 from vopdata.collectors.sim.scenario import Scenario, load_scenario
 from vopdata.errors import ConfigError
+from vopdata.io.outputs import check_output
 
 STATE_DIR = ".sim_state"
 STATS_FILE = "sim_stats.json"
@@ -364,9 +365,7 @@ def _pool_chain(args) -> dict:
 
 def _check_folder(plan: RunPlan) -> None:
     """Refuse a folder that holds a collection with another config; record this one."""
-    out = Path(plan.out)
-    if out.exists() and not out.is_dir():
-        raise ConfigError(f"--out: {out} exists and is not a folder")
+    out = check_output(plan.out, flag="--out", kind="folder")
     state = out / STATE_DIR
     state.mkdir(parents=True, exist_ok=True)
     cfg_path = state / "config.json"

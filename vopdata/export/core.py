@@ -30,8 +30,8 @@ from __future__ import annotations
 
 import contextlib
 import copy
+import io
 import json
-import os
 import warnings
 from pathlib import Path
 from typing import Any
@@ -41,6 +41,7 @@ from torch import nn
 
 from vopdata import __version__
 from vopdata.errors import CheckpointError, ConfigError
+from vopdata.io.outputs import check_output, write_bytes_atomic
 
 __all__ = [
     "EXPORT_FORMATS",
@@ -165,16 +166,14 @@ def _example_inputs(model: nn.Module, batch: int = 2) -> tuple[torch.Tensor, ...
 
 
 def _atomic_write(path: Path, write) -> None:
-    """Calls ``write(tmp_path)`` then renames, so a crash never leaves a half-written export."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    # Keep the suffix last: torch.export.save insists on a name ending in .pt2.
-    tmp = path.with_name(f".{path.stem}.tmp{os.getpid()}{path.suffix}")
-    try:
-        write(tmp)
-        os.replace(tmp, path)
-    finally:
-        if tmp.exists():
-            tmp.unlink()
+    """Calls ``write(buffer)``, then writes the bytes atomically (temp file, fsync, rename).
+
+    Serialising to memory first matters: torch's own file writer aborts the whole process on a
+    failed write (a full disk), where a Python write raises an error that can be reported.
+    """
+    buf = io.BytesIO()
+    write(buf)
+    write_bytes_atomic(path, buf.getvalue())
 
 
 def export_model(
@@ -206,6 +205,7 @@ def export_model(
     out_path = Path(out_path)
     if out_path.is_dir() or not out_path.name or out_path.name in {".", ".."}:
         raise ConfigError(f"--out {out_path}: is a folder; name the file to write, e.g. vopnet.ts")
+    check_output(out_path, flag="--out")
     if format == "export" and out_path.suffix == ".pt2":
         raise ConfigError(
             f"--out {out_path}: with --format export the .pt2 program goes next to the "
@@ -223,7 +223,7 @@ def export_model(
         scripted = torch.jit.freeze(torch.jit.script(net))
         _atomic_write(
             out_path,
-            lambda tmp: scripted.save(str(tmp), _extra_files={METADATA_FILE: meta_json}),
+            lambda buf: torch.jit.save(scripted, buf, _extra_files={METADATA_FILE: meta_json}),
         )
     written = [out_path]
 
@@ -233,7 +233,7 @@ def export_model(
         program = torch.export.export(net, examples, dynamic_shapes=dynamic)
         pt2 = out_path.with_suffix(".pt2")
         _atomic_write(
-            pt2, lambda tmp: torch.export.save(program, tmp, extra_files={METADATA_FILE: meta_json})
+            pt2, lambda buf: torch.export.save(program, buf, extra_files={METADATA_FILE: meta_json})
         )
         written.append(pt2)
     return written

@@ -23,7 +23,7 @@ import numba
 import numpy as np
 
 from vopdata import __version__, schema
-from vopdata.errors import ShardError
+from vopdata.errors import OutputError, ShardError
 from vopdata.io import cdr
 from vopdata.io.mcapraw import RawMessages, read_raw
 from vopdata.io.mcapwrite import BatchMcapWriter
@@ -124,6 +124,8 @@ class ShardWriter:
                 self._file.flush()
                 os.fsync(self._file.fileno())
                 finished = True
+        except OSError as err:
+            exc = err
         finally:
             self._file.close()
             # Renamed only once complete: an error or Ctrl-C inside finish() itself must not
@@ -132,6 +134,12 @@ class ShardWriter:
                 os.replace(self.tmp_path, self.path)
             else:
                 self.tmp_path.unlink(missing_ok=True)
+        if isinstance(exc, OSError):  # a failed write (a full disk): name the shard
+            from vopdata.io.outputs import explain_os_error
+
+            raise OutputError(
+                explain_os_error(OSError(exc.errno, exc.strerror), self.path)
+            ) from None
 
     # -- channels -------------------------------------------------------------------------
     def _channel(self, env: int, kind: str, msgtype: str) -> int:

@@ -8,6 +8,7 @@ resume where it stopped. Shards run in parallel on local processes or as Ray tas
 
 from __future__ import annotations
 
+import contextlib
 import os
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass
@@ -19,6 +20,7 @@ import numpy as np
 from vopdata.errors import ConfigError, ShardError
 from vopdata.io import list_shards, open_raw, write_manifest
 from vopdata.io.dataset import update_manifest_entry
+from vopdata.io.outputs import check_output
 from vopdata.io.reader import decode_shard
 from vopdata.io.shard import ShardWriter
 from vopdata.schema import METADATA_NAME, parse_topic
@@ -119,6 +121,8 @@ def label_dataset(
         raise ConfigError(f"workers: must be >= 1, got {workers}")
     root = Path(path)
     shards = [str(p) for p in list_shards(root)]
+    # Shards are rewritten in place: their folder must take new files.
+    check_output(root if root.is_dir() else root.parent, flag="DATASET", kind="folder")
     for s in shards:  # temp files of a killed relabel; the shards themselves are intact
         for stale in Path(s).parent.glob(Path(s).name + ".tmp*"):
             stale.unlink(missing_ok=True)
@@ -150,7 +154,8 @@ def label_dataset(
         # Interrupted (Ctrl-C) or failed: a shard may have been rewritten after the last
         # manifest update, so rebuild the manifest from what is on disk before stopping.
         if root.is_dir():
-            write_manifest(root, label_configs=configs)
+            with contextlib.suppress(OSError):  # the first error is the one to report
+                write_manifest(root, label_configs=configs)
         raise
     finally:
         bar.close()

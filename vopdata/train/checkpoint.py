@@ -19,7 +19,7 @@ Writes are atomic (temp file, then rename), so a run killed mid-save keeps its p
 
 from __future__ import annotations
 
-import os
+import io
 import random
 import subprocess
 from pathlib import Path
@@ -40,20 +40,14 @@ __all__ = [
 
 def save_checkpoint(path: str | Path, ckpt: dict[str, Any]) -> Path:
     """Write ``ckpt`` to ``path`` atomically and return the path."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
+    from vopdata.io.outputs import write_bytes_atomic
+
     body = {"format": CHECKPOINT_FORMAT, "format_version": CHECKPOINT_VERSION, **ckpt}
-    try:
-        with open(tmp, "wb") as f:
-            torch.save(body, f)
-            f.flush()
-            os.fsync(f.fileno())  # the rename must not reach the disk before the bytes
-        os.replace(tmp, path)
-    finally:
-        if tmp.exists():
-            tmp.unlink()
-    return path
+    # Serialised in memory, then written by Python: torch's own file writer turns a full disk
+    # into an opaque RuntimeError, where this gives one line naming the checkpoint.
+    buf = io.BytesIO()
+    torch.save(body, buf)
+    return write_bytes_atomic(path, buf.getvalue())
 
 
 def rng_state() -> dict[str, Any]:

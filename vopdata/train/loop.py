@@ -347,7 +347,9 @@ def train(
     Raises:
         ConfigError / DatasetError / CheckpointError: bad settings, data or checkpoint.
     """
-    out = Path(out)
+    from vopdata.io.outputs import check_output
+
+    out = check_output(out, flag="--out", kind="folder")  # checked now, created later
     dist_info = Distributed.from_env()
     device = resolve_device(config.device, dist_info.local_rank)
     threads = config.num_threads or max(1, (os.cpu_count() or 1) // dist_info.world)

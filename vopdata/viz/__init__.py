@@ -163,6 +163,14 @@ def visualize(config: VizConfig) -> VizResult:
     from vopdata.viz.episode import describe, load_episode, with_predictions
 
     _need("rerun")
+    from vopdata.io.outputs import check_output
+
+    # Every output is checked before the (slow) prediction and drawing.
+    check_output(config.out, flag="--out")
+    if config.png_dir is not None:
+        check_output(config.png_dir, flag="--png", kind="folder")
+    if config.mp4 is not None:
+        check_output(config.mp4, flag="--mp4")
     if config.png_dir is not None or config.mp4 is not None:
         _need("cv2")
     predictor = None

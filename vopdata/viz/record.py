@@ -35,6 +35,7 @@ Temporal data is sent column-wise with ``send_columns`` (one call per entity).
 
 from __future__ import annotations
 
+import contextlib
 import os
 import time
 from collections.abc import Iterable
@@ -43,6 +44,8 @@ from pathlib import Path
 
 import numpy as np
 
+from vopdata.errors import OutputError
+from vopdata.io.outputs import NativeStderr
 from vopdata.labels.metrics import per_sample_metrics
 from vopdata.schema import ROBOT_VX, ROBOT_VY, ROBOT_X, ROBOT_Y, ROBOT_YAW
 from vopdata.viz import geometry as geo
@@ -463,7 +466,9 @@ def record_episode(
     layers = build_layers(ep, vo=vo)
     statics = static_entities(ep, {ly.entity for ly in layers})
     rec = rr.RecordingStream(APPLICATION_ID, recording_id=_recording_id(ep))
+    native_log = NativeStderr()
     try:
+        native_log.__enter__()
         rec.save(tmp, default_blueprint=build_blueprint(ep))
         d = describe(ep)
         rec.send_recording_name(f"{d['shard']} env {d['env']} episode {d['episode']}")
@@ -472,8 +477,23 @@ def record_episode(
         send_layers(rec, ep, layers, columnar=columnar)
         rec.flush()
         rec.disconnect()
+        held = native_log.release(replay=False)
+        if b"file_sink" in held and b"ERROR" in held:
+            # The sink fails some writes (the end of the stream) with a log line alone.
+            raise RuntimeError("its file sink reported a failed write")
+        if held:
+            os.write(2, held)
         os.replace(tmp, out)
+    except RuntimeError as exc:  # rerun's file sink reports write failures this way
+        with contextlib.suppress(Exception):  # drop the broken sink while its log is held
+            rec.disconnect()
+        del rec
+        native_log.release(replay=False)  # its own log lines say the same, several times
+        reason = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        raise OutputError(f"{out}: rerun could not write the recording ({reason}); free some "
+                          "space or choose another location") from None  # fmt: skip
     finally:
+        native_log.release(replay=True)
         if tmp.exists():
             tmp.unlink()
     seconds = time.perf_counter() - t0

@@ -14,7 +14,8 @@ from pathlib import Path
 
 import numpy as np
 
-from vopdata.errors import ConfigError, VopdataError
+from vopdata.errors import ConfigError, OutputError, VopdataError
+from vopdata.io.outputs import NativeStderr, write_bytes_atomic
 from vopdata.schema import ROBOT_VX, ROBOT_VY, ROBOT_X, ROBOT_Y, ROBOT_YAW
 from vopdata.viz import geometry as geo
 from vopdata.viz.episode import Episode
@@ -276,9 +277,10 @@ def write_pngs(ep: Episode, out_dir, steps=None, config: StillConfig | None = No
     for s in steps:
         i = row_of[s]
         path = out_dir / f"env{ep.env}_ep{ep.episode}_step{s:05d}.png"
-        if not cv2.imwrite(str(path), render_frame(ep, i, config, metrics.get(i))):
-            raise VopdataError(f"{path}: OpenCV could not write the PNG")
-        paths.append(path)
+        ok, png = cv2.imencode(".png", render_frame(ep, i, config, metrics.get(i)))
+        if not ok:
+            raise VopdataError(f"{path}: OpenCV could not encode the PNG")
+        paths.append(write_bytes_atomic(path, png.tobytes()))
     return paths
 
 
@@ -315,6 +317,18 @@ def write_mp4(
         for i in range(len(ep)):
             writer.write(render_frame(ep, i, cfg, metrics.get(i)))
         writer.release()
+        # OpenCV drops write errors (a full disk): read the file back before it takes the name.
+        quiet = NativeStderr().__enter__()  # ffmpeg's own complaint about a cut file
+        try:
+            cap = cv2.VideoCapture(str(tmp))
+            frames = int(cap.get(cv2.CAP_PROP_FRAME_COUNT)) if cap.isOpened() else 0
+            cap.release()
+        finally:
+            quiet.release(replay=False)
+        if frames != len(ep):
+            raise OutputError(f"{path}: the video could not be written completely ({frames} of "
+                              f"{len(ep)} frames readable); free some space or choose another "
+                              "location")  # fmt: skip
         os.replace(tmp, path)
     finally:
         writer.release()
