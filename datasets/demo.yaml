@@ -7,7 +7,7 @@
 # unless marked required; the values below are the defaults spelt out. Validated on load: a bad
 # field fails with one line naming this file and the field.
 name: demo
-description: small demo of the training arena (4 shards of 32 envs x 150 steps)
+description: small demo of the training arena (6 shards of 32 envs x 150 steps; vopdata demo also collects 2 held-out shards)
 
 arena:
   size: [10.0, 5.0]                       # length (x) and width (y)
@@ -87,6 +87,6 @@ driver:
 collect:                                  # defaults of `vopdata collect sim` (flags override)
   envs: 32
   steps: 150
-  shards: 4
+  shards: 6
   chain_shards: 1                         # every shard a fresh rollout: episodes start in the shard
   warmup_steps: 0

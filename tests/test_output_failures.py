@@ -116,12 +116,23 @@ def test_a_full_disk(inputs, tmp_path, capsys, verb):
     argv = _commands(ds, cfg, ckpt, out, label_ds)[verb]
     # viz writes a 0.16 MB recording before the 0.26 MB video: let that one through.
     limit = 200_000 if verb == "viz --mp4" else 20_000
-    soft, hard = resource.getrlimit(resource.RLIMIT_FSIZE)
-    resource.setrlimit(resource.RLIMIT_FSIZE, (limit, hard))
-    try:
-        line = _one_line(capsys, argv)
-    finally:
-        resource.setrlimit(resource.RLIMIT_FSIZE, (soft, hard))
+    if verb.startswith("viz"):
+        # rerun keeps process-wide state that a failed sink can leave stuck: its own process.
+        def cap():
+            resource.setrlimit(resource.RLIMIT_FSIZE, (limit, resource.RLIM_INFINITY))
+
+        proc = subprocess.run([sys.executable, "-m", "vopdata.cli", *argv], capture_output=True,
+                              text=True, timeout=300, preexec_fn=cap)  # fmt: skip
+        lines = proc.stderr.strip().splitlines()
+        assert proc.returncode == 2 and len(lines) == 1, (proc.returncode, proc.stderr)
+        line = lines[0]
+    else:
+        soft, hard = resource.getrlimit(resource.RLIMIT_FSIZE)
+        resource.setrlimit(resource.RLIMIT_FSIZE, (limit, hard))
+        try:
+            line = _one_line(capsys, argv)
+        finally:
+            resource.setrlimit(resource.RLIMIT_FSIZE, (soft, hard))
     assert "free some space or write elsewhere" in line or "free some space or choose" in line
     assert "Errno" not in line, line
     if verb == "label":  # the shards are as they were, and no temp file is left

@@ -121,6 +121,13 @@ class LabelMeta:
     robot_radius: float
     box_model: str = "exact"
 
+    def __post_init__(self) -> None:
+        # Shards store these as float32. Keeping the shortest decimal that round-trips float32
+        # prints 0.35 as 0.35 (not 0.3499999940395355), and makes a LabelMeta read back from
+        # data equal one built from the config or from an older checkpoint's dict.
+        for name in ("v_max", "horizon", "robot_radius"):
+            object.__setattr__(self, name, float(str(np.float32(getattr(self, name)))))
+
     @property
     def angle_min(self) -> float:
         return ANGLE_MIN

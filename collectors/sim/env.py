@@ -88,8 +88,12 @@ class LevelStats:
             getattr(self, k)[:] += getattr(other, k)
 
     def table(self) -> str:
-        """A per-level text table of success and collision rates."""
-        lines = ["level  episodes  success  collision  timeout  near-miss/sample  collision/sample"]
+        """A per-level text table of success and collision rates.
+
+        ``ended`` counts the episodes that ended in the recorded samples, the number that
+        ``vopdata info`` reports as ended (its episode total also counts running ones).
+        """
+        lines = ["level     ended  success  collision  timeout  near-miss/sample  collision/sample"]
         for lv in range(self.levels):
             n, s = int(self.episodes[lv]), int(self.samples[lv])
             if n == 0 and s == 0:

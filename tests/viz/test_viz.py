@@ -330,7 +330,7 @@ def test_bad_input_is_one_line_errors(data, ckpt, tmp_path, capsys):
         visualize(VizConfig(path=str(data), out=out, steps=(40, 50)))
     with pytest.raises(DatasetError, match="no samples for env 7"):
         visualize(VizConfig(path=str(data), out=out, env=7))
-    with pytest.raises(ConfigError, match=r"--png-steps: steps \[99\]"):
+    with pytest.raises(ConfigError, match=r"--png-steps: steps 99 not in"):  # no list repr
         visualize(VizConfig(path=str(data), out=out, png_dir=str(tmp_path), png_steps=(99,)))
     assert not Path(out).exists()  # validated before anything was written
     not_a_model = tmp_path / "junk.pt"

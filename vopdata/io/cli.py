@@ -43,7 +43,8 @@ def run_info(args: argparse.Namespace) -> int:
         f"shards          {info['shards']}",
         f"samples         {info['samples']}",
         f"envs            {info['envs']}",
-        f"episodes        {info['episodes']}",
+        f"episodes        {info['episodes']} ({info['episodes_ended']} ended; one cut by a "
+        "shard boundary counts once per shard)",
         f"label sets      {_coverage(info) or 'none'}",
         f"bytes/sample    {bps:.0f}" if bps else "bytes/sample    -",
         f"scenario mix    {mix}",

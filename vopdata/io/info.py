@@ -7,7 +7,7 @@ from pathlib import Path
 
 import numpy as np
 
-from vopdata.errors import DamagedShardError
+from vopdata.errors import DamagedShardError, ShardError
 from vopdata.io.reader import cache_entries
 from vopdata.schema import Version, parse_topic
 
@@ -19,7 +19,7 @@ def dataset_info(path: str) -> dict:
     root = Path(path)
     files = list_shards(root)
     manifest = read_manifest(root) if root.is_dir() else None
-    samples = envs = episodes = 0
+    samples = envs = episodes = ended = 0
     topics: set[str] = set()
     label_shards: Counter = Counter()  # label-set id -> shards that hold it
     label_samples: Counter = Counter()  # label-set id -> samples with a label of it
@@ -32,6 +32,11 @@ def dataset_info(path: str) -> dict:
         except DamagedShardError as exc:
             damaged.append(f"{f.name}: {exc.damage}; nothing readable")
             continue
+        except ShardError as exc:  # not a shard at all: listed, and the others still counted
+            if root.is_file():
+                raise
+            damaged.append(f"{f.name}: unreadable ({exc})")
+            continue
         versions.add(cols.schema_version)
         topics.update(f"/env_*/{p.kind}" if (p := parse_topic(t)) else t for t in cols.topics)
         a = cols.arrays
@@ -40,6 +45,7 @@ def dataset_info(path: str) -> dict:
         envs += len(np.unique(a["env"]))
         key = np.asarray(a["env"]).astype(np.int64) << 40 | np.asarray(a["episode"])
         episodes += len(np.unique(key))
+        ended += int(np.count_nonzero(np.asarray(a["termination"])))  # one per ended episode
         for k in cols.label_meta:
             label_shards[k] += 1
             lab = np.asarray(a[f"label/{k}"])
@@ -59,6 +65,7 @@ def dataset_info(path: str) -> dict:
         "samples": samples,
         "envs": envs,
         "episodes": episodes,
+        "episodes_ended": ended,
         "topics": sorted(topics),
         "label_sets": sorted(label_shards),
         # Per label set: shards holding it and labelled samples, of the readable part.

@@ -418,6 +418,14 @@ def _load_checked(files: list[Path], *, cache: bool) -> tuple[list, list[ShardDa
     return parts, damage
 
 
+def _names(paths) -> str:
+    """Paths for a message: one path as it is, several joined (never a list repr)."""
+    if isinstance(paths, (str, os.PathLike)):
+        return str(paths)
+    paths = [str(p) for p in paths]
+    return ", ".join(paths[:3]) + (f" and {len(paths) - 3} more" if len(paths) > 3 else "")
+
+
 def damage_message(damage) -> str:
     """One line naming each damaged shard, and what to do."""
     names = "; ".join(f"{Path(d.path).name} ({d.reason})" for d in damage)
@@ -491,7 +499,7 @@ def load_samples(
     files = [f for p in ([paths] if isinstance(paths, (str, os.PathLike)) else paths)
              for f in list_shards(p)]  # fmt: skip
     if not files:
-        raise DatasetError(f"{paths}: no shards found")
+        raise DatasetError(f"{_names(paths)}: no shards found")
     parts, damage = _load_checked(files, cache=cache)
     if damage and not skip_damaged:
         raise DamagedDataError(damage_message(damage), damage)
@@ -503,7 +511,8 @@ def load_samples(
             raise DamagedDataError(f"{damage_message(damage)}: nothing readable is left", damage)
     beams = {p.arrays["scans"].shape[1] for p in parts}
     if len(beams) > 1:
-        raise DatasetError(f"{paths}: shards have different beam counts {sorted(beams)}")
+        raise DatasetError(f"{_names(paths)}: shards have different beam counts "
+                           f"({', '.join(map(str, sorted(beams)))})")  # fmt: skip
     names = sorted({s for p in parts for s in p.scenario_names})
     name_idx = {s: i for i, s in enumerate(names)}
     m = max((p.arrays["obstacles"].shape[1] for p in parts if "obstacles" in p.arrays), default=0)
@@ -512,7 +521,8 @@ def load_samples(
     if label_set is not None:
         if label_set not in label_ids:
             raise DatasetError(
-                f"{paths}: no label set {label_set!r} (present: {label_ids or 'none'}); "
+                f"{_names(paths)}: no label set {label_set!r} (present: "
+                f"{', '.join(label_ids) or 'none'}); "
                 "run `vopdata label` with that config"
             )
         label_ids = [label_set]

@@ -75,7 +75,7 @@ class LabelConfig:
         """Inverse of :meth:`to_dict`; unknown keys raise :class:`ConfigError`."""
         unknown = set(data) - {"directions", "v_max", "horizon", "robot_radius", "box_model"}
         if unknown:
-            raise ConfigError(f"LabelConfig got unknown fields {sorted(unknown)}")
+            raise ConfigError(f"LabelConfig got unknown fields {', '.join(sorted(unknown))}")
         return cls(**data)
 
     @classmethod

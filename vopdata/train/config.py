@@ -108,7 +108,8 @@ class TrainConfig:
 
         known = {f.name for f in _fields(VOPNetConfig)}
         unknown = sorted(set(self.model) - known) if isinstance(self.model, dict) else []
-        need(not unknown, "model", f"unknown vopnet arguments {unknown}; known: {sorted(known)}")
+        need(not unknown, "model", f"unknown vopnet arguments {', '.join(unknown)}; known: "
+             f"{', '.join(sorted(known))}")  # fmt: skip
         for key in ("beams", "history", "directions", "v_max", "range_max", "ego_motion"):
             need(key not in self.model, "model", f"must not set {key!r}: it comes from the data")
         need(0.0 < self.val_fraction < 1.0, "val_fraction", "must be in (0, 1)")

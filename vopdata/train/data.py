@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from vopdata.errors import ConfigError, DatasetError
+from vopdata.errors import ConfigError, DatasetError, ShardError
 from vopdata.records import LabelMeta, SampleArrays
 from vopdata.schema import ROBOT_X, ROBOT_YAW
 
@@ -59,12 +59,20 @@ class ShardSplit:
 def expand_paths(paths: Iterable[str | Path], what: str = "DATA") -> list[str]:
     """Each path is a shard or a dataset folder; returns the sorted unique shard paths."""
     from vopdata.io import list_shards
+    from vopdata.io.mcapraw import MAGIC
 
     out: set[str] = set()
     for p in paths:
         found = list_shards(Path(p))
         if not found:
             raise DatasetError(f"{what} {p}: holds no complete shard (*.mcap)")
+        for s in found:
+            # Checked here, before the split: a stray file would otherwise surface as "cannot
+            # be split" or as a decode error halfway through loading.
+            with open(s, "rb") as f:
+                if f.read(len(MAGIC)) != MAGIC:
+                    raise ShardError(f"{what} {s}: not an MCAP file (no MCAP magic at its start); "
+                                     "pass vopdata shards, or move this file out of the folder")  # fmt: skip
         out.update(str(Path(s).resolve()) for s in found)
     if not out:
         raise DatasetError(f"{what}: no shard given")

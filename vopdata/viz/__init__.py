@@ -191,7 +191,7 @@ def visualize(config: VizConfig) -> VizResult:
         missing = sorted(set(config.png_steps) - {int(s) for s in ep.step})
         if missing:
             raise ConfigError(
-                f"--png-steps: steps {missing} not in the selection "
+                f"--png-steps: steps {', '.join(map(str, missing))} not in the selection "
                 f"(steps {int(ep.step.min())}..{int(ep.step.max())})"
             )
     t_pred = 0.0

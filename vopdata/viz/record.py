@@ -35,7 +35,6 @@ Temporal data is sent column-wise with ``send_columns`` (one call per entity).
 
 from __future__ import annotations
 
-import contextlib
 import os
 import time
 from collections.abc import Iterable
@@ -44,8 +43,7 @@ from pathlib import Path
 
 import numpy as np
 
-from vopdata.errors import OutputError
-from vopdata.io.outputs import NativeStderr
+from vopdata.io.outputs import write_bytes_atomic
 from vopdata.labels.metrics import per_sample_metrics
 from vopdata.schema import ROBOT_VX, ROBOT_VY, ROBOT_X, ROBOT_Y, ROBOT_YAW
 from vopdata.viz import geometry as geo
@@ -449,8 +447,10 @@ def record_episode(
 ) -> RecordResult:
     """Write the recording of ``ep`` to ``out`` (an ``.rrd``), with its blueprint.
 
-    The file is written under a temporary name and renamed when complete, so a crash never
-    leaves a truncated recording at ``out``.
+    The recording is built in memory and written through a temporary file that is renamed
+    when complete, so a crash never leaves a truncated recording at ``out``, and a failed write
+    (a full disk) is one error naming ``out``. rerun's own file sink is not used: on a failed
+    write it logs, and sometimes hangs, instead of raising.
 
     Args:
         ep: the episode (with ``labels`` and/or ``pred``).
@@ -460,42 +460,21 @@ def record_episode(
     """
     rr = _rr()
     out = Path(out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = out.with_name(f".{out.stem}.tmp{os.getpid()}.rrd")
     t0 = time.perf_counter()
     layers = build_layers(ep, vo=vo)
     statics = static_entities(ep, {ly.entity for ly in layers})
     rec = rr.RecordingStream(APPLICATION_ID, recording_id=_recording_id(ep))
-    native_log = NativeStderr()
-    try:
-        native_log.__enter__()
-        rec.save(tmp, default_blueprint=build_blueprint(ep))
-        d = describe(ep)
-        rec.send_recording_name(f"{d['shard']} env {d['env']} episode {d['episode']}")
-        for entity, arch in statics:
-            rec.log(entity, arch, static=True)
-        send_layers(rec, ep, layers, columnar=columnar)
-        rec.flush()
-        rec.disconnect()
-        held = native_log.release(replay=False)
-        if b"file_sink" in held and b"ERROR" in held:
-            # The sink fails some writes (the end of the stream) with a log line alone.
-            raise RuntimeError("its file sink reported a failed write")
-        if held:
-            os.write(2, held)
-        os.replace(tmp, out)
-    except RuntimeError as exc:  # rerun's file sink reports write failures this way
-        with contextlib.suppress(Exception):  # drop the broken sink while its log is held
-            rec.disconnect()
-        del rec
-        native_log.release(replay=False)  # its own log lines say the same, several times
-        reason = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
-        raise OutputError(f"{out}: rerun could not write the recording ({reason}); free some "
-                          "space or choose another location") from None  # fmt: skip
-    finally:
-        native_log.release(replay=True)
-        if tmp.exists():
-            tmp.unlink()
+    memory = rec.memory_recording()
+    rec.send_blueprint(build_blueprint(ep), make_active=False, make_default=True)
+    d = describe(ep)
+    rec.send_recording_name(f"{d['shard']} env {d['env']} episode {d['episode']}")
+    for entity, arch in statics:
+        rec.log(entity, arch, static=True)
+    send_layers(rec, ep, layers, columnar=columnar)
+    rec.flush()
+    data = memory.drain_as_bytes()
+    rec.disconnect()
+    write_bytes_atomic(out, data)
     seconds = time.perf_counter() - t0
     entities = tuple(sorted({e for e, _ in statics} | {ly.entity for ly in layers}))
     return RecordResult(out, out.stat().st_size, seconds, entities)

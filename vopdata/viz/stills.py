@@ -267,7 +267,8 @@ def write_pngs(ep: Episode, out_dir, steps=None, config: StillConfig | None = No
     missing = [s for s in steps if s not in row_of]
     if missing:
         raise ConfigError(
-            f"--png-steps: steps {missing} not in the selection (steps {int(ep.step.min())}.."
+            f"--png-steps: steps {', '.join(map(str, missing))} not in the selection (steps "
+            f"{int(ep.step.min())}.."
             f"{int(ep.step.max())})"
         )
     out_dir = Path(out_dir)
