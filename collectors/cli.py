@@ -8,7 +8,10 @@ The contract every collector keeps is in this package's docstring (:mod:`vopdata
 from __future__ import annotations
 
 import argparse
+import functools
 import importlib
+
+from vopdata.io.lock import add_lock_timeout, dataset_lock
 
 __all__ = ["COLLECTORS", "register"]
 
@@ -36,7 +39,20 @@ def register(subparsers) -> None:
                 continue
             raise
         mod.register(sub)
+    for name, collector in sub.choices.items():
+        # One writer per dataset folder, for every collector: taken here, around its verb.
+        add_lock_timeout(collector)
+        collector.set_defaults(func=functools.partial(_locked, collector.get_default("func"),
+                                                      name))  # fmt: skip
     p.set_defaults(func=lambda args: _need_collector(p))
+
+
+def _locked(func, name: str, args: argparse.Namespace) -> int:
+    """Run a collector's verb holding the lock of its ``--out`` folder (none for a dry run)."""
+    if not getattr(args, "out", None) or getattr(args, "dry_run", False):
+        return func(args)
+    with dataset_lock(args.out, timeout=args.lock_timeout, verb=f"vopdata collect {name}"):
+        return func(args)
 
 
 def _need_collector(p: argparse.ArgumentParser) -> int:

@@ -3,6 +3,9 @@
 from __future__ import annotations
 
 import argparse
+from pathlib import Path
+
+from vopdata.io.lock import add_lock_timeout, dataset_lock
 
 
 def register(sub) -> None:
@@ -20,6 +23,7 @@ def register(sub) -> None:
     # --quiet as on collect and train; --no-progress is the older spelling, kept working.
     p.add_argument("--quiet", "--no-progress", dest="quiet", action="store_true",
                    help="no progress bar")  # fmt: skip
+    add_lock_timeout(p)
     p.set_defaults(func=run)
 
 
@@ -34,14 +38,22 @@ def run(args: argparse.Namespace) -> int:
         robot_radius=args.robot_radius,
         box_model=args.box_model,
     )
-    report = label_dataset(
-        args.dataset,
-        config=config,
-        workers=args.workers,
-        ray_address=args.ray,
-        replace=args.replace,
-        progress=not args.quiet,
-    )
+    target = Path(args.dataset)
+    if not target.exists():  # no lock (and no folder created) for a path that is not there
+        from vopdata.io import list_shards
+
+        list_shards(target)  # raises its one-line error
+    # One writer per dataset: a shard is locked through its folder.
+    with dataset_lock(target if target.is_dir() else target.parent,
+                      timeout=args.lock_timeout, verb="vopdata label"):  # fmt: skip
+        report = label_dataset(
+            args.dataset,
+            config=config,
+            workers=args.workers,
+            ray_address=args.ray,
+            replace=args.replace,
+            progress=not args.quiet,
+        )
     print(
         f"label set {report.config_id}: {report.count('labelled')} shards labelled, "
         f"{report.count('skipped')} already labelled, {report.count('unlabelled')} unlabelled "
