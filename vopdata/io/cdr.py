@@ -20,6 +20,11 @@ from vopdata import schema
 
 CDR_LE_HEADER = b"\x00\x01\x00\x00"
 
+
+class CdrError(ValueError):
+    """Bytes that cannot be a message of the given type (a length runs past the end)."""
+
+
 _DTYPES = {
     "bool": "u1", "byte": "u1", "char": "u1", "int8": "i1", "uint8": "u1",
     "int16": "<i2", "uint16": "<u2", "int32": "<i4", "uint32": "<u4",
@@ -131,14 +136,22 @@ def _finish(msgtype: str, walker: _Walker, end: int) -> Layout:
 def layout_of_message(msgtype: str, data: bytes) -> Layout:
     """The layout of one serialised message, reading its lengths from the bytes."""
     if data[:4] != CDR_LE_HEADER:
-        raise ValueError(f"data: not little-endian CDR (header {data[:4].hex()})")
+        raise CdrError(f"data: not little-endian CDR (header {data[:4].hex()})")
     body = memoryview(data)[4:]
 
-    def length(_path: str, pos: int) -> int:
-        return int.from_bytes(body[pos : pos + 4], "little")
+    def length(path: str, pos: int) -> int:
+        n = int.from_bytes(body[pos : pos + 4], "little")
+        # Every element takes at least a byte: a longer count is damage, and would walk for ever.
+        if pos + 4 + n > len(body):
+            raise CdrError(f"{path}: length {n} at byte {pos + 4} runs past the "
+                           f"{len(data)}-byte message")  # fmt: skip
+        return n
 
     w = _Walker(length)
-    return _finish(msgtype, w, w.walk(msgtype, 0, "", ""))
+    layout = _finish(msgtype, w, w.walk(msgtype, 0, "", ""))
+    if layout.size > len(data):  # decoding would read past the message
+        raise CdrError(f"a {layout.size}-byte layout in a {len(data)}-byte message")
+    return layout
 
 
 @functools.cache

@@ -107,10 +107,20 @@ def read_manifest(folder: str | os.PathLike) -> dict | None:
     f = Path(folder) / MANIFEST
     if not f.is_file():
         return None
+    fix = "delete it and run `vopdata label` on the folder, which rebuilds it, or re-collect"
     try:
-        return json.loads(f.read_text())
+        manifest = json.loads(f.read_bytes().decode("utf-8"))
+    except UnicodeDecodeError as exc:
+        raise DatasetError(f"{f}: not UTF-8 text (byte {exc.start}); {fix}") from None
     except json.JSONDecodeError as exc:
-        raise DatasetError(
-            f"{f}: not valid JSON ({exc.msg} at line {exc.lineno}); delete it and run "
-            "`vopdata label` on the folder, which rebuilds it, or re-collect"
-        ) from None
+        raise DatasetError(f"{f}: not valid JSON ({exc.msg} at line {exc.lineno}); {fix}") from None
+    # Valid JSON can still be a damaged manifest: check the shape its readers rely on.
+    shards = manifest.get("shards", []) if isinstance(manifest, dict) else None
+    if not (
+        isinstance(shards, list)
+        and all(isinstance(s, dict) and isinstance(s.get("path"), str) for s in shards)
+        and isinstance(manifest.get("label_sets", {}), dict)
+        and isinstance(manifest.get("generator"), (dict, type(None)))
+    ):
+        raise DatasetError(f"{f}: not a vopdata manifest (damaged or foreign); {fix}")
+    return manifest

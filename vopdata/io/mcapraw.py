@@ -23,6 +23,13 @@ MAGIC = b"\x89MCAP0\r\n"
 OP_HEADER, OP_FOOTER, OP_SCHEMA, OP_CHANNEL, OP_MESSAGE, OP_CHUNK = 1, 2, 3, 4, 5, 6
 OP_MESSAGE_INDEX, OP_CHUNK_INDEX, OP_STATISTICS, OP_METADATA = 7, 8, 0x0B, 0x0C
 OP_METADATA_INDEX, OP_SUMMARY_OFFSET, OP_DATA_END = 0x0D, 0x0E, 0x0F
+_OP_NAMES = {
+    OP_HEADER: "header", OP_FOOTER: "footer", OP_SCHEMA: "schema", OP_CHANNEL: "channel",
+    OP_MESSAGE: "message", OP_CHUNK: "chunk", OP_MESSAGE_INDEX: "message index",
+    OP_CHUNK_INDEX: "chunk index", OP_STATISTICS: "statistics", OP_METADATA: "metadata",
+    OP_METADATA_INDEX: "metadata index", OP_SUMMARY_OFFSET: "summary offset",
+    OP_DATA_END: "data end", 0x09: "attachment", 0x0A: "attachment index",
+}  # fmt: skip
 
 
 @dataclass(frozen=True)
@@ -55,6 +62,7 @@ class RawMessages:
         metadata: Metadata records by name.
         complete: the file ends with a footer and magic (it was finalised).
         damage: where the walk stopped early, or None.
+        path: the file it was read from.
     """
 
     buffer: np.ndarray
@@ -67,6 +75,7 @@ class RawMessages:
     metadata: dict[str, dict[str, str]] = field(default_factory=dict)
     complete: bool = False
     damage: str | None = None
+    path: Path | None = None  # the file, for messages
 
     def payload(self, i: int) -> bytes:
         s = int(self.start[i])
@@ -120,12 +129,16 @@ def gather_rows(buf, starts, width):  # pragma: no cover - compiled
 
 def _str(b: memoryview, pos: int) -> tuple[str, int]:
     (n,) = struct.unpack_from("<I", b, pos)
+    if pos + 4 + n > len(b):
+        raise ValueError(f"a string of {n} bytes runs past the record's end")
     return bytes(b[pos + 4 : pos + 4 + n]).decode("utf-8"), pos + 4 + n
 
 
 def _map(b: memoryview, pos: int) -> tuple[dict[str, str], int]:
     (n,) = struct.unpack_from("<I", b, pos)
     end, pos, out = pos + 4 + n, pos + 4, {}
+    if end > len(b):
+        raise ValueError(f"a map of {n} bytes runs past the record's end")
     while pos < end:
         k, pos = _str(b, pos)
         v, pos = _str(b, pos)
@@ -167,6 +180,26 @@ def _decompress_into(compression: str, src: memoryview, dest: np.ndarray) -> tup
     return raw.shape[0], False
 
 
+def _chunk_size_problem(compression: str, src: memoryview, usize: int, room: int) -> str | None:
+    """Why a chunk header's sizes cannot be right, or None (before any allocation)."""
+    if len(src) > room:
+        return "compressed size runs past the chunk record"
+    if compression == "zstd":
+        import zstandard
+
+        try:
+            size = zstandard.get_frame_parameters(src).content_size
+        except zstandard.ZstdError as exc:
+            return f"cannot decompress ({exc})"
+        if size != zstandard.CONTENTSIZE_UNKNOWN and size != usize:
+            return f"uncompressed size {usize} differs from the zstd frame's {size}"
+    elif compression == "" and usize != len(src):
+        return f"uncompressed size {usize} differs from the record's {len(src)}"
+    if usize > 1 << 32:  # no writer makes 4 GiB chunks; a flipped high byte does
+        return f"uncompressed size {usize} is implausible"
+    return None
+
+
 def read_raw(path: Path) -> RawMessages:
     """Scan an MCAP file into :class:`RawMessages`, salvaging complete chunks before damage.
 
@@ -182,36 +215,67 @@ def read_raw(path: Path) -> RawMessages:
         log_time_ns=np.empty(0, np.int64),
         start=np.empty(0, np.int64),
         length=np.empty(0, np.int64),
+        path=Path(path),
     )
     msg_parts: list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]] = []
+    stats: list[int] = []  # the summary's message count
+    declared: dict[tuple[int, int], int] = {}  # (opcode, id) -> file offset of its first record
 
     def handle_stream(buf: np.ndarray, offset: int, top: bool) -> tuple[int, int]:
         ops, starts, lens, end = _walk(buf)
         mv = memoryview(buf)
         footer = False
         chunks: list[tuple[int, int]] = []
-        other = np.flatnonzero(ops != OP_MESSAGE)  # messages are taken as columns below
-        for op, s, ln in zip(ops[other].tolist(), starts[other].tolist(), lens[other].tolist(),
-                             strict=True):  # fmt: skip
-            if op == OP_SCHEMA:
-                (sid,) = struct.unpack_from("<H", mv, s)
-                name, p = _str(mv, s + 2)
-                enc, p = _str(mv, p)
-                (n,) = struct.unpack_from("<I", mv, p)
-                out.schemas[sid] = Schema(sid, name, enc, bytes(mv[p + 4 : p + 4 + n]))
-            elif op == OP_CHANNEL:
-                cid, sid = struct.unpack_from("<HH", mv, s)
-                topic, p = _str(mv, s + 4)
-                enc, p = _str(mv, p)
-                out.channels[cid] = Channel(cid, sid, topic, enc)
-            elif op == OP_METADATA and top:
-                name, p = _str(mv, s)
-                out.metadata[name], _ = _map(mv, p)
+        # Messages are taken as columns below; a message record too short for its header is
+        # parsed (and refused) here.
+        other = np.flatnonzero((ops != OP_MESSAGE) | (lens < 22))
+        for i, op, s, ln in zip(other.tolist(), ops[other].tolist(), starts[other].tolist(),
+                                lens[other].tolist(), strict=True):  # fmt: skip
+            try:
+                rec = _parse_record(op, mv[s : s + ln], top)
+            except (struct.error, UnicodeDecodeError, ValueError) as exc:
+                rec = f"bad {_OP_NAMES.get(op, 'unknown')} record ({exc})"
+            where = f"byte {s - 9 + offset}" if top else f"byte {s - 9} of a chunk"
+            if isinstance(rec, (Schema, Channel)):
+                # A second record of an id (the summary repeats them) must equal the first:
+                # else one of the two is damaged, and every chunk after the first may have
+                # been read under a wrong declaration.
+                table = out.schemas if isinstance(rec, Schema) else out.channels
+                key = (op, rec.id)
+                if rec.id in table and table[rec.id] != rec:
+                    first = declared.get(key)
+                    if first is not None:
+                        chunks = [c for c in chunks if c[0] - 1 < first]
+                        where = f"byte {first}"
+                    name, again = _OP_NAMES[op], s - 9 + offset
+                    rec = f"{name} id {rec.id} declared twice, differently (again at {again})"
+                elif top:
+                    declared.setdefault(key, s - 9 + offset)
+            if isinstance(rec, str):  # top-level records have no CRC: the walk stops here
+                out.damage = f"{where}: {rec}"
+                end = s - 9
+                ops, starts, lens = ops[:i], starts[:i], lens[:i]
+                break
+            if isinstance(rec, Schema):
+                out.schemas[rec.id] = rec
+            elif isinstance(rec, Channel):
+                out.channels[rec.id] = rec
+            elif isinstance(rec, tuple) and op == OP_METADATA:
+                out.metadata[rec[0]] = rec[1]
+            elif isinstance(rec, tuple):  # statistics: (message count,)
+                stats.append(rec[0])
             elif op == OP_CHUNK and top:
                 chunks.append((s, ln))
             elif op == OP_FOOTER and top:
                 footer = True
-        sel = ops == OP_MESSAGE
+        sel = (ops == OP_MESSAGE) & (lens >= 22)
+        if top and chunks and sel.any():
+            # Writers put every message in a chunk or none; a top-level one among chunks is
+            # another record damaged into a message (CRC-free): the walk ends before it.
+            s = int(starts[np.flatnonzero(sel)[0]])
+            out.damage = f"byte {s - 9 + offset}: a message record outside the file's chunks"
+            chunks = [c for c in chunks if c[0] < s]
+            end, sel = s - 9, np.zeros_like(sel)
         if sel.any():
             st = starts[sel]
             idx_c = st[:, None] + np.arange(2)  # (n, 2)
@@ -226,17 +290,47 @@ def read_raw(path: Path) -> RawMessages:
             )
         return end, (footer, chunks)
 
+    def _parse_record(op: int, mv: memoryview, top: bool):
+        """A Schema, Channel, (name, metadata) or (message count,) of statistics; None for a
+        record not needed; a string says why the record is damaged."""
+        if op == OP_SCHEMA:
+            (sid,) = struct.unpack_from("<H", mv, 0)
+            name, p = _str(mv, 2)
+            enc, p = _str(mv, p)
+            (n,) = struct.unpack_from("<I", mv, p)
+            if p + 4 + n > len(mv):
+                return "bad schema record (data runs past its end)"
+            return Schema(sid, name, enc, bytes(mv[p + 4 : p + 4 + n]))
+        elif op == OP_CHANNEL:
+            cid, sid = struct.unpack_from("<HH", mv, 0)
+            topic, p = _str(mv, 4)
+            enc, p = _str(mv, p)
+            return Channel(cid, sid, topic, enc)
+        elif op == OP_METADATA and top:
+            name, p = _str(mv, 0)
+            return name, _map(mv, p)[0]
+        elif op == OP_MESSAGE:
+            return "bad message record (shorter than a message header)"
+        elif op == OP_STATISTICS and top:
+            return struct.unpack_from("<Q", mv, 0)
+        elif op in _OP_NAMES:
+            return None
+        return f"unknown record opcode 0x{op:02x}"
+
     end, (footer, chunks) = handle_stream(data[8:], 8, top=True)
     mv = memoryview(data)
     heads = []
-    for s, _ln in chunks:
+    for s, ln in chunks:
         s += 8  # offsets of the top-level walk are relative to data[8:]
         try:
             _t0, _t1, usize, crc = struct.unpack_from("<QQQI", mv, s)
-            comp, p = _str(mv, s + 28)
+            comp, p = _str(mv[: s + ln], s + 28)
             (rlen,) = struct.unpack_from("<Q", mv, p)
-        except (struct.error, UnicodeDecodeError) as exc:
-            out.damage = f"chunk at byte {s - 9}: bad header ({exc})"
+            bad = _chunk_size_problem(comp, mv[p + 8 : p + 8 + rlen], usize, s + ln - p - 8)
+        except (struct.error, UnicodeDecodeError, ValueError) as exc:
+            bad = f"bad header ({exc})"
+        if bad:  # checked before anything is allocated for it
+            out.damage = f"chunk at byte {s - 9}: {bad}"
             break
         heads.append((s, usize, crc, comp, p + 8, rlen))
     # Top-level messages point into the file's own bytes; chunked ones into their chunk.
@@ -254,11 +348,31 @@ def read_raw(path: Path) -> RawMessages:
         if n != usize or (crc and not verified and zlib.crc32(dest) != crc):
             out.damage = f"chunk at byte {s - 9}: CRC or size mismatch"
             break
+        parts, before = len(msg_parts), out.damage
         handle_stream(dest, base, top=False)
+        if out.damage is not before:  # a bad record inside a chunk: the whole chunk is lost
+            del msg_parts[parts:]
+            out.damage = f"chunk at byte {s - 9}: {out.damage}"
+            break
         base += usize
     tail_ok = data[-8:].tobytes() == MAGIC and footer
+    if out.damage is None and end + 8 == data.shape[0] and not tail_ok:  # cut at a record's end
+        out.damage = f"truncated at byte {data.shape[0]} (no MCAP footer and closing magic)"
     if out.damage is None and end + 8 < data.shape[0] - (8 if tail_ok else 0):
-        out.damage = f"truncated at byte {end + 8} of {data.shape[0]}"
+        if footer:
+            out.damage = (f"{data.shape[0] - end - 8} bytes after the MCAP footer, from byte "
+                          f"{end + 8} (appended garbage?)")  # fmt: skip
+        else:
+            out.damage = f"truncated at byte {end + 8} of {data.shape[0]}"
+    n_msgs = sum(len(m[0]) for m in msg_parts)
+    if out.damage is None and stats and stats[0] != n_msgs:
+        # Catches what no CRC covers: a top-level record damaged into another valid one.
+        out.damage = f"holds {n_msgs} messages, its summary says {stats[0]}"
+    if out.damage is None and msg_parts:
+        channels = np.concatenate([m[0] for m in msg_parts])
+        orphans = int((~np.isin(channels, list(out.channels))).sum())
+        if orphans:
+            out.damage = f"{orphans} messages on undeclared channels"
     out.complete = tail_ok and out.damage is None
     if out.damage is not None and not out.channels:
         raise ShardError(f"{path}: MCAP file damaged before any data ({out.damage})")
@@ -276,6 +390,13 @@ def read_summary(path: Path) -> tuple[dict[int, str], dict[int, int]] | None:
     Reads only the footer and the summary (no chunk is decompressed). Returns None when the file
     has no usable summary (not finalised, or written without statistics).
     """
+    try:
+        return _read_summary(path)
+    except (struct.error, UnicodeDecodeError, ValueError):
+        return None  # a damaged summary is no summary; read_raw says what is wrong
+
+
+def _read_summary(path: Path) -> tuple[dict[int, str], dict[int, int]] | None:
     with open(path, "rb") as f:
         f.seek(0, 2)
         size = f.tell()
@@ -286,21 +407,22 @@ def read_summary(path: Path) -> tuple[dict[int, str], dict[int, int]] | None:
         if tail[-8:] != MAGIC or tail[0] != OP_FOOTER:
             return None
         summary_start, summary_offset_start, _crc = struct.unpack_from("<QQI", tail, 9)
-        if summary_start == 0:
+        end = summary_offset_start or size - 8 - 29
+        if not 8 <= summary_start <= end <= size - 8 - 29:
             return None
         f.seek(summary_start)
-        end = summary_offset_start or size - 8 - 29
         buf = np.frombuffer(f.read(end - summary_start), dtype=np.uint8)
-    ops, starts, _lens, _ = _walk(buf)
+    ops, starts, lens, _ = _walk(buf)
     mv = memoryview(buf)
     topics: dict[int, str] = {}
     counts: dict[int, int] | None = None
-    for op, s in zip(ops.tolist(), starts.tolist(), strict=True):
+    for op, s, ln in zip(ops.tolist(), starts.tolist(), lens.tolist(), strict=True):
+        rec = mv[s : s + ln]
         if op == OP_CHANNEL:
-            (cid,) = struct.unpack_from("<H", mv, s)
-            topics[cid], _ = _str(mv, s + 4)
+            (cid,) = struct.unpack_from("<H", rec, 0)
+            topics[cid], _ = _str(rec, 4)
         elif op == OP_STATISTICS:
-            (n,) = struct.unpack_from("<I", mv, s + 42)  # after the 42 bytes of fixed fields
-            pairs = np.frombuffer(mv[s + 46 : s + 46 + n], dtype=[("c", "<u2"), ("n", "<u8")])
+            (n,) = struct.unpack_from("<I", rec, 42)  # after the 42 bytes of fixed fields
+            pairs = np.frombuffer(rec[46 : 46 + n], dtype=[("c", "<u2"), ("n", "<u8")])
             counts = dict(zip(pairs["c"].tolist(), pairs["n"].tolist(), strict=True))
     return None if counts is None else (topics, counts)

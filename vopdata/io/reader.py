@@ -67,8 +67,15 @@ def decode_messages(raw: RawMessages, msgtype: str, rows: np.ndarray) -> dict[st
     for size in np.unique(lengths).tolist():
         todo = np.flatnonzero(lengths == size)
         while todo.size:
-            layout = cdr.layout_of_message(msgtype, raw.payload(rows[todo[0]]))
+            try:
+                layout = cdr.layout_of_message(msgtype, raw.payload(rows[todo[0]]))
+            except cdr.CdrError as exc:  # its chunk passed its CRC: damage outside chunks
+                raise ShardError(f"{raw.path}: a {msgtype} message is malformed ({exc}); the "
+                                 "shard is damaged: re-collect it") from None  # fmt: skip
             cols, ok = cdr.decode_rows(layout, raw.buffer, raw.start[rows[todo]], gather_rows)
+            if not ok[0]:  # its own layout does not fit it: no progress, and so no end
+                raise ShardError(f"{raw.path}: a {msgtype} message is malformed; the shard is "
+                                 "damaged: re-collect it")  # fmt: skip
             if ok.all():
                 results.append((todo, cols))
                 break
@@ -132,6 +139,9 @@ def decode_shard(path: str | os.PathLike, raw: RawMessages | None = None) -> Sha
                              "re-collect this shard")  # fmt: skip
         raise ShardError(f"{path}: no /env_*/scan messages; a shard needs LiDAR scans")
     scan_rows = by_kind["scan"]
+    damage = raw.damage
+    if damage:
+        scan_rows, damage = _complete_samples(path, raw, by_kind, msg_env, scan_rows)
     env = msg_env[scan_rows]
     t = raw.log_time_ns[scan_rows]
     n = len(scan_rows)
@@ -236,8 +246,31 @@ def decode_shard(path: str | os.PathLike, raw: RawMessages | None = None) -> Sha
     if version.major < schema.SCHEMA_VERSION.major:
         arrays = schema.migrate(arrays, version)
     topics = tuple(sorted(ch.topic for ch in raw.channels.values()))
-    return ShardColumns(arrays, label_meta, names, geometry, has_obstacles, raw.damage,
+    return ShardColumns(arrays, label_meta, names, geometry, has_obstacles, damage,
                         meta["schema_version"], topics, depth_geometry)  # fmt: skip
+
+
+def _complete_samples(path, raw, by_kind, msg_env, scan_rows) -> tuple[np.ndarray, str]:
+    """The scans of a damaged shard whose every per-sample message survived, and the damage.
+
+    A chunk boundary may fall between one instant's scan and its robot, obstacle or episode
+    messages; a sample that lost one of them would be filled in with made-up values (episode 0,
+    no obstacles), so it is dropped and counted. Labels may be missing: that is "unlabelled".
+    """
+    env, t = msg_env[scan_rows], raw.log_time_ns[scan_rows]
+    keep = np.ones(len(scan_rows), bool)
+    for kind in ("robot", "info", "obstacles", "depth"):
+        if kind in by_kind:
+            rows = by_kind[kind]
+            _, at = _join(path, env, t, msg_env[rows], raw.log_time_ns[rows], rows)
+            keep &= np.isin(np.arange(len(scan_rows)), at)
+    dropped = int((~keep).sum())
+    if dropped == len(scan_rows):
+        raise ShardError(f"{path}: no complete sample survives ({raw.damage}); re-collect "
+                         "this shard")  # fmt: skip
+    if dropped:
+        return scan_rows[keep], f"{raw.damage}; {dropped} incomplete samples dropped"
+    return scan_rows, raw.damage
 
 
 def _decode_depth(path, raw, meta, matched, n) -> tuple[DepthGeometry, np.ndarray]:

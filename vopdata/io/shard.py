@@ -23,7 +23,7 @@ import numba
 import numpy as np
 
 from vopdata import __version__, schema
-from vopdata.errors import ShardError
+from vopdata.errors import SchemaVersionError, ShardError
 from vopdata.io import cdr
 from vopdata.io.mcapraw import RawMessages, read_raw
 from vopdata.io.mcapwrite import BatchMcapWriter
@@ -372,8 +372,28 @@ def open_raw(path: str | os.PathLike) -> RawMessages:
             f"{path}: an MCAP file without vopdata metadata; convert it first "
             "(e.g. `vopdata collect` for sim data)"
         )
-    schema.check_readable(schema.Version.parse(meta["schema_version"]), str(path))
+    try:
+        version = schema.Version.parse(meta["schema_version"])
+    except SchemaVersionError as exc:  # it names no file; this one is damaged or foreign
+        raise ShardError(f"{path}: {exc}; the shard is damaged: re-collect it") from None
+    schema.check_readable(version, str(path))
+    _check_metadata(path, meta)
     return raw
+
+
+def _check_metadata(path: Path, meta: dict[str, str]) -> None:
+    """Refuse vopdata metadata whose JSON fields cannot be read (it has no CRC of its own)."""
+    key = "generator"
+    try:
+        json.loads(meta.get(key) or "null")
+        for key, cls in (("geometry", ScanGeometry), ("depth_geometry", DepthGeometry)):
+            if meta.get(key):
+                value = cls(**json.loads(meta[key]))
+                if key == "geometry" and not (isinstance(value.beams, int) and value.beams >= 1):
+                    raise ValueError(f"beams {value.beams!r}")
+    except (ValueError, TypeError) as exc:  # JSONDecodeError is a ValueError
+        raise ShardError(f"{path}: its vopdata metadata is damaged ({key}: {exc}); "
+                         "re-collect this shard") from None  # fmt: skip
 
 
 @numba.njit(cache=True)
