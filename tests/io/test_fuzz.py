@@ -35,28 +35,35 @@ from vopdata.labels.dataset import label_dataset
 SHARD = "shard-00000.mcap"
 CALL_LIMIT_S = 30  # generous: each call takes milliseconds; a hang fails instead of hanging CI
 SAMPLE_KINDS = ("scan", "robot", "info", "obstacles")  # a sample needs all of them (not labels)
-COUNTS = {"runs": 0, "salvaged": 0, "refused": 0}  # for the report printed at the end
+# Outcomes per damaged file, printed at the end (pytest -s): loaded with the damage noted, loaded
+# with nothing to note (the damage hit no byte that is read), or refused with one line.
+COUNTS = {t: {"noted": 0, "clean": 0, "refused": 0} for t in ("shard", "manifest")}
+
+
+def _records(data: bytes):
+    """(offset, opcode, length) of every top-level record of an intact file, framed by hand."""
+    pos, out = 8, []
+    while pos + 9 <= len(data) - 8:
+        op, ln = struct.unpack_from("<BQ", data, pos)
+        out.append((pos, op, ln))
+        pos += 9 + ln
+    return out
 
 
 def _chunk_map(path: Path) -> tuple[list[int], list[set], int]:
     """File offset where each chunk record ends, the (env, time, kind) of the per-sample
     messages in each, and the offset of the DataEnd record.
 
-    Independent of vopdata's reader: record framing by hand, chunk contents by ``mcap``.
+    Independent of vopdata's reader: record framing by :func:`_records`, chunk contents by
+    the ``mcap`` package.
     """
     from mcap.reader import breakup_chunk
     from mcap.records import Channel, Chunk, Message
     from mcap.stream_reader import StreamReader
 
-    data = path.read_bytes()
-    ends, pos = [], 8
-    while pos + 9 <= len(data) - 8:
-        op, ln = struct.unpack_from("<BQ", data, pos)
-        if op == 0x0F:  # DataEnd: the summary follows
-            data_end = pos
-        pos += 9 + ln
-        if op == 0x06:
-            ends.append(pos)
+    records = _records(path.read_bytes())
+    ends = [pos + 9 + ln for pos, op, ln in records if op == 0x06]
+    data_end = next(pos for pos, op, _ in records if op == 0x0F)  # DataEnd: the summary follows
     topics, samples = {}, []
     for rec in StreamReader(str(path), emit_chunks=True).records:
         if isinstance(rec, Channel):
@@ -105,8 +112,9 @@ def intact(tmp_path_factory):
             arrays=a,
             work=root / "work",
         )
-    print(f"\nfuzz: {COUNTS['runs']} corruptions, {COUNTS['salvaged']} loaded (salvaged or "
-          f"intact), {COUNTS['refused']} refused with one line")  # fmt: skip
+    for target, c in COUNTS.items():
+        print(f"\nfuzz {target}: {sum(c.values())} corruptions: {c['noted']} loaded with the "
+              f"damage noted, {c['clean']} loaded with nothing to note, {c['refused']} refused")  # fmt: skip
 
 
 def _bounded(fn):
@@ -165,7 +173,7 @@ def _expected_before(intact, offset: int) -> set:
             if all((e, t, kind) in parts for kind in SAMPLE_KINDS)}  # fmt: skip
 
 
-def _all_calls(intact, work: Path, shard: bytes) -> tuple:
+def _all_calls(intact, work: Path, shard: bytes, target: str | None = None) -> tuple:
     """info, validate, load and label on the damaged folder; returns load's outcome."""
     info, info_err = _bounded(lambda: dataset_info(str(work)))
     problems, _ = _bounded(lambda: validate(str(work)))
@@ -181,8 +189,10 @@ def _all_calls(intact, work: Path, shard: bytes) -> tuple:
         assert report is None or report.count("damaged") == 1
     if loaded is not None and info is not None:
         assert info["samples"] == len(loaded.time_ns)
-    COUNTS["runs"] += 1
-    COUNTS["salvaged" if loaded is not None else "refused"] += 1
+    if target is not None:
+        noted = info is not None and info["damaged"] or info_err is not None
+        outcome = "refused" if loaded is None else "noted" if noted else "clean"
+        COUNTS[target][outcome] += 1
     return loaded, load_err
 
 
@@ -225,7 +235,7 @@ _FUZZ = settings(deadline=None, derandomize=True, database=None,
 def test_fuzzed_shard_salvages_or_refuses(intact, c):
     shard, first, last = _apply(intact.shard, c)
     work = _write(intact, shard, intact.manifest)
-    loaded, err = _all_calls(intact, work, shard)
+    loaded, err = _all_calls(intact, work, shard, "shard")
     got = _check_samples(intact, loaded) if loaded is not None else set()
     everything = _expected_before(intact, len(intact.shard))
     if c[0] == "truncate":
@@ -250,12 +260,12 @@ def test_fuzzed_manifest_is_read_or_refused(intact, c):
         read_manifest(work)
     except VopdataError as exc:
         assert "manifest.json" in str(exc)
-    loaded, _ = _all_calls(intact, work, intact.shard)
+    loaded, _ = _all_calls(intact, work, intact.shard, "manifest")
     assert loaded is not None and len(_check_samples(intact, loaded)) == len(intact.rows)
 
 
 def test_damage_through_the_cli(intact, capsys):
-    """The CLI's side: a salvaged shard is reported, a refused one is one line, exit 2."""
+    """The CLI's side: a salvaged shard is reported, a refused one and an OSError are one line."""
     cut = intact.ends[2] + 5  # three chunks survive
     work = _write(intact, intact.shard[:cut], intact.manifest)
     assert main(["info", str(work)]) == 0
@@ -266,23 +276,20 @@ def test_damage_through_the_cli(intact, capsys):
     assert main(["info", str(work)]) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and err.startswith(f"vopdata info: error: {work / SHARD}: ")
-    # An OSError (the shard is a folder named like one) is one line too.
-    (work / SHARD).unlink()
-    (work / SHARD).mkdir()
-    (work / "shard-00001.mcap").symlink_to(work / "missing")
-    assert main(["validate", str(work)]) != 0
-    out = capsys.readouterr()
-    assert "Traceback" not in out.err + out.out
+    # An OSError (a disk read error, simulated: as root no permission can cause one) is one
+    # line too.
+    import errno
 
+    import vopdata.io.mcapraw as mcapraw
 
-def _records(data: bytes):
-    """(offset, opcode, length) of every top-level record."""
-    pos, out = 8, []
-    while pos + 9 <= len(data) - 8:
-        op, ln = struct.unpack_from("<BQ", data, pos)
-        out.append((pos, op, ln))
-        pos += 9 + ln
-    return out
+    def eio(path, **_):
+        raise OSError(errno.EIO, "Input/output error", str(path))
+
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(mcapraw.np, "fromfile", eio)
+        assert main(["validate", str(work)]) == 2
+    err = capsys.readouterr().err
+    assert err == f"vopdata validate: error: [Errno 5] Input/output error: '{work / SHARD}'\n"
 
 
 def _first(data: bytes, op: int, after: int = 0) -> int:

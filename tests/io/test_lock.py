@@ -65,13 +65,14 @@ def test_second_writer_refuses_naming_the_pid_or_waits_and_succeeds(tmp_path, ds
 
     holder = _frozen_holder(tmp_path, ds)
     try:
-        # Second writers at once (each CLI start takes seconds): two refuse, one waits until
-        # the holder is done.
+        # Second writers at once (each CLI start takes seconds): label and both collectors
+        # refuse, one more label waits until the holder is done.
         refusers = [
             subprocess.Popen([*CLI, *argv, "--quiet"], env=_env(tmp_path), stdout=subprocess.PIPE,
                              stderr=subprocess.PIPE, text=True)
             for argv in (["label", str(ds)],
-                         ["collect", "sim", "--out", str(ds), "--shards", "1", "--no-label"])
+                         ["collect", "sim", "--out", str(ds), "--shards", "1", "--no-label"],
+                         ["collect", "bag", str(tmp_path / "x.bag"), "--out", str(ds)])
         ]  # fmt: skip
         waiter = subprocess.Popen([*CLI, "label", str(ds), "--quiet", "--lock-timeout", "120"],
                                   env=_env(tmp_path), stdout=subprocess.PIPE,
@@ -137,6 +138,9 @@ def test_lock_in_process(tmp_path):
     (tmp_path / "f").write_text("x")
     with pytest.raises(DatasetError, match="f: exists and is not a folder"):
         with dataset_lock(tmp_path / "f"):
+            pass
+    with pytest.raises(DatasetError, match=r"cannot create the dataset folder \(.*/f is a file\)"):
+        with dataset_lock(tmp_path / "f" / "sub" / "ds"):
             pass
     with pytest.raises(ConfigError, match="--lock-timeout: must be >= 0"):
         with dataset_lock(tmp_path, timeout=-1):

@@ -106,7 +106,10 @@ def dataset_lock(folder: str | os.PathLike, *, timeout: float = 0.0, command: st
     try:
         folder.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
-        raise DatasetError(f"{folder}: cannot create the dataset folder ({exc.strerror}); "
+        why = exc.strerror
+        if blocker := next((p for p in folder.parents if p.exists() and not p.is_dir()), None):
+            why = f"{blocker} is a file"
+        raise DatasetError(f"{folder}: cannot create the dataset folder ({why}); "
                            "pass a writable location") from None  # fmt: skip
     path = folder / LOCK_FILE
     try:

@@ -220,6 +220,8 @@ def read_raw(path: Path) -> RawMessages:
     msg_parts: list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]] = []
     stats: list[int] = []  # the summary's message count
     declared: dict[tuple[int, int], int] = {}  # (opcode, id) -> file offset of its first record
+    ambiguous: set[tuple[int, int]] = set()  # (opcode, id) declared twice, differently
+    conflicts: list[str] = []
 
     def handle_stream(buf: np.ndarray, offset: int, top: bool) -> tuple[int, int]:
         ops, starts, lens, end = _walk(buf)
@@ -238,19 +240,21 @@ def read_raw(path: Path) -> RawMessages:
             where = f"byte {s - 9 + offset}" if top else f"byte {s - 9} of a chunk"
             if isinstance(rec, (Schema, Channel)):
                 # A second record of an id (the summary repeats them) must equal the first:
-                # else one of the two is damaged, and every chunk after the first may have
-                # been read under a wrong declaration.
+                # else one of the two is damaged, and neither can be trusted. The messages
+                # under that id are dropped; nothing else depends on it.
                 table = out.schemas if isinstance(rec, Schema) else out.channels
-                key = (op, rec.id)
+                key, here = (op, rec.id), s - 9 + offset
                 if rec.id in table and table[rec.id] != rec:
-                    first = declared.get(key)
-                    if first is not None:
-                        chunks = [c for c in chunks if c[0] - 1 < first]
-                        where = f"byte {first}"
-                    name, again = _OP_NAMES[op], s - 9 + offset
-                    rec = f"{name} id {rec.id} declared twice, differently (again at {again})"
-                elif top:
-                    declared.setdefault(key, s - 9 + offset)
+                    first = declared.get(key, "?")
+                    conflicts.append(f"byte {first}: {_OP_NAMES[op]} id {rec.id} declared "
+                                     f"twice, differently (again at {here})")  # fmt: skip
+                    was = table[rec.id]
+                    if not (isinstance(rec, Schema) and (was.name, was.encoding) == (rec.name,
+                            rec.encoding)):  # fmt: skip
+                        ambiguous.add(key)  # (a schema's text alone is never read: kept)
+                    continue
+                if top:
+                    declared.setdefault(key, here)
             if isinstance(rec, str):  # top-level records have no CRC: the walk stops here
                 out.damage = f"{where}: {rec}"
                 end = s - 9
@@ -373,14 +377,26 @@ def read_raw(path: Path) -> RawMessages:
         orphans = int((~np.isin(channels, list(out.channels))).sum())
         if orphans:
             out.damage = f"{orphans} messages on undeclared channels"
-    out.complete = tail_ok and out.damage is None
-    if out.damage is not None and not out.channels:
-        raise ShardError(f"{path}: MCAP file damaged before any data ({out.damage})")
     out.buffer = buffer[:base]
     if msg_parts:
         out.channel, out.log_time_ns, out.start, out.length = (
             np.concatenate([m[i] for m in msg_parts]) for i in range(4)
         )
+    if conflicts:
+        bad = {cid for op, cid in ambiguous if op == OP_CHANNEL}
+        bad |= {c.id for c in out.channels.values() if (OP_SCHEMA, c.schema_id) in ambiguous}
+        keep = ~np.isin(out.channel, list(bad))
+        out.channel, out.log_time_ns, out.start, out.length = (
+            a[keep] for a in (out.channel, out.log_time_ns, out.start, out.length)
+        )
+        for cid in bad:
+            out.channels.pop(cid, None)
+        if bad:
+            conflicts.append(f"{int((~keep).sum())} messages of those ids dropped")
+        out.damage = "; ".join(filter(None, [out.damage, *conflicts]))
+    out.complete = tail_ok and out.damage is None
+    if out.damage is not None and not out.channels:
+        raise ShardError(f"{path}: MCAP file damaged before any data ({out.damage})")
     return out
 
 

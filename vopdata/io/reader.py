@@ -256,12 +256,14 @@ def _complete_samples(path, raw, by_kind, msg_env, scan_rows) -> tuple[np.ndarra
     A chunk boundary may fall between one instant's scan and its robot, obstacle or episode
     messages; a sample that lost one of them would be filled in with made-up values (episode 0,
     no obstacles), so it is dropped and counted. Labels may be missing: that is "unlabelled".
+    Every writer records robot and episode messages with each scan (ShardWriter.write_step), so
+    a damaged shard without any has lost them too.
     """
     env, t = msg_env[scan_rows], raw.log_time_ns[scan_rows]
     keep = np.ones(len(scan_rows), bool)
     for kind in ("robot", "info", "obstacles", "depth"):
-        if kind in by_kind:
-            rows = by_kind[kind]
+        if kind in by_kind or kind in ("robot", "info"):
+            rows = by_kind.get(kind, np.empty(0, np.int64))
             _, at = _join(path, env, t, msg_env[rows], raw.log_time_ns[rows], rows)
             keep &= np.isin(np.arange(len(scan_rows)), at)
     dropped = int((~keep).sum())
