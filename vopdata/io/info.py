@@ -19,7 +19,8 @@ def dataset_info(path: str) -> dict:
     root = Path(path)
     files = list_shards(root)
     manifest = read_manifest(root) if root.is_dir() else None
-    samples = envs = episodes = ended = 0
+    samples = envs = episodes = ended = readable = 0
+    first_error: ShardError | None = None
     topics: set[str] = set()
     label_shards: Counter = Counter()  # label-set id -> shards that hold it
     label_samples: Counter = Counter()  # label-set id -> samples with a label of it
@@ -29,14 +30,13 @@ def dataset_info(path: str) -> dict:
     for f in files:
         try:
             cols = load_shard(f)  # decoded once; a cached shard is only hashed
-        except DamagedShardError as exc:
-            damaged.append(f"{f.name}: {exc.damage}; nothing readable")
+        except ShardError as exc:  # listed, and the other shards still counted
+            first_error = first_error or exc
+            what = f"{exc.damage}; nothing readable" if isinstance(exc, DamagedShardError) else (
+                f"unreadable ({exc})")  # fmt: skip
+            damaged.append(f"{f.name}: {what}")
             continue
-        except ShardError as exc:  # not a shard at all: listed, and the others still counted
-            if root.is_file():
-                raise
-            damaged.append(f"{f.name}: unreadable ({exc})")
-            continue
+        readable += 1
         versions.add(cols.schema_version)
         topics.update(f"/env_*/{p.kind}" if (p := parse_topic(t)) else t for t in cols.topics)
         a = cols.arrays
@@ -55,6 +55,8 @@ def dataset_info(path: str) -> dict:
             scenario_mix[names[int(i)]] += int(c)
         if cols.damage:
             damaged.append(f"{f.name}: {cols.damage}")
+    if readable == 0 and first_error is not None:
+        raise first_error  # nothing to summarise: the reason is the answer
     size = sum(f.stat().st_size for f in files)
     entries = [e for f in files for e in cache_entries(f)]
     return {
