@@ -22,8 +22,10 @@ pytest.importorskip("mujoco")
 torch = pytest.importorskip("torch")
 
 # Computed at commit 76d8afe4dbaa7158a3f13d7797bb78ce06fe1113, before the package-layout move;
-# they must not change.
-COLLECTION_SHA256 = "f337091e0156783144f35b3ee7daadd6506f066080d5ad35579368d0fb29e0ca"
+# they must not change. The collection digest was re-pinned once, deliberately, for schema 1.2.0:
+# the shards and the manifest record the schema version string, and that string is the only
+# change (the label and model digests, which do not hold it, are the 76d8afe values).
+COLLECTION_SHA256 = "58aa9d84530730f1f8a96fb3bf908b907641b28490e7a6a5cad62e5bb27e07fe"
 LABELS_SHA256 = "c7fe82acd65d11320a16e82364134a02d0bb962f6d3a3f2afc33fc18ad757a4c"
 MODEL_SHA256 = "ab6819ce33ba9de78133865d8cfde4389c3b9ec716c4d54962d64a9bc4b68240"
 
