@@ -92,6 +92,7 @@ def predict(model, data, idx=None, *, batch_size: int = 1024, device=None, autoc
 
 
 PREDICT_BATCH = 256  # samples per forward pass of Predictor.predict
+DESIGN_PERIOD_NS = 20_000_000  # VOP-Net's training recipes step at 50 Hz
 
 
 @dataclass(frozen=True)
@@ -126,6 +127,28 @@ class Predictor:
     label_config: dict | None = None
     step: int | None = None
     device: torch.device = torch.device("cpu")
+    sample_period_ns: int | None = None  # of its training data, when the file says
+
+    def period_warning(self, data_period_ns: int | None, what: str) -> str | None:
+        """One line when ``what``'s sample period differs from the training data's by > 10 %.
+
+        A model's T-frame history means T sample periods: at another period the same frames
+        span another stretch of time. Files that record no period are taken as the 20 ms
+        (50 Hz) of VOP-Net's training recipes.
+        """
+        if not data_period_ns:
+            return None
+        trained = self.sample_period_ns or DESIGN_PERIOD_NS
+        if abs(data_period_ns / trained - 1.0) <= 0.1:
+            return None
+        note = "" if self.sample_period_ns else " (assumed: the file records no period)"
+        return (
+            f"{self.path}: trained on samples every {trained / 1e6:.1f} ms{note}, {what} has "
+            f"{data_period_ns / 1e6:.1f} ms: its {self.history}-frame history spans "
+            f"{self.history * data_period_ns / 1e6:.0f} ms instead of "
+            f"{self.history * trained / 1e6:.0f} ms; convert bags with `vopdata collect bag "
+            f"--rate {1e9 / trained:g}`, or train on data of this period"
+        )
 
     def require_beams(self, beams: int, what: str) -> None:
         """Refuse scans of another LiDAR layout: ``what`` names them (``DATA``, ``the scenario``).
@@ -210,6 +233,7 @@ def load_predictor(path: str | os.PathLike, *, map_location: Any = "cpu") -> Pre
                 label_config=label,
                 step=int(step) if step is not None else None,
                 device=device,
+                sample_period_ns=meta.get("sample_period_ns"),
             )
         except (KeyError, TypeError, ValueError) as exc:
             raise CheckpointError(
@@ -232,4 +256,5 @@ def load_predictor(path: str | os.PathLike, *, map_location: Any = "cpu") -> Pre
         label_config=label,
         step=int(ckpt["step"]),
         device=device,
+        sample_period_ns=ckpt.get("sample_period_ns"),
     )

@@ -161,6 +161,12 @@ class SampleArrays:
         geometry: the scan layout shared by all samples.
         depth: (N, rows, cols) float32 z-depth images (NaN where a sample has none), or None
             unless every shard has images from one camera (``depth_geometry``).
+        scan_valid: (N, B) bool, True where beam j of sample i lies inside its LiDAR's field of
+            view; None when every beam of every sample is seen (360-degree scans). Unseen beams
+            hold NaN in ``scans``: unknown, never free (see ``schema/README.md``, 1.2.0).
+        sample_period_ns: the time between consecutive samples of an episode, ns: the shards'
+            ``sample_period_ns`` metadata, else the median step of their log times; None when
+            the shards disagree or no episode has two samples.
     """
 
     time_ns: np.ndarray
@@ -186,6 +192,8 @@ class SampleArrays:
     geometry: ScanGeometry = ScanGeometry()
     depth: np.ndarray | None = None
     depth_geometry: DepthGeometry | None = None
+    scan_valid: np.ndarray | None = None
+    sample_period_ns: int | None = None
 
     def __len__(self) -> int:
         return int(self.time_ns.shape[0])

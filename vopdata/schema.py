@@ -11,6 +11,7 @@
 from __future__ import annotations
 
 import functools
+import json
 import re
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -67,6 +68,69 @@ def beam_angles(n: int) -> np.ndarray:
     The one layout of scans and labels alike: ``-pi + j * 2*pi / n``.
     """
     return ANGLE_MIN + np.arange(n, dtype=np.float64) * (2.0 * np.pi / n)
+
+
+# -- field of view and sample period (since 1.2.0) -------------------------------------------
+
+# Metadata keys beside ``geometry`` (ScanGeometry(**json) would reject a new key inside it).
+SCAN_FOV_KEY = "scan_fov"  # JSON {"angle_min": rad, "angle_max": rad}: the sector the LiDAR sees
+SAMPLE_PERIOD_KEY = "sample_period_ns"  # int ns between consecutive samples of an episode
+
+
+def fov_beam_mask(angle_min: float, angle_max: float, n: int) -> np.ndarray:
+    """(n,) bool: beam/direction ``j`` of ``n`` lies in the sector ``[angle_min, angle_max]``.
+
+    The sector runs counter-clockwise from ``angle_min`` to ``angle_max`` (rad, robot frame; its
+    edges, not beam centres). A sector of 2*pi or more covers every beam.
+    """
+    width = float(angle_max) - float(angle_min)
+    if width >= 2.0 * np.pi - 1e-9:
+        return np.ones(n, bool)
+    rel = np.mod(beam_angles(n) - float(angle_min), 2.0 * np.pi)  # (n,) ccw from the sector start
+    return rel <= width + 1e-9
+
+
+def parse_scan_fov(meta: dict) -> tuple[float, float] | None:
+    """The ``scan_fov`` sector (angle_min, angle_max) of a shard's metadata, None when absent.
+
+    A shard without the key (every 1.0/1.1 shard, every 360-degree shard) sees every beam.
+    """
+    text = meta.get(SCAN_FOV_KEY)
+    if not text:
+        return None
+    d = json.loads(text)
+    return float(d["angle_min"]), float(d["angle_max"])
+
+
+def unseen_directions(valid: np.ndarray, directions: int) -> np.ndarray:
+    """(..., directions) bool: directions whose nearest beam the LiDAR does not see.
+
+    Args:
+        valid: (..., B) per-beam validity (True = inside the field of view).
+        directions: d of a label set; direction ``j`` is at ``-pi + j * 2*pi / d`` like beams.
+    """
+    valid = np.asarray(valid, bool)
+    b = valid.shape[-1]
+    nearest = np.rint(np.arange(directions) * (b / directions)).astype(np.int64) % b  # (d,)
+    return ~valid[..., nearest]
+
+
+def clear_unseen(regions: np.ndarray, valid: np.ndarray | None) -> np.ndarray:
+    """Regions (n, d, 2) with every unseen direction emptied to (0, 0): unknown is never safe.
+
+    Args:
+        regions: (n, d, 2) safe (v_lo, v_hi), m/s, robot frame.
+        valid: (n, B) or (B,) per-beam validity of the samples' scans, or None (all seen).
+
+    Returns:
+        ``regions`` itself when ``valid`` is None, else a float32 copy.
+    """
+    if valid is None:
+        return regions
+    out = np.array(regions, dtype=np.float32)
+    unseen = np.broadcast_to(unseen_directions(valid, out.shape[1]), out.shape[:2])  # (n, d)
+    out[unseen] = 0.0  # both bounds
+    return out
 
 
 # -- column layouts ---------------------------------------------------------------------------

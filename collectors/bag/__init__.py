@@ -1,8 +1,8 @@
 """The bag collector: ``vopdata collect bag``, recorded ROS bags converted into shards.
 
 It reads ROS 1 ``.bag`` files, ROS 2 bag folders (sqlite3 or mcap storage) and bare ``.mcap``
-files through ``rosbags.highlevel.AnyReader``, resamples each 360-degree
-``sensor_msgs/msg/LaserScan`` onto the dataset's beam layout, interpolates the robot state
+files through ``rosbags.highlevel.AnyReader``, resamples each
+``sensor_msgs/msg/LaserScan`` (any field of view) onto the dataset's beam layout, interpolates the robot state
 (``nav_msgs/msg/Odometry`` or ``geometry_msgs/msg/PoseStamped``) to the scan stamps, and writes
 one shard per bag with :class:`vopdata.io.ShardWriter` (no obstacle ground truth). See
 :mod:`vopdata.collectors.bag.convert` for the conversion rules.

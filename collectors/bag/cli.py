@@ -11,8 +11,8 @@ def register(sub) -> None:
         "bag",
         help="convert ROS 1/ROS 2 bags (LaserScan + odometry) into shards",
         description="Convert ROS 1 .bag files, ROS 2 bag folders (sqlite3 or mcap) and .mcap "
-        "files into a dataset folder: one shard per bag, 360-degree scans resampled onto "
-        "--beams beams, robot state interpolated from odometry (or a pose topic) to the scan "
+        "files into a dataset folder: one shard per bag, scans resampled onto --beams beams "
+        "(beams outside a narrower field of view are NaN: unseen), robot state interpolated from odometry (or a pose topic) to the scan "
         "stamps, no obstacle ground truth.",
     )
     s.add_argument("paths", nargs="+", metavar="PATH", help="bag file or ROS 2 bag folder")
@@ -25,7 +25,12 @@ def register(sub) -> None:
                    help="geometry_msgs/PoseStamped topic, used without odometry (default: by type)")  # fmt: skip
     s.add_argument("--assume-static", action="store_true",
                    help="without odometry or pose: the robot stood still at the world origin")  # fmt: skip
-    s.add_argument("--beams", type=int, default=360, help="beams of the dataset's scan layout")
+    s.add_argument(
+        "--beams", type=int, default=360, help="beams of the dataset's scan layout (default: 360)"
+    )
+    s.add_argument("--rate", type=float, default=None, metavar="HZ",
+                   help="resample the samples to HZ, each taking the scan nearest in time "
+                   "(default: the native scan rate)")  # fmt: skip
     s.add_argument("--time", choices=("header", "record"), default="header",
                    help="sample time: header.stamp (default) or the bag's record time")  # fmt: skip
     s.add_argument("--shard-samples", type=int, default=None, metavar="N",
@@ -51,6 +56,7 @@ def run_bag(args) -> int:
         time=args.time,
         shard_samples=args.shard_samples,
         dry_run=args.dry_run,
+        rate=args.rate,
     )
     res = convert_bags(cfg)
     if cfg.dry_run:

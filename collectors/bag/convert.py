@@ -9,11 +9,14 @@ Rules (the contract of ``vopdata collect bag``):
   ``nav_msgs/msg/Odometry``, ``geometry_msgs/msg/PoseStamped``; the one with most messages when a
   bag has several). Without odometry and pose, the robot is assumed static at the world origin
   only with ``assume_static``.
-* **Scans** must cover 360 degrees (narrower fields of view are refused: the schema cannot mark
-  unseen sectors yet). Each is resampled onto ``beams`` beams at ``-pi + j * 2*pi / beams``
+* **Scans** are resampled onto ``beams`` beams at ``-pi + j * 2*pi / beams``
   (robot frame, the laser frame is taken as the robot frame: no tf lookup) by nearest beam; when
   several source beams fall into one target beam the nearest range wins. NaN, +-inf, ranges below
-  ``range_min`` or above ``range_max`` become +inf (no return).
+  ``range_min`` or above ``range_max`` become +inf (no return). A scan narrower than 360 degrees
+  leaves the beams outside its sector (each source beam covers half an increment either side)
+  NaN, and the shard records the sector in its ``scan_fov`` metadata (schema 1.2.0).
+* **Rate**: samples at the native scan rate, or on a ``rate`` grid per episode, each grid stamp
+  taking the nearest scan; the shard's ``sample_period_ns`` metadata records the period.
 * **Robot state** (world frame = the odometry/pose frame): x, y linear and yaw (unwrapped) linear
   between state messages, at each scan stamp; velocities (world frame, m/s and rad/s) are central
   differences of the interpolated pose over +-``VELOCITY_HALF_WINDOW_NS``. Scans outside the
@@ -31,6 +34,7 @@ Rules (the contract of ``vopdata collect bag``):
 
 from __future__ import annotations
 
+import json
 import math
 import time as _time
 from dataclasses import asdict, dataclass, field
@@ -74,6 +78,7 @@ class BagConfig:
         time: ``"header"`` (header.stamp) or ``"record"`` (the bag's record time).
         shard_samples: split a bag's samples into shards of at most this many (None: one shard).
         dry_run: report what would be used, write nothing.
+        rate: output rate, Hz (None: the native scan rate); see :func:`rate_grid`.
     """
 
     paths: tuple[str, ...]
@@ -86,6 +91,7 @@ class BagConfig:
     time: str = "header"
     shard_samples: int | None = None
     dry_run: bool = False
+    rate: float | None = None
 
     def check(self) -> None:
         """Raise ConfigError for a value outside its range."""
@@ -95,6 +101,8 @@ class BagConfig:
             raise ConfigError(f"--beams {self.beams}: must be at least 8")
         if self.time not in ("header", "record"):
             raise ConfigError(f"--time {self.time!r}: must be 'header' or 'record'")
+        if self.rate is not None and not (0 < self.rate <= 1000):
+            raise ConfigError(f"--rate {self.rate}: must be above 0 and at most 1000 Hz")
         if self.shard_samples is not None and self.shard_samples < 1:
             raise ConfigError(f"--shard-samples {self.shard_samples}: must be at least 1")
         if not self.dry_run and not self.out:
@@ -289,16 +297,9 @@ def _read(reader, path: Path, cfg: BagConfig) -> tuple[dict, dict]:
         return plan, {}
     msg = reader.deserialize(first[2], first[0].msgtype)
     a_min, inc, n, r_min, r_max = _scan_layout(msg)
-    fov = abs(inc) * n
     plan["scan_layout"] = {"angle_min": a_min, "angle_increment": inc, "beams": n,
-                           "range_min": r_min, "range_max": r_max}  # fmt: skip
-    if fov < FULL_CIRCLE - 0.5 * abs(inc) - 1e-6:
-        plan["problem"] = (
-            f"{path}: scan topic {scan_t} covers {math.degrees(fov):.0f} degrees "
-            f"({a_min:.3f} to {a_min + inc * (n - 1):.3f} rad); narrow fields of view are not "
-            "supported yet (the schema cannot mark unseen sectors): only 360-degree scans convert"
-        )
-        return plan, {}
+                           "range_min": r_min, "range_max": r_max,
+                           "fov_deg": round(math.degrees(min(abs(inc) * n, FULL_CIRCLE)), 3)}  # fmt: skip
     if not state_c and not cfg.assume_static:
         plan["problem"] = (
             f"{path}: no {ODOM_TYPE} or {POSE_TYPE} topic; name one with --odom-topic/"
@@ -376,8 +377,23 @@ def _beam_map(angle_min: float, inc: float, n_src: int, beams: int):
     return order, starts, sorted_tgt[starts], nearest
 
 
+def scan_sector(angle_min: float, angle_increment: float, n: int) -> tuple[float, float] | None:
+    """The sector (rad, robot frame, counter-clockwise edges) a scan's beams cover; None for 360.
+
+    Each source beam covers half an increment either side of its centre.
+    """
+    if abs(angle_increment) * n >= FULL_CIRCLE - 0.5 * abs(angle_increment) - 1e-6:
+        return None
+    ends = (angle_min, angle_min + angle_increment * (n - 1))
+    half = 0.5 * abs(angle_increment)
+    return min(ends) - half, max(ends) + half
+
+
 def resample_scans(ranges, angle_min, angle_increment, range_min, range_max, beams):
-    """Resample 360-degree scans onto ``beams`` beams at ``-pi + j * 2*pi / beams``.
+    """Resample scans onto ``beams`` beams at ``-pi + j * 2*pi / beams``.
+
+    A scan narrower than 360 degrees leaves the target beams outside its sector
+    (:func:`scan_sector`, the rule of :func:`vopdata.schema.fov_beam_mask`) NaN: unseen.
 
     Args:
         ranges: (S, n) source ranges, m, beam i at ``angle_min + i * angle_increment`` (rad,
@@ -389,16 +405,28 @@ def resample_scans(ranges, angle_min, angle_increment, range_min, range_max, bea
         beams: target beams.
 
     Returns:
-        (S, beams) float32, m; +inf = no return. A target beam takes the nearest range of the
-        source beams nearest to it, else the range of its nearest source beam.
+        (S, beams) float32, m; +inf = no return, NaN = outside the field of view. A target beam
+        takes the nearest range of the source beams nearest to it, else the range of its
+        nearest source beam.
     """
+    from vopdata.schema import beam_angles, fov_beam_mask
+
     r = np.asarray(ranges, dtype=np.float32)
+    n_src = r.shape[1]
     with np.errstate(invalid="ignore"):
         bad = ~np.isfinite(r) | (r < range_min) | (r > range_max)
     r = np.where(bad, np.float32(np.inf), r)
-    order, starts, targets, nearest = _beam_map(angle_min, angle_increment, r.shape[1], beams)
+    order, starts, targets, nearest = _beam_map(angle_min, angle_increment, n_src, beams)
+    sector = scan_sector(angle_min, angle_increment, n_src)
+    if sector is not None:
+        # Nearest source beam by angle inside the sector (the full-circle map wraps around).
+        rel = np.mod(beam_angles(beams) - sector[0], FULL_CIRCLE)  # (beams,) ccw from the edge
+        k = np.clip((rel / abs(angle_increment)).astype(np.int64), 0, n_src - 1)
+        nearest = k if angle_increment > 0 else n_src - 1 - k
     out = r[:, nearest]
     out[:, targets] = np.minimum.reduceat(r[:, order], starts, axis=1)
+    if sector is not None:
+        out[:, ~fov_beam_mask(*sector, beams)] = np.nan  # unseen, not "no return"
     return out
 
 
@@ -485,25 +513,33 @@ def convert_one(path: str | Path, cfg: BagConfig) -> tuple[dict, BagData | None]
         if (~inside).any():
             dropped["outside the state messages' time span"] = int(np.count_nonzero(~inside))
         times, ranges = times[inside], ranges[inside]
-        robot = interpolate_state(st, sx, times)
-        state_info["used"] = int(len(st))
-        state_info["interpolated_to_scans"] = int(len(times))
-    else:
-        robot = np.zeros((len(times), 6))  # assume_static: at the world origin, standing still
-        state_info["assumed"] = "static at the world origin (--assume-static)"
     if len(times) == 0:
         raise DatasetError(
             f"{path}: no scan left to convert ({_describe(dropped) or 'no scans'}); check the "
             "stamps (try --time record) and the odometry topic"
         )
-    scans = resample_scans(ranges, a_min, inc, r_min, r_max, cfg.beams)
     # Episodes: a jump over GAP_PERIODS median periods starts a new one at step 0.
     d = np.diff(times)
     period = float(np.median(d)) if len(d) else 0.0
     new_ep = np.r_[True, d > GAP_PERIODS * period] if len(d) else np.array([True])
     episode = np.cumsum(new_ep) - 1
-    starts = np.flatnonzero(new_ep)
-    step = np.arange(len(times)) - starts[episode]
+    rate_info = None
+    if cfg.rate is not None:
+        pick, episode, rate_info = rate_grid(times, episode, cfg.rate)
+        if rate_info["scans_not_picked"]:
+            dropped["not picked by --rate"] = rate_info["scans_not_picked"]
+        times, ranges = rate_info.pop("time_ns"), ranges[pick]
+    starts = np.flatnonzero(np.r_[True, episode[1:] != episode[:-1]])
+    step = np.arange(len(times)) - starts[episode]  # episodes are 0, 1, ... in time order
+    if len(st):
+        robot = interpolate_state(st, sx, times)
+        state_info["used"] = int(len(st))
+        state_info["interpolated_to_samples"] = int(len(times))
+    else:
+        robot = np.zeros((len(times), 6))  # assume_static: at the world origin, standing still
+        state_info["assumed"] = "static at the world origin (--assume-static)"
+    scans = resample_scans(ranges, a_min, inc, r_min, r_max, cfg.beams)
+    sector = scan_sector(a_min, inc, n_src)
     info = {
         **_source_info(Path(path)),
         "scan_topic": plan["scan_topic"],
@@ -519,8 +555,48 @@ def convert_one(path: str | Path, cfg: BagConfig) -> tuple[dict, BagData | None]
         "state": state_info,
         "episodes": int(len(starts)),
         "median_scan_period_ns": int(period),
+        "sample_period_ns": int(rate_info["period_ns"] if rate_info else period),
+        "scan_fov": None if sector is None else {"angle_min": sector[0], "angle_max": sector[1]},
     }
+    if rate_info:
+        info["rate"] = rate_info
     return plan, BagData(str(path), times, scans, robot, episode, step, r_min, r_max, info)
+
+
+def rate_grid(time_ns: np.ndarray, episode: np.ndarray, rate_hz: float):
+    """Resample scan stamps to ``rate_hz``: per episode a grid from its first stamp.
+
+    Each grid stamp takes the scan nearest to it in time (a scan's ranges are never blended);
+    the sample's stamp is the grid stamp, so the robot state is interpolated there.
+
+    Returns:
+        ``(pick, episode, info)``: (S',) indices of the scans used, (S',) their episodes, and
+        JSON-able counts (``time_ns`` holds the (S',) grid stamps; popped by the caller).
+    """
+    period = int(round(1e9 / rate_hz))
+    picks, eps, grid = [], [], []
+    bounds = np.flatnonzero(np.r_[True, episode[1:] != episode[:-1], True])
+    for lo, hi in zip(bounds[:-1].tolist(), bounds[1:].tolist(), strict=True):
+        t = time_ns[lo:hi]
+        g = t[0] + period * np.arange((int(t[-1]) - int(t[0])) // period + 1, dtype=np.int64)
+        right = np.minimum(np.searchsorted(t, g), len(t) - 1)  # first scan at or after g
+        left = np.maximum(right - 1, 0)
+        j = np.where(np.abs(g - t[left]) <= np.abs(t[right] - g), left, right)  # the nearer
+        picks.append(lo + j)
+        eps.append(episode[lo + j])
+        grid.append(g)
+    pick = np.concatenate(picks)
+    used = np.unique(pick)
+    offset = np.abs(np.concatenate(grid) - time_ns[pick])
+    info = {
+        "hz": float(rate_hz),
+        "period_ns": period,
+        "scans_not_picked": int(len(time_ns) - len(used)),
+        "scans_repeated": int(len(pick) - len(used)),
+        "max_scan_offset_ns": int(offset.max()) if len(offset) else 0,
+        "time_ns": np.concatenate(grid),
+    }
+    return pick, np.concatenate(eps), info
 
 
 def _describe(counts: dict) -> str:
@@ -545,7 +621,7 @@ def _source_info(path: Path) -> dict:
 def _write_shards(data: BagData, cfg: BagConfig, first_index: int, generator) -> list[str]:
     from vopdata.io import ShardWriter, shard_name
     from vopdata.records import ScanGeometry, StepBatch
-    from vopdata.schema import Termination
+    from vopdata.schema import SAMPLE_PERIOD_KEY, SCAN_FOV_KEY, Termination
 
     geometry = ScanGeometry(beams=cfg.beams, range_min=data.range_min, range_max=data.range_max)
     n = len(data.time_ns)
@@ -555,9 +631,13 @@ def _write_shards(data: BagData, cfg: BagConfig, first_index: int, generator) ->
     zeros = np.zeros(1, np.int64)
     nan2, nan3 = np.full((1, 2), np.nan), np.full((1, 3), np.nan)
     scenario = f"bag:{Path(data.path).stem if Path(data.path).is_file() else Path(data.path).name}"
+    extra = {SAMPLE_PERIOD_KEY: str(data.info["sample_period_ns"])}
+    if data.info["scan_fov"] is not None:
+        extra[SCAN_FOV_KEY] = json.dumps(data.info["scan_fov"])
     for k, lo in enumerate(range(0, n, size)):
         path = Path(cfg.out) / shard_name(first_index + k)
-        with ShardWriter(path, scenario=scenario, geometry=geometry, generator=generator) as w:
+        with ShardWriter(path, scenario=scenario, geometry=geometry, generator=generator,
+                         extra_metadata=extra) as w:  # fmt: skip
             for i in range(lo, min(lo + size, n)):
                 w.write_step(StepBatch(
                     time_ns=int(data.time_ns[i]), env_ids=zeros,

@@ -86,6 +86,7 @@ def write_synth_bag(
     duplicates: tuple[int, ...] = (),
     t0_ns: int = 1_700_000_000_000_000_000,
     static: bool = False,
+    fov: float = 2.0 * math.pi,
 ) -> SynthBag:
     """Write a bag with ``/scan`` (LaserScan) and ``/odom`` (Odometry).
 
@@ -96,13 +97,14 @@ def write_synth_bag(
         scan_hz: scan rate, Hz (scan stamps are offset from the odometry by 13 ms, so that the
             state is interpolated).
         odom_hz: odometry rate, Hz.
-        beams: source beams over 360 degrees, beam i at ``angle_min + i * 2*pi / beams``.
+        beams: source beams over ``fov``, beam i at ``angle_min + i * fov / beams``.
         angle_min: rad, robot frame.
         odom: write the odometry topic.
         gap: (start, end) s without scans.
         duplicates: indices of scans written twice with the same header stamp.
         t0_ns: stamp of the first odometry message.
         static: the robot stands at the origin (for the no-odometry case).
+        fov: field of view, rad (2*pi: a 360-degree scan).
     """
     from rosbags.typesys import Stores, get_typestore
 
@@ -119,7 +121,7 @@ def write_synth_bag(
 
         plugin = StoragePlugin.MCAP if fmt == "mcap" else StoragePlugin.SQLITE3
         writer = Writer(path, version=9, storage_plugin=plugin)
-    inc = 2.0 * math.pi / beams
+    inc = fov / beams
     angles = angle_min + inc * np.arange(beams)
     scan_t = t0_ns + 13_000_000 + np.arange(int(seconds * scan_hz)) * int(1e9 / scan_hz)
     if gap is not None:

@@ -153,12 +153,11 @@ def test_truncated_bag_is_one_line(tmp_path, capsys):
 
 
 @needs_shared
-def test_people_bag_narrow_fov_is_refused(tmp_path, capsys):
+def test_people_bag_without_odometry_is_refused(tmp_path, capsys):
+    # Its conversion with --assume-static is in test_bag_fov.py.
     p = BAGS / "ros1" / "people_walking_scan.bag"
-    for extra in ([], ["--assume-static"]):
-        err = _one_line_error(capsys, [str(p), "--out", str(tmp_path / "x"), *extra])
-        assert str(p) in err and "/scan" in err
-        assert "narrow fields of view are not supported yet" in err
+    err = _one_line_error(capsys, [str(p), "--out", str(tmp_path / "x")])
+    assert str(p) in err and "--assume-static" in err
     assert not (tmp_path / "x").exists()
 
 

@@ -36,6 +36,7 @@ from vopdata.schema import (
     OBS_VY,
     ROBOT_X,
     ROBOT_Y,
+    clear_unseen,
 )
 from vopdata.train.data import choose_label_set, expand_paths, make_train_arrays
 
@@ -235,6 +236,8 @@ def evaluate(
                 f"trained on {asdict(trained)}"
             )
         predictor.require_beams(arr.scans.shape[1], "DATA")
+    warnings = [w for w in [predictor and predictor.period_warning(arr.sample_period_ns, "DATA")]
+                if w]  # fmt: skip
     rows, dropped = _label_rows(arr, label_set)
     if rows.size == 0:
         raise DatasetError(f"DATA: no sample carries a label of set {label_set!r}")
@@ -265,6 +268,12 @@ def evaluate(
             return static_world_labels(arr, rows, meta)
         return cluster_track_labels(arr, rows, meta)
 
+    valid = None if arr.scan_valid is None else arr.scan_valid[rows]  # (n, B) or None
+
+    def run_seen(name: str) -> np.ndarray:
+        # A direction outside the LiDAR's field of view is not safe, whatever a model says.
+        return clear_unseen(run_one(name), valid)
+
     main_name = "model" if predictor is not None else source.split(":", 1)[1]
     result: dict[str, Any] = {
         "model": source,
@@ -272,13 +281,16 @@ def evaluate(
         "label_config": asdict(meta),
         "shards": len(shards),
         "dropped_unlabelled": dropped,
+        "sample_period_ns": arr.sample_period_ns,
+        "warnings": warnings,
     }
-    result.update(evaluate_predictions(run_one(main_name), gt, arr, rows, meta.robot_radius))
+    result.update(evaluate_predictions(run_seen(main_name), gt, arr, rows, meta.robot_radius))
     if predictor is not None and predictor.step is not None:
         result["checkpoint_step"] = predictor.step
     if baselines:
         result["baselines"] = {
-            b: evaluate_predictions(run_one(b), gt, arr, rows, meta.robot_radius) for b in baselines
+            b: evaluate_predictions(run_seen(b), gt, arr, rows, meta.robot_radius)
+            for b in baselines
         }
     return result
 
@@ -310,6 +322,7 @@ def format_report(result: dict[str, Any]) -> str:
             for name, m in res.get(key, {}).items():
                 row(f"{label} {name}", m)
 
+    lines += [f"WARNING: {w}" for w in result.get("warnings", ())]
     table(result["model"], result)
     for name, res in result.get("baselines", {}).items():
         table(f"baseline:{name}", res)

@@ -149,6 +149,7 @@ def build_metadata(model: nn.Module, checkpoint: dict[str, Any] | None = None) -
         "schema_version": ckpt.get("schema_version"),
         "metrics": ckpt.get("metrics"),
         "step": ckpt.get("step"),
+        "sample_period_ns": ckpt.get("sample_period_ns"),  # eval/viz warn on other periods
         "git_commit": ckpt.get("git_commit"),
         "vopdata_version": __version__,
         "torch_version": torch.__version__,

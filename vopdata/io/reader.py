@@ -33,7 +33,7 @@ from vopdata.schema import (
     parse_topic,
 )
 
-CACHE_VERSION = 2
+CACHE_VERSION = 3  # 3: scan_fov and sample_period_ns (schema 1.2.0)
 
 
 @dataclass(frozen=True)
@@ -49,6 +49,8 @@ class ShardColumns:
     schema_version: str = str(schema.SCHEMA_VERSION)  # as written in the shard
     topics: tuple[str, ...] = ()
     depth_geometry: DepthGeometry | None = None  # set when the shard has depth images
+    scan_fov: tuple[float, float] | None = None  # the seen sector (1.2.0); None: all beams
+    sample_period_ns: int | None = None  # as the metadata records it (1.2.0); None: not recorded
 
 
 def decode_messages(raw: RawMessages, msgtype: str, rows: np.ndarray) -> dict[str, np.ndarray]:
@@ -108,6 +110,13 @@ def decode_shard(path: str | os.PathLike, raw: RawMessages | None = None) -> Sha
     raw = open_raw(path) if raw is None else raw
     meta = raw.metadata[METADATA_NAME]
     geometry = ScanGeometry(**json.loads(meta.get("geometry", "{}") or "{}"))
+    try:
+        scan_fov = schema.parse_scan_fov(meta)
+        period = meta.get(schema.SAMPLE_PERIOD_KEY)
+        period = int(period) if period else None
+    except (ValueError, KeyError, TypeError) as exc:
+        raise ShardError(f"{path}: unreadable scan_fov or sample_period_ns metadata ({exc}); "
+                         "re-collect this shard") from None  # fmt: skip
     env_of = np.full(65536, -1, dtype=np.int64)
     kind_of: dict[int, str] = {}
     for cid, ch in raw.channels.items():
@@ -237,7 +246,8 @@ def decode_shard(path: str | os.PathLike, raw: RawMessages | None = None) -> Sha
         arrays = schema.migrate(arrays, version)
     topics = tuple(sorted(ch.topic for ch in raw.channels.values()))
     return ShardColumns(arrays, label_meta, names, geometry, has_obstacles, raw.damage,
-                        meta["schema_version"], topics, depth_geometry)  # fmt: skip
+                        meta["schema_version"], topics, depth_geometry, scan_fov,
+                        period)  # fmt: skip
 
 
 def _decode_depth(path, raw, meta, matched, n) -> tuple[DepthGeometry, np.ndarray]:
@@ -344,6 +354,8 @@ def load_shard(path: str | os.PathLike, *, cache: bool = True) -> ShardColumns:
             info["schema_version"],
             tuple(info["topics"]),
             DepthGeometry(**info["depth_geometry"]) if info.get("depth_geometry") else None,
+            tuple(info["scan_fov"]) if info.get("scan_fov") else None,
+            info.get("sample_period_ns"),
         )
     cols = decode_shard(path)
     if cols.damage is None:
@@ -372,6 +384,8 @@ def _write_cache(entry: Path, cols: ShardColumns) -> None:
         "schema_version": cols.schema_version,
         "topics": list(cols.topics),
         "depth_geometry": asdict(cols.depth_geometry) if cols.depth_geometry else None,
+        "scan_fov": list(cols.scan_fov) if cols.scan_fov else None,
+        "sample_period_ns": cols.sample_period_ns,
     }
     (tmp / "info.json").write_text(json.dumps(info))
     try:
@@ -473,6 +487,13 @@ def load_samples(
     ep_key = out["episode"] + (out["shard"].astype(np.int64) << 40)
     env_key = out["env"].astype(np.int64) + (out["shard"].astype(np.int64) << 32)
     hist, padded = history_indices(env_key, ep_key, out["step"], history)
+    scan_valid = None
+    if any(p.scan_fov for p in parts):  # (N, B): each shard's field-of-view mask, per sample
+        b = next(iter(beams))
+        masks = np.stack([schema.fov_beam_mask(*p.scan_fov, b) if p.scan_fov
+                          else np.ones(b, bool) for p in parts])  # fmt: skip
+        scan_valid = masks[out["shard"]]
+    periods = {p.sample_period_ns or _measured_period(p.arrays) for p in parts}
     return SampleArrays(
         time_ns=out["time_ns"], shard=out["shard"], env=out["env"], episode=out["episode"],
         step=out["step"], scans=out["scans"], robot=out["robot"], command=out["command"],
@@ -485,4 +506,14 @@ def load_samples(
         geometry=parts[0].geometry,
         depth=np.concatenate([p.arrays["depth"] for p in parts]) if has_depth else None,
         depth_geometry=parts[0].depth_geometry if has_depth else None,
+        scan_valid=scan_valid,
+        sample_period_ns=periods.pop() if len(periods) == 1 else None,
     )  # fmt: skip
+
+
+def _measured_period(a: dict) -> int | None:
+    """The median log-time step (ns) between consecutive steps of an episode; None if none."""
+    env, ep, step, t = (np.asarray(a[k]) for k in ("env", "episode", "step", "time_ns"))
+    same = (env[1:] == env[:-1]) & (ep[1:] == ep[:-1]) & (step[1:] == step[:-1] + 1)
+    d = np.diff(t.astype(np.int64))[same]
+    return int(np.median(d)) if d.size else None

@@ -49,12 +49,23 @@ def validate_shard(path: Path) -> list[str]:
         return out + [str(exc)]
     a = cols.arrays
     scans = a["scans"]
-    # +inf means "no return" (REP 117); NaN, -inf and negative ranges are invalid.
-    for what, mask in (("NaN", np.isnan(scans)), ("-inf", np.isneginf(scans)),
+    # +inf means "no return" (REP 117); NaN, -inf and negative ranges are invalid, except that
+    # beams outside a shard's scan_fov (1.2.0) must be NaN: unseen, not free.
+    seen = np.ones(scans.shape[1], bool)
+    if cols.scan_fov is not None:
+        from vopdata.schema import fov_beam_mask
+
+        seen = fov_beam_mask(*cols.scan_fov, scans.shape[1])  # (B,)
+        not_nan = ~np.isnan(scans[:, ~seen])
+        if not_nan.any():
+            out.append(f"{name}: {int(not_nan.sum())} scan ranges outside scan_fov are not NaN "
+                       "(policy: NaN marks an unseen beam); re-collect this shard")  # fmt: skip
+    inside = scans[:, seen]
+    for what, mask in (("NaN", np.isnan(inside)), ("-inf", np.isneginf(scans)),
                        ("negative", scans < 0)):  # fmt: skip
         if mask.any():
             out.append(f"{name}: {int(mask.sum())} {what} scan ranges (policy: finite >= 0, "
-                       "or +inf for no return)")  # fmt: skip
+                       "or +inf for no return; NaN only outside scan_fov)")  # fmt: skip
     for cid, meta in cols.label_meta.items():
         lab = a[f"label/{cid}"]
         if lab.shape[1] != meta.directions:

@@ -20,7 +20,7 @@ from vopdata.errors import ConfigError, ShardError
 from vopdata.io import list_shards, open_raw, write_manifest
 from vopdata.io.reader import decode_shard
 from vopdata.io.shard import ShardWriter
-from vopdata.schema import METADATA_NAME, parse_topic
+from vopdata.schema import METADATA_NAME, clear_unseen, fov_beam_mask, parse_topic
 
 
 @dataclass(frozen=True)
@@ -74,6 +74,8 @@ def label_shard(path: str, config, replace: bool = False) -> ShardLabelResult:
             f"{path}: a stored obstacle row cannot be labelled ({exc}); the shard's obstacle "
             "states are invalid: re-collect it, or fix its producer"
         ) from None
+    if cols.scan_fov is not None:  # directions the LiDAR never saw are not safe (1.2.0)
+        labels = clear_unseen(labels, fov_beam_mask(*cols.scan_fov, cols.geometry.beams))
     shard_meta = dict(raw.metadata[METADATA_NAME])  # copied as it is, version included
 
     def keep(topic: str) -> bool:

@@ -339,6 +339,7 @@ def _train(config, split, out, dist_info, device, restart, on_step, verbose) -> 
             f"--val: {val_arr.geometry.beams}-beam scans, but DATA has {train_arr.geometry.beams}"
         )
     geometry = train_arr.geometry
+    sample_period_ns = train_arr.sample_period_ns  # recorded, so eval/viz can warn on others
     train_data = make_train_arrays(train_arr, label_set, ego_motion=config.ego_motion, what="DATA")
     val_data = make_train_arrays(val_arr, label_set, ego_motion=config.ego_motion, what="--val")
     meta = train_data.meta
@@ -396,6 +397,7 @@ def _train(config, split, out, dist_info, device, restart, on_step, verbose) -> 
         "schema_version": _schema_version(),
         "label_config": asdict(meta),
         "data": split.to_dict(),
+        "sample_period_ns": sample_period_ns,
         "git_commit": commit,
         "world_size": dist_info.world,
     }

@@ -94,7 +94,7 @@ def run(args: argparse.Namespace) -> int:
     if res.mp4 is not None:
         print(f"wrote {res.mp4}")
     for note in res.notes:
-        print(f"note: {note}")
+        print(note if note.startswith("WARNING") else f"note: {note}")
     if config.viewer == "spawn":
         # The viewer reads the finished file (and its blueprint); it outlives this command.
         subprocess.Popen(

@@ -16,7 +16,7 @@ import numpy as np
 
 from vopdata.errors import CheckpointError, DatasetError
 from vopdata.records import LabelMeta, ScanGeometry
-from vopdata.schema import ROBOT_X, ROBOT_Y, ROBOT_YAW
+from vopdata.schema import ROBOT_X, ROBOT_Y, ROBOT_YAW, clear_unseen
 
 if TYPE_CHECKING:  # torch is imported only where a model runs
     from vopdata.models.runtime import Predictor
@@ -42,6 +42,8 @@ class Episode:
         pred: (n, d', 2) predictions, or None without a model.
         pred_v_max: the model's v_max.
         notes: human-readable remarks on choices made (label set picked, metrics skipped).
+        scan_valid: (n, N) bool field-of-view mask of ``scans``, or None (360 degrees).
+        sample_period_ns: the data's sample period (:class:`~vopdata.records.SampleArrays`).
     """
 
     shard_path: str
@@ -62,6 +64,8 @@ class Episode:
     pred: np.ndarray | None = None
     pred_v_max: float | None = None
     notes: tuple[str, ...] = ()
+    scan_valid: np.ndarray | None = None
+    sample_period_ns: int | None = None
 
     def __len__(self) -> int:
         return int(self.time_ns.shape[0])
@@ -226,6 +230,8 @@ def _episode_from(arr, rows, shard, env, episode, label_set, predictor) -> Episo
         labels=labels,
         label_meta=meta,
         notes=tuple(notes),
+        scan_valid=None if arr.scan_valid is None else np.asarray(arr.scan_valid[rows]),
+        sample_period_ns=arr.sample_period_ns,
     )
 
 
@@ -244,7 +250,10 @@ def with_predictions(ep: Episode, predictor: Predictor) -> Episode:
         )
     predictor.require_beams(ep.scans.shape[1], "the data")
     pred = predictor.predict(ep.history_scans, ep.odom if predictor.ego_motion else None)
+    pred = clear_unseen(pred, ep.scan_valid)  # outside the field of view is never safe
     notes = list(ep.notes)
+    if warning := predictor.period_warning(ep.sample_period_ns, "the data"):
+        notes.append(f"WARNING: {warning}")
     if ep.labels is not None and ep.labels.shape[1] != pred.shape[1]:
         notes.append(
             f"model has d={pred.shape[1]} directions, labels d={ep.labels.shape[1]}; "
