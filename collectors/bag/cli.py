@@ -20,6 +20,20 @@ def register(sub) -> None:
         "--out", default=None, help="dataset folder to write (required unless --dry-run)"
     )
     s.add_argument("--scan-topic", default=None, help="LaserScan topic (default: by type)")
+    s.add_argument("--cloud-topic", default=None,
+                   help="sensor_msgs/PointCloud2 topic to slice into scans (default: by type, "
+                   "used when the bag has no LaserScan)")  # fmt: skip
+    s.add_argument("--imu-topic", default=None,
+                   help="sensor_msgs/Imu topic whose orientation levels the clouds (default: by "
+                   "type; without one, the odometry or pose orientation)")  # fmt: skip
+    s.add_argument("--slice-height", type=float, default=0.1, metavar="H",
+                   help="keep cloud points within +-H m of the plane at sensor height "
+                   "(default: 0.1)")  # fmt: skip
+    s.add_argument("--cloud-range-min", type=float, default=0.1, metavar="M",
+                   help="nearer cloud points are no return (default: 0.1 m)")  # fmt: skip
+    s.add_argument("--cloud-range-max", type=float, default=10.0, metavar="M",
+                   help="farther cloud points are no return; the shards' range_max "
+                   "(default: 10.0 m)")  # fmt: skip
     s.add_argument("--odom-topic", default=None, help="nav_msgs/Odometry topic (default: by type)")
     s.add_argument("--pose-topic", default=None,
                    help="geometry_msgs/PoseStamped topic, used without odometry (default: by type)")  # fmt: skip
@@ -57,6 +71,11 @@ def run_bag(args) -> int:
         shard_samples=args.shard_samples,
         dry_run=args.dry_run,
         rate=args.rate,
+        cloud_topic=args.cloud_topic,
+        imu_topic=args.imu_topic,
+        slice_height=args.slice_height,
+        cloud_range_min=args.cloud_range_min,
+        cloud_range_max=args.cloud_range_max,
     )
     res = convert_bags(cfg)
     if cfg.dry_run:

@@ -23,9 +23,13 @@ Rules (the contract of ``vopdata collect bag``):
   state messages' time span are dropped (never extrapolated). The command and goal columns are
   NaN: a bag records no command or goal that vopdata could trust.
 * **Time**: ``header.stamp`` by default, or the record time (``time="record"``), int ns.
+* **Clouds** (``sensor_msgs/msg/PointCloud2``, by flag or when there is no LaserScan) are sliced
+  into scans on the dataset's beams by :mod:`vopdata.collectors.bag.cloud`, levelled by the IMU
+  orientation, else the odometry or pose orientation; empty and truncated clouds are dropped
+  (counted) and end the episode.
 * **Episodes**: scans with a stamp not after the previous kept one are dropped (duplicate or
-  non-monotonic, counted); a jump of more than ``GAP_PERIODS`` median scan periods ends an
-  episode and the next scan starts a new one at step 0. An episode's last sample has
+  non-monotonic, counted); a jump of more than ``GAP_PERIODS`` median scan periods, or a dropped
+  cloud, ends an episode and the next scan starts a new one at step 0. An episode's last sample has
   termination TIMEOUT (the recording stopped, nothing terminal happened); all others NONE.
 * **Output**: one shard per bag (or per ``shard_samples`` samples), scenario ``bag:<stem>``, env 0,
   obstacles None (no ground truth), curriculum level 0; the manifest's generator config records
@@ -58,6 +62,8 @@ __all__ = [
 SCAN_TYPE = "sensor_msgs/msg/LaserScan"
 ODOM_TYPE = "nav_msgs/msg/Odometry"
 POSE_TYPE = "geometry_msgs/msg/PoseStamped"
+CLOUD_TYPE = "sensor_msgs/msg/PointCloud2"
+IMU_TYPE = "sensor_msgs/msg/Imu"
 GAP_PERIODS = 3.0  # a stamp jump above this many median scan periods ends an episode
 VELOCITY_HALF_WINDOW_NS = 50_000_000  # central-difference half window (smooths odometry jitter)
 FULL_CIRCLE = 2.0 * math.pi
@@ -79,6 +85,13 @@ class BagConfig:
         shard_samples: split a bag's samples into shards of at most this many (None: one shard).
         dry_run: report what would be used, write nothing.
         rate: output rate, Hz (None: the native scan rate); see :func:`rate_grid`.
+        cloud_topic: PointCloud2 topic to slice into scans (None: by type, used without a
+            LaserScan topic).
+        imu_topic: sensor_msgs/Imu topic whose orientation levels the clouds (None: by type;
+            without one, the odometry or pose orientation).
+        slice_height: h, m: cloud points within +-h of the horizontal plane at sensor height.
+        cloud_range_min: m, nearer cloud points are no return.
+        cloud_range_max: m, farther cloud points are no return (the shard's range_max).
     """
 
     paths: tuple[str, ...]
@@ -92,6 +105,11 @@ class BagConfig:
     shard_samples: int | None = None
     dry_run: bool = False
     rate: float | None = None
+    cloud_topic: str | None = None
+    imu_topic: str | None = None
+    slice_height: float = 0.1
+    cloud_range_min: float = 0.1
+    cloud_range_max: float = 10.0
 
     def check(self) -> None:
         """Raise ConfigError for a value outside its range."""
@@ -103,6 +121,11 @@ class BagConfig:
             raise ConfigError(f"--time {self.time!r}: must be 'header' or 'record'")
         if self.rate is not None and not (0 < self.rate <= 1000):
             raise ConfigError(f"--rate {self.rate}: must be above 0 and at most 1000 Hz")
+        if not self.slice_height > 0:
+            raise ConfigError(f"--slice-height {self.slice_height}: must be above 0 m")
+        if not 0 <= self.cloud_range_min < self.cloud_range_max:
+            raise ConfigError(f"--cloud-range-min {self.cloud_range_min} / --cloud-range-max "
+                              f"{self.cloud_range_max}: need 0 <= min < max")  # fmt: skip
         if self.shard_samples is not None and self.shard_samples < 1:
             raise ConfigError(f"--shard-samples {self.shard_samples}: must be at least 1")
         if not self.dry_run and not self.out:
@@ -265,6 +288,12 @@ def _read(reader, path: Path, cfg: BagConfig) -> tuple[dict, dict]:
     scan_t, scan_c, scan_why = _pick(conns, SCAN_TYPE, cfg.scan_topic, "--scan-topic", path, found)
     odom_t, odom_c, odom_why = _pick(conns, ODOM_TYPE, cfg.odom_topic, "--odom-topic", path, found)
     pose_t, pose_c, pose_why = _pick(conns, POSE_TYPE, cfg.pose_topic, "--pose-topic", path, found)
+    cloud_t, cloud_c, cloud_why = _pick(conns, CLOUD_TYPE, cfg.cloud_topic, "--cloud-topic", path,
+                                        found)  # fmt: skip
+    if cloud_t is not None and (cfg.cloud_topic is not None or scan_t is None):
+        # A cloud is sliced only when asked for, or when the bag has no LaserScan.
+        scan_t, scan_c = cloud_t, cloud_c
+        scan_why = f"{cloud_why}, sliced at +-{cfg.slice_height:g} m"
     plan = {
         "path": str(path),
         "topics": {c.topic: c.msgtype for c in conns},
@@ -283,23 +312,36 @@ def _read(reader, path: Path, cfg: BagConfig) -> tuple[dict, dict]:
         state_c = []
     if scan_t is None:
         plan["problem"] = (
-            f"{path}: no {SCAN_TYPE} topic (it has: "
+            f"{path}: no {SCAN_TYPE} topic and no {CLOUD_TYPE} topic (it has: "
             + (", ".join(f"{t} ({m})" for t, m in sorted(plan["topics"].items())) or "no topics")
-            + "); record the scan or name it with --scan-topic"
+            + "); record the scan or name it with --scan-topic or --cloud-topic"
         )
         return plan, {}
-    # The field of view is checked on the first scan, before the state: a narrow scan is refused
-    # whatever the odometry.
+    cloud = scan_c[0].msgtype == CLOUD_TYPE
     it = reader.messages(connections=scan_c)
     first = next(it, None)
     if first is None:
-        plan["problem"] = f"{path}: scan topic {scan_t} has no messages"
+        plan["problem"] = f"{path}: {'cloud' if cloud else 'scan'} topic {scan_t} has no messages"
         return plan, {}
     msg = reader.deserialize(first[2], first[0].msgtype)
-    a_min, inc, n, r_min, r_max = _scan_layout(msg)
-    plan["scan_layout"] = {"angle_min": a_min, "angle_increment": inc, "beams": n,
-                           "range_min": r_min, "range_max": r_max,
-                           "fov_deg": round(math.degrees(min(abs(inc) * n, FULL_CIRCLE)), 3)}  # fmt: skip
+    if cloud:
+        from vopdata.collectors.bag.cloud import CloudDecoder
+
+        decoder = CloudDecoder(f"{path}: topic {scan_t}")
+        decoder.dtype(msg)  # a field table without x, y, z is refused before anything is read
+        imu_t, imu_c, imu_why = _pick(conns, IMU_TYPE, cfg.imu_topic, "--imu-topic", path, found)
+        plan.update(imu_topic=imu_t, imu_why=imu_why)
+        plan["scan_layout"] = {
+            "cloud_fields": [f.name for f in msg.fields], "point_step": int(msg.point_step),
+            "points": int(msg.width) * int(msg.height), "is_bigendian": bool(msg.is_bigendian),
+            "slice_height": cfg.slice_height, "range_min": cfg.cloud_range_min,
+            "range_max": cfg.cloud_range_max, "fov_deg": 360.0,
+        }  # fmt: skip
+    else:
+        a_min, inc, n, r_min, r_max = _scan_layout(msg)
+        plan["scan_layout"] = {"angle_min": a_min, "angle_increment": inc, "beams": n,
+                               "range_min": r_min, "range_max": r_max,
+                               "fov_deg": round(math.degrees(min(abs(inc) * n, FULL_CIRCLE)), 3)}  # fmt: skip
     if not state_c and not cfg.assume_static:
         plan["problem"] = (
             f"{path}: no {ODOM_TYPE} or {POSE_TYPE} topic; name one with --odom-topic/"
@@ -308,9 +350,86 @@ def _read(reader, path: Path, cfg: BagConfig) -> tuple[dict, dict]:
         return plan, {}
     if cfg.dry_run:
         return plan, {}
-    raw = _read_scans(reader, scan_c, msg, cfg)
-    raw.update(_read_state(reader, state_c, plan["state_type"], cfg))
+    state = _read_state(reader, state_c, plan["state_type"], cfg)
+    if cloud:
+        raw = _read_clouds(reader, scan_c, decoder, _attitude(reader, imu_c, state, cfg, plan), cfg)
+    else:
+        raw = _read_scans(reader, scan_c, msg, cfg)
+    raw.update(state)
     return plan, raw
+
+
+def _attitude(reader, imu_c, state: dict, cfg: BagConfig, plan: dict):
+    """Stamps (K,) and ROS quaternions (K, 4) x, y, z, w that level the clouds, and their source.
+
+    The IMU's orientation when it has one (REP 145: orientation_covariance[0] = -1 says it has
+    none), else the odometry or pose orientation, else none (the clouds are taken as level).
+    """
+    use_header = cfg.time == "header"
+    if imu_c:
+        times, rows = [], []
+        for conn, t_rec, data in reader.messages(connections=imu_c):
+            m = reader.deserialize(data, conn.msgtype)
+            if m.orientation_covariance[0] == -1.0:
+                continue
+            q = m.orientation
+            times.append(_stamp_ns(m.header.stamp) if use_header else int(t_rec))
+            rows.append((q.x, q.y, q.z, q.w))
+        if rows:
+            keep, _, _ = _monotonic(np.asarray(times, np.int64))
+            plan["attitude"] = f"IMU orientation ({plan['imu_topic']})"
+            return np.asarray(times, np.int64)[keep], np.asarray(rows)[keep]
+        plan["attitude_note"] = f"{plan['imu_topic']} has no orientation (REP 145)"
+    if len(state["state_time_ns"]):
+        keep, _, _ = _monotonic(state["state_time_ns"])
+        plan["attitude"] = f"{plan['state_type']} orientation ({plan['state_topic']})"
+        return state["state_time_ns"][keep], state["state_xyq"][keep, 2:6]
+    plan["attitude"] = "none: the clouds are taken as level"
+    return np.zeros(0, np.int64), np.zeros((0, 4))
+
+
+def _read_clouds(reader, conns, decoder, attitude, cfg: BagConfig) -> dict:
+    """Each PointCloud2 sliced into a scan on the dataset's beams (see :mod:`.cloud`)."""
+    from vopdata.collectors.bag.cloud import interpolate_attitude, level_rotations, slice_to_scan
+    from vopdata.schema import ANGLE_MIN
+
+    att_t, att_q = attitude
+    use_header = cfg.time == "header"
+    times, ranges, dropped, lost = [], [], {}, []
+    nonfinite = empty_slice = 0
+    for conn, t_rec, data in reader.messages(connections=conns):
+        msg = reader.deserialize(data, conn.msgtype)
+        pts, why = decoder.points(msg)
+        t = _stamp_ns(msg.header.stamp) if use_header else int(t_rec)
+        if why:
+            dropped[why] = dropped.get(why, 0) + 1
+            lost.append(t)  # a missing sample: the episode ends there
+            continue
+        nonfinite += int(msg.width) * int(msg.height) - len(pts)
+        rot = level_rotations(interpolate_attitude(att_t, att_q, [t]))[0]  # (3, 3)
+        scan = slice_to_scan(pts, rot, cfg.slice_height, cfg.beams, cfg.cloud_range_min,
+                             cfg.cloud_range_max)  # fmt: skip
+        empty_slice += int(np.isinf(scan).all())
+        times.append(t)
+        ranges.append(scan)
+    return {
+        "scan_time_ns": np.asarray(times, dtype=np.int64),
+        "scan_ranges": np.asarray(ranges, dtype=np.float32).reshape(len(ranges), cfg.beams),
+        "scan_layout": (
+            ANGLE_MIN,
+            FULL_CIRCLE / cfg.beams,
+            cfg.beams,
+            cfg.cloud_range_min,
+            cfg.cloud_range_max,
+        ),  # fmt: skip
+        "scan_layout_mismatch": 0,
+        "lost_time_ns": np.asarray(lost, dtype=np.int64),
+        "cloud": {
+            "dropped": dropped,
+            "nonfinite_points_dropped": nonfinite,
+            "clouds_without_points_in_the_slice": empty_slice,
+        },  # fmt: skip
+    }
 
 
 def _read_scans(reader, conns, first_msg, cfg: BagConfig) -> dict:
@@ -495,6 +614,7 @@ def convert_one(path: str | Path, cfg: BagConfig) -> tuple[dict, BagData | None]
     dropped = {}
     if raw["scan_layout_mismatch"]:
         dropped["angular layout differs from the first scan"] = raw["scan_layout_mismatch"]
+    dropped.update(raw.get("cloud", {}).get("dropped", {}))
     keep, dup, back = _monotonic(times)
     if dup:
         dropped["duplicate stamp"] = dup
@@ -522,6 +642,8 @@ def convert_one(path: str | Path, cfg: BagConfig) -> tuple[dict, BagData | None]
     d = np.diff(times)
     period = float(np.median(d)) if len(d) else 0.0
     new_ep = np.r_[True, d > GAP_PERIODS * period] if len(d) else np.array([True])
+    after_lost = np.searchsorted(times, raw.get("lost_time_ns", np.zeros(0, np.int64)))
+    new_ep[after_lost[(after_lost > 0) & (after_lost < len(times))]] = True  # a dropped sample
     episode = np.cumsum(new_ep) - 1
     rate_info = None
     if cfg.rate is not None:
@@ -548,7 +670,8 @@ def convert_one(path: str | Path, cfg: BagConfig) -> tuple[dict, BagData | None]
         "time": cfg.time,
         "scan_layout": plan["scan_layout"],
         "scans": {
-            "messages": int(len(raw["scan_time_ns"])),
+            "messages": int(len(raw["scan_time_ns"]))
+            + int(sum(raw.get("cloud", {}).get("dropped", {}).values())),
             "used": int(len(times)),
             "dropped": dropped,
         },  # fmt: skip
@@ -560,6 +683,11 @@ def convert_one(path: str | Path, cfg: BagConfig) -> tuple[dict, BagData | None]
     }
     if rate_info:
         info["rate"] = rate_info
+    if "cloud" in raw:
+        info["cloud"] = {k: v for k, v in raw["cloud"].items() if k != "dropped"}
+        info["cloud"]["attitude"] = plan["attitude"]
+        if "attitude_note" in plan:
+            info["cloud"]["attitude_note"] = plan["attitude_note"]
     return plan, BagData(str(path), times, scans, robot, episode, step, r_min, r_max, info)
 
 
@@ -701,6 +829,8 @@ def _plan_line(plan: dict, cfg: BagConfig) -> str:
         f"{plan['path']}: found {found}. scan: {plan.get('scan_topic')} ({plan.get('scan_why')}); "
         f"state: {state} ({plan.get('state_why')}); time: {cfg.time}"
     )
+    if "imu_topic" in plan:  # a cloud: what levels it
+        line += f"; imu: {plan['imu_topic']} ({plan['imu_why']})"
     if "problem" in plan:
         line += f"; WOULD FAIL: {plan['problem']}"
     return line

@@ -13,7 +13,9 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["SynthBag", "cast", "trajectory", "write_synth_bag"]
+__all__ = [
+    "SynthBag", "cast", "cloud_points", "tilt", "trajectory", "write_cloud_bag", "write_synth_bag",
+]  # fmt: skip
 
 POSTS = ((1.0, 1.2, 0.25), (2.5, -1.0, 0.4), (-1.5, -1.3, 0.3), (0.5, -2.5, 0.2))
 
@@ -57,6 +59,23 @@ class SynthBag:
     beams: int
     angle_min: float
     extra: dict = field(default_factory=dict)
+
+
+def _open_writer(path: Path, fmt: str):
+    """A rosbags writer of ``fmt`` at ``path``, its typestore and serialiser."""
+    from rosbags.typesys import Stores, get_typestore
+
+    ros1 = fmt == "ros1"
+    store = get_typestore(Stores.ROS1_NOETIC if ros1 else Stores.ROS2_HUMBLE)
+    ser = store.serialize_ros1 if ros1 else store.serialize_cdr
+    if ros1:
+        from rosbags.rosbag1 import Writer
+
+        return Writer(path), store, ser
+    from rosbags.rosbag2 import StoragePlugin, Writer
+
+    plugin = StoragePlugin.MCAP if fmt == "mcap" else StoragePlugin.SQLITE3
+    return Writer(path, version=9, storage_plugin=plugin), store, ser
 
 
 def _time(store, ns: int):
@@ -106,21 +125,9 @@ def write_synth_bag(
         static: the robot stands at the origin (for the no-odometry case).
         fov: field of view, rad (2*pi: a 360-degree scan).
     """
-    from rosbags.typesys import Stores, get_typestore
-
     path = Path(path)
     ros1 = fmt == "ros1"
-    store = get_typestore(Stores.ROS1_NOETIC if ros1 else Stores.ROS2_HUMBLE)
-    ser = store.serialize_ros1 if ros1 else store.serialize_cdr
-    if ros1:
-        from rosbags.rosbag1 import Writer
-
-        writer = Writer(path)
-    else:
-        from rosbags.rosbag2 import StoragePlugin, Writer
-
-        plugin = StoragePlugin.MCAP if fmt == "mcap" else StoragePlugin.SQLITE3
-        writer = Writer(path, version=9, storage_plugin=plugin)
+    writer, store, ser = _open_writer(path, fmt)
     inc = fov / beams
     angles = angle_min + inc * np.arange(beams)
     scan_t = t0_ns + 13_000_000 + np.arange(int(seconds * scan_hz)) * int(1e9 / scan_hz)
@@ -146,23 +153,9 @@ def write_synth_bag(
     if odom:
         x, y, yaw = trajectory((odom_t - t0_ns) * 1e-9)
         for k, ns in enumerate(odom_t.tolist()):
-            q = T["geometry_msgs/msg/Quaternion"](
-                x=0.0, y=0.0, z=math.sin(yaw[k] / 2), w=math.cos(yaw[k] / 2)
-            )  # ROS quaternion order x, y, z, w: a rotation about +z by yaw
-            pose = T["geometry_msgs/msg/Pose"](
-                position=T["geometry_msgs/msg/Point"](x=float(x[k]), y=float(y[k]), z=0.0),
-                orientation=q,
-            )
-            v3 = T["geometry_msgs/msg/Vector3"]
-            m = T["nav_msgs/msg/Odometry"](
-                header=_header(store, ns, "odom", ros1), child_frame_id="base_link",
-                pose=T["geometry_msgs/msg/PoseWithCovariance"](pose=pose,
-                                                                covariance=np.zeros(36)),
-                twist=T["geometry_msgs/msg/TwistWithCovariance"](
-                    twist=T["geometry_msgs/msg/Twist"](linear=v3(x=0.0, y=0.0, z=0.0),
-                                                       angular=v3(x=0.0, y=0.0, z=0.0)),
-                    covariance=np.zeros(36)),
-            )  # fmt: skip
+            # ROS quaternion order x, y, z, w: a rotation about +z by yaw
+            q = (0.0, 0.0, math.sin(yaw[k] / 2), math.cos(yaw[k] / 2))
+            m = _odometry(T, store, ns, ros1, x[k], y[k], q)
             msgs.append((ns + 500_000, "/odom", ser(m, "nav_msgs/msg/Odometry")))
     msgs.sort(key=lambda m: m[0])
     with writer:
@@ -175,3 +168,176 @@ def write_synth_bag(
         for t, topic, data in msgs:
             writer.write(conns[topic], t, data)
     return SynthBag(path, scan_t, odom_t, beams, angle_min)
+
+
+# --- point clouds ----------------------------------------------------------------------------
+
+SENSOR_HEIGHT = 0.4  # m above the floor: rays below the horizon meet the floor
+
+
+def tilt(t_s):
+    """True roll and pitch (rad) of the robot at times ``t_s`` (s): a slow rocking."""
+    t = np.asarray(t_s, dtype=np.float64)
+    return 0.05 * np.cos(0.3 * t), 0.08 * np.sin(0.5 * t)
+
+
+def quaternion_zyx(yaw, pitch, roll):
+    """ROS quaternion (x, y, z, w) of ``Rz(yaw) @ Ry(pitch) @ Rx(roll)``."""
+    cy, sy = np.cos(yaw / 2), np.sin(yaw / 2)
+    cp, sp = np.cos(pitch / 2), np.sin(pitch / 2)
+    cr, sr = np.cos(roll / 2), np.sin(roll / 2)
+    return np.stack([sr * cp * cy - cr * sp * sy, cr * sp * cy + sr * cp * sy,
+                     cr * cp * sy - sr * sp * cy, cr * cp * cy + sr * sp * sy], axis=-1)  # fmt: skip
+
+
+def _rot_tilt(roll: float, pitch: float) -> np.ndarray:
+    cr, sr, cp, sp = math.cos(roll), math.sin(roll), math.cos(pitch), math.sin(pitch)
+    rx = np.array([[1, 0, 0], [0, cr, -sr], [0, sr, cr]])
+    ry = np.array([[cp, 0, sp], [0, 1, 0], [-sp, 0, cp]])
+    return ry @ rx
+
+
+def cloud_points(x, y, yaw, roll, pitch, azimuths, elevations, range_max=10.0):
+    """Points (P, 3) of the tilted sensor (its own frame) seeing the posts and the floor.
+
+    Rays are chosen level: azimuth ``azimuths`` (robot frame, rad) and elevation ``elevations``
+    (rad) after the tilt is undone, so a levelled point at elevation 0 lies exactly on the
+    azimuth of its ray. Posts are infinitely tall; a ray below the horizon meets the floor
+    ``SENSOR_HEIGHT`` below, unless a post is nearer. Rays that meet nothing within
+    ``range_max`` (horizontally) return no point.
+    """
+    az = np.asarray(azimuths, dtype=np.float64)
+    pts = []
+    t_h = cast(x, y, yaw, az, range_max=range_max)  # (A,) horizontal distance to a post
+    for e in elevations:
+        h = t_h.copy()
+        if e < 0:
+            h = np.minimum(h, SENSOR_HEIGHT / math.tan(-e))  # the floor is nearer
+        ok = np.isfinite(h) & (h <= range_max)
+        r = h[ok] / math.cos(e)  # along the ray
+        d = np.stack([math.cos(e) * np.cos(az[ok]), math.cos(e) * np.sin(az[ok]),
+                      np.full(ok.sum(), math.sin(e))], axis=1)  # fmt: skip
+        pts.append(r[:, None] * d)  # (a, 3) levelled frame
+    level = np.concatenate(pts)
+    return level @ _rot_tilt(roll, pitch)  # p_sensor = R_tilt.T @ p_level, row-wise
+
+
+def write_cloud_bag(
+    path: str | Path,
+    *,
+    fmt: str = "ros1",
+    seconds: float = 3.0,
+    cloud_hz: float = 10.0,
+    odom_hz: float = 100.0,
+    azimuths: int = 360,
+    elevations_deg: tuple[float, ...] = (-30.0, -2.0, 0.0, 2.0, 15.0),
+    imu: bool = False,
+    float64: bool = False,
+    big_endian: bool = False,
+    nonfinite: int = 0,
+    empty: tuple[int, ...] = (),
+    t0_ns: int = 1_700_000_000_000_000_000,
+) -> SynthBag:
+    """Write a bag with ``/points`` (PointCloud2), ``/odom`` (Odometry) and maybe ``/imu``.
+
+    The robot drives :func:`trajectory` and rocks by :func:`tilt`. Without ``imu`` the odometry
+    orientation carries the tilt; with it the odometry is level (yaw only) and ``/imu`` (200 Hz)
+    carries the tilt, its yaw 0.7 rad off the odometry's (an IMU's own heading reference).
+
+    Args:
+        azimuths: rays per elevation ring, at ``-pi + k * 2*pi / azimuths`` (levelled).
+        elevations_deg: elevation rings (levelled), degrees.
+        float64: x, y, z as FLOAT64 (else FLOAT32); an intensity and a ring field follow them.
+        big_endian: encode the points big-endian (``is_bigendian``).
+        nonfinite: NaN points appended to every cloud (then ``is_dense`` is false).
+        empty: indices of clouds written with no points.
+    """
+    from vopdata.schema import beam_angles
+
+    path = Path(path)
+    ros1 = fmt == "ros1"
+    writer, store, ser = _open_writer(path, fmt)
+    T = store.types
+    order = ">" if big_endian else "<"
+    f, size = ("f8", 8) if float64 else ("f4", 4)
+    point_dt = np.dtype({"names": ["x", "y", "z", "intensity", "ring"],
+                         "formats": [order + f] * 3 + [order + "f4", order + "u2"],
+                         "offsets": [0, size, 2 * size, 3 * size + 4, 3 * size + 8],
+                         "itemsize": 3 * size + 12})  # fmt: skip
+    pf = T["sensor_msgs/msg/PointField"]
+    datatype = 8 if float64 else 7
+    fields = [pf(name="x", offset=0, datatype=datatype, count=1),
+              pf(name="y", offset=size, datatype=datatype, count=1),
+              pf(name="z", offset=2 * size, datatype=datatype, count=1),
+              pf(name="intensity", offset=3 * size + 4, datatype=7, count=1),
+              pf(name="ring", offset=3 * size + 8, datatype=4, count=1)]  # fmt: skip
+    az = beam_angles(azimuths)
+    elev = np.radians(elevations_deg)
+    cloud_t = t0_ns + 13_000_000 + np.arange(int(seconds * cloud_hz)) * int(1e9 / cloud_hz)
+    odom_t = t0_ns + np.arange(int(seconds * odom_hz) + 5) * int(1e9 / odom_hz)
+    msgs = []
+    for i, ns in enumerate(cloud_t.tolist()):
+        ts = (ns - t0_ns) * 1e-9
+        (x, y, yaw), (roll, pitch) = trajectory(ts), tilt(ts)
+        p = np.zeros((0, 3)) if i in empty else cloud_points(x, y, yaw, roll, pitch, az, elev)
+        if nonfinite and i not in empty:
+            p = np.concatenate([p, np.full((nonfinite, 3), np.nan)])
+        rec = np.zeros(len(p), dtype=point_dt)
+        rec["x"], rec["y"], rec["z"] = p[:, 0], p[:, 1], p[:, 2]
+        rec["intensity"], rec["ring"] = 100.0, 7
+        m = T["sensor_msgs/msg/PointCloud2"](
+            header=_header(store, ns, "base_link", ros1), height=1, width=len(p), fields=fields,
+            is_bigendian=big_endian, point_step=point_dt.itemsize,
+            row_step=point_dt.itemsize * len(p),
+            data=np.frombuffer(rec.tobytes(), np.uint8), is_dense=not nonfinite,
+        )  # fmt: skip
+        msgs.append((ns + 1_000_000, "/points", ser(m, "sensor_msgs/msg/PointCloud2")))
+    ox, oy, oyaw = trajectory((odom_t - t0_ns) * 1e-9)
+    oroll, opitch = tilt((odom_t - t0_ns) * 1e-9)
+    q = quaternion_zyx(oyaw, 0 * opitch, 0 * oroll) if imu else quaternion_zyx(oyaw, opitch, oroll)
+    for k, ns in enumerate(odom_t.tolist()):
+        msgs.append((ns + 500_000, "/odom", ser(_odometry(T, store, ns, ros1, ox[k], oy[k], q[k]),
+                                                "nav_msgs/msg/Odometry")))  # fmt: skip
+    if imu:
+        imu_t = t0_ns + np.arange(int(seconds * 200) + 10) * 5_000_000
+        ts = (imu_t - t0_ns) * 1e-9
+        iroll, ipitch = tilt(ts)
+        iq = quaternion_zyx(trajectory(ts)[2] + 0.7, ipitch, iroll)
+        v3 = T["geometry_msgs/msg/Vector3"]
+        for k, ns in enumerate(imu_t.tolist()):
+            m = T["sensor_msgs/msg/Imu"](
+                header=_header(store, ns, "imu_link", ros1),
+                orientation=T["geometry_msgs/msg/Quaternion"](x=iq[k, 0], y=iq[k, 1],
+                                                              z=iq[k, 2], w=iq[k, 3]),
+                orientation_covariance=np.zeros(9), angular_velocity=v3(x=0.0, y=0.0, z=0.0),
+                angular_velocity_covariance=np.zeros(9),
+                linear_acceleration=v3(x=0.0, y=0.0, z=9.81),
+                linear_acceleration_covariance=np.zeros(9),
+            )  # fmt: skip
+            msgs.append((ns + 200_000, "/imu", ser(m, "sensor_msgs/msg/Imu")))
+    msgs.sort(key=lambda m: m[0])
+    types = {"/points": "sensor_msgs/msg/PointCloud2", "/odom": "nav_msgs/msg/Odometry",
+             "/imu": "sensor_msgs/msg/Imu"}  # fmt: skip
+    with writer:
+        conns = {t: writer.add_connection(t, ty, typestore=store) for t, ty in types.items()
+                 if t != "/imu" or imu}  # fmt: skip
+        for t, topic, data in msgs:
+            writer.write(conns[topic], t, data)
+    return SynthBag(path, cloud_t, odom_t, azimuths, -math.pi)
+
+
+def _odometry(T, store, ns: int, ros1: bool, x: float, y: float, q) -> object:
+    """A nav_msgs/Odometry at pose (x, y) with ROS quaternion ``q`` (x, y, z, w), zero twist."""
+    v3 = T["geometry_msgs/msg/Vector3"]
+    pose = T["geometry_msgs/msg/Pose"](
+        position=T["geometry_msgs/msg/Point"](x=float(x), y=float(y), z=0.0),
+        orientation=T["geometry_msgs/msg/Quaternion"](x=q[0], y=q[1], z=q[2], w=q[3]),
+    )
+    return T["nav_msgs/msg/Odometry"](
+        header=_header(store, ns, "odom", ros1), child_frame_id="base_link",
+        pose=T["geometry_msgs/msg/PoseWithCovariance"](pose=pose, covariance=np.zeros(36)),
+        twist=T["geometry_msgs/msg/TwistWithCovariance"](
+            twist=T["geometry_msgs/msg/Twist"](linear=v3(x=0.0, y=0.0, z=0.0),
+                                               angular=v3(x=0.0, y=0.0, z=0.0)),
+            covariance=np.zeros(36)),
+    )  # fmt: skip

@@ -1,0 +1,165 @@
+"""Point clouds to planar scans, as the paper turns its Mid-360 into a LiDAR scan.
+
+A ``sensor_msgs/msg/PointCloud2`` is decoded by its own field table (offsets, datatypes,
+``point_step``, ``row_step``, endianness; with ``is_dense`` false its non-finite points are
+dropped and counted). Its points (the cloud's frame, taken as the robot frame: no tf lookup)
+are levelled: rotated by the robot's roll and pitch at the cloud's stamp (from the IMU or the
+odometry orientation, ROS quaternions x, y, z, w), so that z is vertical; the points within
+``+-h`` of the horizontal plane at sensor height (|z| <= h) are binned by azimuth onto the
+dataset's beams (``-pi + j * 2*pi / beams``) and the nearest per beam is its range. A beam no
+point falls into is "no return" (+inf), like points nearer than range_min or beyond range_max.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from vopdata.errors import DatasetError
+
+__all__ = ["CloudDecoder", "interpolate_attitude", "level_rotations", "slice_to_scan"]
+
+# sensor_msgs/PointField datatypes -> numpy kinds
+_DATATYPES = {1: "i1", 2: "u1", 3: "i2", 4: "u2", 5: "i4", 6: "u4", 7: "f4", 8: "f8"}
+_AXES = ("x", "y", "z")
+
+
+class CloudDecoder:
+    """Decodes the x, y, z of PointCloud2 messages of one topic, by each message's field table.
+
+    Args:
+        where: what to name in errors (``BAG: topic T``).
+    """
+
+    def __init__(self, where: str) -> None:
+        self.where = where
+        self._dtypes: dict[tuple, np.dtype] = {}
+
+    def dtype(self, msg) -> np.dtype:
+        """The structured dtype of one point (x, y, z only, at their offsets, point_step long).
+
+        Raises:
+            DatasetError: a field table without x, y, z, with an unknown datatype, or wider than
+                ``point_step``.
+        """
+        table = tuple((f.name, int(f.offset), int(f.datatype), int(f.count)) for f in msg.fields)
+        key = (table, int(msg.point_step), bool(msg.is_bigendian))
+        dt = self._dtypes.get(key)
+        if dt is not None:
+            return dt
+        by_name = {name: (off, typ, cnt) for name, off, typ, cnt in table}
+        missing = [a for a in _AXES if a not in by_name]
+        if missing:
+            have = ", ".join(name for name, *_ in table) or "no fields"
+            raise DatasetError(f"{self.where}: PointCloud2 without field {', '.join(missing)} "
+                               f"(it has {have}); give a cloud of x, y, z points")  # fmt: skip
+        order = ">" if msg.is_bigendian else "<"
+        names, formats, offsets = [], [], []
+        for a in _AXES:
+            off, typ, _ = by_name[a]
+            if typ not in _DATATYPES:
+                raise DatasetError(f"{self.where}: PointCloud2 field {a} has datatype {typ}, "
+                                   "not a sensor_msgs/PointField datatype (1..8)")  # fmt: skip
+            size = np.dtype(_DATATYPES[typ]).itemsize
+            if off + size > msg.point_step:
+                raise DatasetError(f"{self.where}: PointCloud2 field {a} (offset {off}, "
+                                   f"{size} bytes) lies beyond point_step {msg.point_step}")  # fmt: skip
+            names.append(a)
+            formats.append(order + _DATATYPES[typ])
+            offsets.append(off)
+        dt = np.dtype(
+            {"names": names, "formats": formats, "offsets": offsets, "itemsize": msg.point_step}
+        )
+        self._dtypes[key] = dt
+        return dt
+
+    def points(self, msg) -> tuple[np.ndarray, str | None]:
+        """(P, 3) float64 x, y, z (m, the cloud's frame) and why the cloud is unusable, if it is.
+
+        Non-finite points are dropped (a dense cloud should have none; a sparse one marks its
+        invalid points so). The reason is ``"empty cloud"`` or ``"truncated data"``.
+        """
+        n = int(msg.width) * int(msg.height)
+        if n == 0:
+            return np.zeros((0, 3)), "empty cloud"
+        dt = self.dtype(msg)
+        data = np.asarray(msg.data, dtype=np.uint8)
+        row = int(msg.width) * int(msg.point_step)
+        if int(msg.row_step) < row or len(data) < int(msg.row_step) * (int(msg.height) - 1) + row:
+            return np.zeros((0, 3)), "truncated data"
+        if int(msg.row_step) != row:  # padded rows: cut each row to its points
+            data = data[: int(msg.row_step) * int(msg.height)].reshape(int(msg.height), -1)
+            data = np.ascontiguousarray(data[:, :row]).reshape(-1)
+        pts = np.frombuffer(data[: n * int(msg.point_step)].tobytes(), dtype=dt, count=n)
+        xyz = np.stack([pts[a].astype(np.float64) for a in _AXES], axis=1)  # (P, 3)
+        ok = np.isfinite(xyz).all(axis=1)
+        return (xyz if ok.all() else xyz[ok]), None
+
+
+def interpolate_attitude(att_time_ns, quat_xyzw, time_ns) -> np.ndarray:
+    """(S, 4) unit quaternions (x, y, z, w) at ``time_ns``: normalised linear interpolation.
+
+    Consecutive quaternions are sign-aligned first (q and -q are one rotation); stamps outside
+    the attitude messages' span take the nearest one.
+    """
+    q = np.array(quat_xyzw, dtype=np.float64)
+    if len(q) == 0:
+        out = np.zeros((len(time_ns), 4))
+        out[:, 3] = 1.0  # no attitude source: level
+        return out
+    flip = np.cumsum(np.r_[False, np.einsum("ij,ij->i", q[1:], q[:-1]) < 0]) % 2 == 1
+    q[flip] *= -1.0
+    t0 = int(att_time_ns[0])
+    ts = (np.asarray(att_time_ns, np.int64) - t0).astype(np.float64)
+    t = (np.asarray(time_ns, np.int64) - t0).astype(np.float64)
+    out = np.stack([np.interp(t, ts, q[:, k]) for k in range(4)], axis=1)
+    return out / np.linalg.norm(out, axis=1, keepdims=True)
+
+
+def level_rotations(quat_xyzw: np.ndarray) -> np.ndarray:
+    """(S, 3, 3) rotations that level robot-frame points: roll and pitch removed, yaw kept 0.
+
+    ``R(q) = Rz(yaw) @ R_tilt``; the levelling rotation is ``R_tilt = Rz(yaw).T @ R(q)``, so a
+    point p of the tilted robot frame becomes ``R_tilt @ p`` in a frame with z up and x along
+    the robot's heading.
+    """
+    x, y, z, w = (quat_xyzw[:, k] for k in range(4))
+    r = np.empty((len(x), 3, 3))
+    r[:, 0, 0] = 1 - 2 * (y * y + z * z)
+    r[:, 0, 1] = 2 * (x * y - z * w)
+    r[:, 0, 2] = 2 * (x * z + y * w)
+    r[:, 1, 0] = 2 * (x * y + z * w)
+    r[:, 1, 1] = 1 - 2 * (x * x + z * z)
+    r[:, 1, 2] = 2 * (y * z - x * w)
+    r[:, 2, 0] = 2 * (x * z - y * w)
+    r[:, 2, 1] = 2 * (y * z + x * w)
+    r[:, 2, 2] = 1 - 2 * (x * x + y * y)
+    yaw = np.arctan2(r[:, 1, 0], r[:, 0, 0])
+    c, s = np.cos(yaw), np.sin(yaw)
+    rz_t = np.zeros_like(r)  # Rz(yaw).T
+    rz_t[:, 0, 0], rz_t[:, 0, 1], rz_t[:, 1, 0], rz_t[:, 1, 1] = c, s, -s, c
+    rz_t[:, 2, 2] = 1.0
+    return rz_t @ r
+
+
+def slice_to_scan(points, rotation, half_height, beams, range_min, range_max) -> np.ndarray:
+    """One planar scan (beams,) float32 from a cloud's points.
+
+    Args:
+        points: (P, 3) x, y, z, m, robot frame (tilted).
+        rotation: (3, 3) levelling rotation (:func:`level_rotations`).
+        half_height: h, m: points with |z| <= h after levelling are kept.
+        beams: beams of the dataset's layout, beam j at ``-pi + j * 2*pi / beams``.
+        range_min, range_max: m; horizontal ranges outside them are no return.
+
+    Returns:
+        (beams,) float32, m: the nearest kept point per beam, +inf where none.
+    """
+    lv = points @ rotation.T  # (P, 3) levelled: z up
+    r = np.hypot(lv[:, 0], lv[:, 1])  # (P,) horizontal range
+    keep = (np.abs(lv[:, 2]) <= half_height) & (r >= range_min) & (r <= range_max)
+    lv, r = lv[keep], r[keep]
+    step = 2.0 * np.pi / beams
+    j = np.rint((np.arctan2(lv[:, 1], lv[:, 0]) + np.pi) / step).astype(np.int64) % beams
+    out = np.full(beams, np.inf)
+    np.minimum.at(out, j, r)
+    return out.astype(np.float32)
