@@ -1,14 +1,16 @@
 """Speed of ``vopdata collect bag`` against real time, next to a plain read of the same bag.
 
-Builds a synthetic ROS 1 bag (10 Hz 360-beam LaserScan, 100 Hz Odometry, 60 s by default) in a
-temp dir, then times on one thread (median of repeats):
+Builds a synthetic bag in a temp dir, then times on one thread (median of repeats):
 
 * ``read``: rosbags AnyReader, every message deserialized (the floor any converter pays);
 * ``convert``: the whole conversion, shard and manifest written.
 
-Prints each as a factor of real time; the target is ``convert`` >= 100x.
+``--kind scan`` (default): 10 Hz 360-beam LaserScan and 100 Hz Odometry, 60 s; the target is
+``convert`` >= 100x real time. ``--kind cloud``: a 10 Hz PointCloud2 of about 20,000 points
+(Mid-360-sized: 1250 azimuths x 20 rings) and 100 Hz Odometry, 20 s; the target is >= 20x.
 
-    python bench/bench_bag.py [--seconds 60] [--repeats 3] [--fmt ros1|sqlite3|mcap]
+    taskset -c 0 python bench/bench_bag.py [--kind scan|cloud] [--seconds S] [--repeats 3]
+        [--fmt ros1|sqlite3|mcap]
 """
 
 from __future__ import annotations
@@ -25,7 +27,12 @@ os.environ.setdefault("NUMBA_NUM_THREADS", "1")
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 from vopdata.collectors.bag.convert import BagConfig, convert_bags  # noqa: E402
-from vopdata.collectors.bag.testing import write_synth_bag  # noqa: E402
+from vopdata.collectors.bag.testing import write_cloud_bag, write_synth_bag  # noqa: E402
+
+# 16 rings below the horizon, which all meet the floor within 10 m, and 4 about the horizon,
+# which meet the posts: about 20,000 points a cloud at 1250 azimuths.
+CLOUD_RINGS = tuple(-30.0 + 1.75 * k for k in range(16)) + (-0.5, 0.0, 0.5, 1.0)
+CLOUD_AZIMUTHS = 1250
 
 
 def _read_all(path: Path) -> int:
@@ -43,13 +50,20 @@ def _read_all(path: Path) -> int:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--seconds", type=float, default=60.0)
+    ap.add_argument("--kind", default="scan", choices=("scan", "cloud"))
+    ap.add_argument("--seconds", type=float, default=None, help="default: 60 (scan), 20 (cloud)")
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--fmt", default="ros1", choices=("ros1", "sqlite3", "mcap"))
     args = ap.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
         bag = Path(tmp) / ("in.bag" if args.fmt == "ros1" else "in")
-        write_synth_bag(bag, fmt=args.fmt, seconds=args.seconds)
+        if args.seconds is None:
+            args.seconds = 60.0 if args.kind == "scan" else 20.0
+        if args.kind == "scan":
+            write_synth_bag(bag, fmt=args.fmt, seconds=args.seconds)
+        else:
+            write_cloud_bag(bag, fmt=args.fmt, seconds=args.seconds, azimuths=CLOUD_AZIMUTHS,
+                            elevations_deg=CLOUD_RINGS)  # fmt: skip
         read_s, conv_s = [], []
         for k in range(args.repeats):
             t = time.perf_counter()
@@ -61,9 +75,16 @@ def main() -> None:
             conv_s.append(time.perf_counter() - t)
             shutil.rmtree(out)
         r, c = statistics.median(read_s), statistics.median(conv_s)
-        print(f"bag: {args.fmt}, {args.seconds:.0f} s, {n} messages, {res.samples} samples")
+        target = 100 if args.kind == "scan" else 20
+        extra = ""
+        if args.kind == "cloud":
+            pts = res.bags[0]["scan_layout"]["points"]
+            extra = f", {pts} points in the first cloud"
+        print(f"bag: {args.kind} {args.fmt}, {args.seconds:.0f} s, {n} messages, "
+              f"{res.samples} samples{extra}")  # fmt: skip
         print(f"read     {r * 1e3:8.1f} ms  {args.seconds / r:7.0f}x real time (baseline)")
-        print(f"convert  {c * 1e3:8.1f} ms  {args.seconds / c:7.0f}x real time (target >= 100x)")
+        print(f"convert  {c * 1e3:8.1f} ms  {args.seconds / c:7.0f}x real time "
+              f"(target >= {target}x)")  # fmt: skip
 
 
 if __name__ == "__main__":

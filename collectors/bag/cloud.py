@@ -12,11 +12,15 @@ point falls into is "no return" (+inf), like points nearer than range_min or bey
 
 from __future__ import annotations
 
+import numba
 import numpy as np
 
 from vopdata.errors import DatasetError
 
-__all__ = ["CloudDecoder", "interpolate_attitude", "level_rotations", "slice_to_scan"]
+__all__ = [
+    "Attitude", "CloudDecoder", "interpolate_attitude", "level_rotations", "slice_columns",
+    "slice_to_scan",
+]  # fmt: skip
 
 # sensor_msgs/PointField datatypes -> numpy kinds
 _DATATYPES = {1: "i1", 2: "u1", 3: "i2", 4: "u2", 5: "i4", 6: "u4", 7: "f4", 8: "f8"}
@@ -72,47 +76,67 @@ class CloudDecoder:
         self._dtypes[key] = dt
         return dt
 
-    def points(self, msg) -> tuple[np.ndarray, str | None]:
-        """(P, 3) float64 x, y, z (m, the cloud's frame) and why the cloud is unusable, if it is.
-
-        Non-finite points are dropped (a dense cloud should have none; a sparse one marks its
-        invalid points so). The reason is ``"empty cloud"`` or ``"truncated data"``.
-        """
+    def columns(self, msg) -> tuple[tuple[np.ndarray, ...] | None, str | None]:
+        """The x, y, z columns (P,) of a cloud (strided views where the byte order is native),
+        or None and why the cloud is unusable: ``"empty cloud"`` or ``"truncated data"``."""
         n = int(msg.width) * int(msg.height)
         if n == 0:
-            return np.zeros((0, 3)), "empty cloud"
+            return None, "empty cloud"
         dt = self.dtype(msg)
         data = np.asarray(msg.data, dtype=np.uint8)
         row = int(msg.width) * int(msg.point_step)
         if int(msg.row_step) < row or len(data) < int(msg.row_step) * (int(msg.height) - 1) + row:
-            return np.zeros((0, 3)), "truncated data"
+            return None, "truncated data"
         if int(msg.row_step) != row:  # padded rows: cut each row to its points
             data = data[: int(msg.row_step) * int(msg.height)].reshape(int(msg.height), -1)
             data = np.ascontiguousarray(data[:, :row]).reshape(-1)
-        pts = np.frombuffer(data[: n * int(msg.point_step)].tobytes(), dtype=dt, count=n)
-        xyz = np.stack([pts[a].astype(np.float64) for a in _AXES], axis=1)  # (P, 3)
+        pts = np.frombuffer(data, dtype=dt, count=n)  # no copy: data is the message's buffer
+        cols = tuple(pts[a] for a in _AXES)
+        if not cols[0].dtype.isnative:  # the kernel reads native floats only
+            cols = tuple(c.astype(c.dtype.newbyteorder("=")) for c in cols)
+        return cols, None
+
+    def points(self, msg) -> tuple[np.ndarray, str | None]:
+        """(P, 3) float64 x, y, z (m, the cloud's frame) and why the cloud is unusable, if it is.
+
+        Non-finite points are dropped (a dense cloud should have none; a sparse one marks its
+        invalid points so).
+        """
+        cols, why = self.columns(msg)
+        if cols is None:
+            return np.zeros((0, 3)), why
+        xyz = np.stack([c.astype(np.float64) for c in cols], axis=1)  # (P, 3)
         ok = np.isfinite(xyz).all(axis=1)
         return (xyz if ok.all() else xyz[ok]), None
 
 
-def interpolate_attitude(att_time_ns, quat_xyzw, time_ns) -> np.ndarray:
-    """(S, 4) unit quaternions (x, y, z, w) at ``time_ns``: normalised linear interpolation.
+class Attitude:
+    """Timed orientations (ROS quaternions x, y, z, w), interpolated: normalised linear.
 
-    Consecutive quaternions are sign-aligned first (q and -q are one rotation); stamps outside
-    the attitude messages' span take the nearest one.
+    Consecutive quaternions are sign-aligned once (q and -q are one rotation); stamps outside
+    the messages' span take the nearest one. With no messages every stamp is level.
     """
-    q = np.array(quat_xyzw, dtype=np.float64)
-    if len(q) == 0:
-        out = np.zeros((len(time_ns), 4))
-        out[:, 3] = 1.0  # no attitude source: level
-        return out
-    flip = np.cumsum(np.r_[False, np.einsum("ij,ij->i", q[1:], q[:-1]) < 0]) % 2 == 1
-    q[flip] *= -1.0
-    t0 = int(att_time_ns[0])
-    ts = (np.asarray(att_time_ns, np.int64) - t0).astype(np.float64)
-    t = (np.asarray(time_ns, np.int64) - t0).astype(np.float64)
-    out = np.stack([np.interp(t, ts, q[:, k]) for k in range(4)], axis=1)
-    return out / np.linalg.norm(out, axis=1, keepdims=True)
+
+    def __init__(self, att_time_ns, quat_xyzw) -> None:
+        q = np.array(quat_xyzw, dtype=np.float64).reshape(-1, 4)
+        flip = np.cumsum(np.r_[False, np.einsum("ij,ij->i", q[1:], q[:-1]) < 0]) % 2 == 1
+        q[flip] *= -1.0
+        self.q = np.ascontiguousarray(q.T)  # (4, K)
+        self.t0 = int(att_time_ns[0]) if len(q) else 0
+        self.ts = (np.asarray(att_time_ns, np.int64) - self.t0).astype(np.float64)
+
+    def at(self, time_ns) -> np.ndarray:
+        """(S, 4) unit quaternions at int ns stamps ``time_ns``."""
+        t = (np.asarray(time_ns, np.int64) - self.t0).astype(np.float64)
+        if self.q.shape[1] == 0:
+            return np.tile([0.0, 0.0, 0.0, 1.0], (len(t), 1))
+        out = np.stack([np.interp(t, self.ts, self.q[k]) for k in range(4)], axis=1)
+        return out / np.linalg.norm(out, axis=1, keepdims=True)
+
+
+def interpolate_attitude(att_time_ns, quat_xyzw, time_ns) -> np.ndarray:
+    """(S, 4) unit quaternions (x, y, z, w) at ``time_ns`` (see :class:`Attitude`)."""
+    return Attitude(att_time_ns, quat_xyzw).at(time_ns)
 
 
 def level_rotations(quat_xyzw: np.ndarray) -> np.ndarray:
@@ -154,12 +178,48 @@ def slice_to_scan(points, rotation, half_height, beams, range_min, range_max) ->
     Returns:
         (beams,) float32, m: the nearest kept point per beam, +inf where none.
     """
-    lv = points @ rotation.T  # (P, 3) levelled: z up
-    r = np.hypot(lv[:, 0], lv[:, 1])  # (P,) horizontal range
-    keep = (np.abs(lv[:, 2]) <= half_height) & (r >= range_min) & (r <= range_max)
-    lv, r = lv[keep], r[keep]
+    p = np.asarray(points, dtype=np.float64)
+    out = np.empty(beams, np.float32)
+    _slice_kernel(p[:, 0], p[:, 1], p[:, 2], np.ascontiguousarray(rotation, np.float64),
+                  float(half_height), float(range_min), float(range_max), out)  # fmt: skip
+    return out
+
+
+@numba.njit(cache=True, nogil=True)
+def _slice_kernel(x, y, z, rot, half_height, range_min, range_max, out):
+    """Level, slice and bin one cloud's points into ``out`` (beams,); returns the non-finite
+    points skipped. The compiled path of :func:`slice_to_scan` (its dense NumPy reference is
+    ``tests/collectors/test_bag_cloud.py``)."""
+    beams = out.shape[0]
     step = 2.0 * np.pi / beams
-    j = np.rint((np.arctan2(lv[:, 1], lv[:, 0]) + np.pi) / step).astype(np.int64) % beams
-    out = np.full(beams, np.inf)
-    np.minimum.at(out, j, r)
-    return out.astype(np.float32)
+    out[:] = np.inf
+    bad = 0
+    for i in range(x.shape[0]):
+        px, py, pz = float(x[i]), float(y[i]), float(z[i])
+        if not (np.isfinite(px) and np.isfinite(py) and np.isfinite(pz)):
+            bad += 1
+            continue
+        lz = rot[2, 0] * px + rot[2, 1] * py + rot[2, 2] * pz  # levelled: z up
+        if abs(lz) > half_height:
+            continue
+        lx = rot[0, 0] * px + rot[0, 1] * py + rot[0, 2] * pz
+        ly = rot[1, 0] * px + rot[1, 1] * py + rot[1, 2] * pz
+        r = np.hypot(lx, ly)  # horizontal range
+        if r < range_min or r > range_max:
+            continue
+        j = int(np.rint((np.arctan2(ly, lx) + np.pi) / step)) % beams
+        if r < out[j]:
+            out[j] = r
+    return bad
+
+
+def slice_columns(cols, rotation, half_height, beams, range_min, range_max):
+    """:func:`slice_to_scan` on a cloud's x, y, z columns (:meth:`CloudDecoder.columns`).
+
+    Returns:
+        ``(scan, nonfinite)``: the (beams,) float32 scan and the non-finite points skipped.
+    """
+    out = np.empty(beams, np.float32)
+    bad = _slice_kernel(*cols, np.ascontiguousarray(rotation, np.float64), float(half_height),
+                        float(range_min), float(range_max), out)  # fmt: skip
+    return out, int(bad)

@@ -390,25 +390,25 @@ def _attitude(reader, imu_c, state: dict, cfg: BagConfig, plan: dict):
 
 def _read_clouds(reader, conns, decoder, attitude, cfg: BagConfig) -> dict:
     """Each PointCloud2 sliced into a scan on the dataset's beams (see :mod:`.cloud`)."""
-    from vopdata.collectors.bag.cloud import interpolate_attitude, level_rotations, slice_to_scan
+    from vopdata.collectors.bag.cloud import Attitude, level_rotations, slice_columns
     from vopdata.schema import ANGLE_MIN
 
-    att_t, att_q = attitude
+    att = Attitude(*attitude)
     use_header = cfg.time == "header"
     times, ranges, dropped, lost = [], [], {}, []
     nonfinite = empty_slice = 0
     for conn, t_rec, data in reader.messages(connections=conns):
         msg = reader.deserialize(data, conn.msgtype)
-        pts, why = decoder.points(msg)
+        cols, why = decoder.columns(msg)
         t = _stamp_ns(msg.header.stamp) if use_header else int(t_rec)
         if why:
             dropped[why] = dropped.get(why, 0) + 1
             lost.append(t)  # a missing sample: the episode ends there
             continue
-        nonfinite += int(msg.width) * int(msg.height) - len(pts)
-        rot = level_rotations(interpolate_attitude(att_t, att_q, [t]))[0]  # (3, 3)
-        scan = slice_to_scan(pts, rot, cfg.slice_height, cfg.beams, cfg.cloud_range_min,
-                             cfg.cloud_range_max)  # fmt: skip
+        rot = level_rotations(att.at([t]))[0]  # (3, 3) levels the robot frame at t
+        scan, bad = slice_columns(cols, rot, cfg.slice_height, cfg.beams, cfg.cloud_range_min,
+                                  cfg.cloud_range_max)  # fmt: skip
+        nonfinite += bad
         empty_slice += int(np.isinf(scan).all())
         times.append(t)
         ranges.append(scan)

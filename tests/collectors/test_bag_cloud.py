@@ -174,3 +174,36 @@ def test_cloud_topic_without_xyz_is_one_line(tmp_path, capsys):
         "of x, y, z points"
     )
     assert "\n" not in err and "Traceback" not in err
+
+
+def _dense_slice(points, rotation, h, beams, range_min, range_max):
+    """The dense NumPy reference of the compiled slice kernel."""
+    p = points[np.isfinite(points).all(axis=1)]
+    lv = p @ rotation.T  # (P, 3) levelled
+    r = np.hypot(lv[:, 0], lv[:, 1])
+    keep = (np.abs(lv[:, 2]) <= h) & (r >= range_min) & (r <= range_max)
+    lv, r = lv[keep], r[keep]
+    j = np.rint((np.arctan2(lv[:, 1], lv[:, 0]) + np.pi) / (2 * np.pi / beams)).astype(int)
+    out = np.full(beams, np.inf)
+    np.minimum.at(out, j % beams, r)
+    return out.astype(np.float32)
+
+
+def test_slice_kernel_matches_the_dense_reference():
+    from vopdata.collectors.bag.cloud import slice_columns
+
+    rng = np.random.default_rng(3)
+    pts = rng.uniform(-12, 12, (20_000, 3)) * [1, 1, 0.05]
+    pts[::97] = np.nan  # non-finite points, skipped and counted
+    pts[:50, 1] = 0.0
+    pts[:50, 0] = -rng.uniform(1, 5, 50)  # straight behind: beam 0, across the +-pi seam
+    rot = level_rotations(quaternion_zyx(np.array([0.3]), np.array([0.05]), np.array([-0.04])))[0]
+    for beams in (360, 37):
+        ref = _dense_slice(pts, rot, 0.3, beams, 0.1, 10.0)
+        out = slice_to_scan(pts, rot, 0.3, beams, 0.1, 10.0)
+        np.testing.assert_array_equal(out, ref)
+        cols = tuple(np.ascontiguousarray(pts[:, k]).astype(np.float32) for k in range(3))
+        out32, bad = slice_columns(cols, rot, 0.3, beams, 0.1, 10.0)
+        assert bad == len(pts[::97]) and np.isfinite(ref).sum() > beams // 2
+        np.testing.assert_allclose(out32, ref, rtol=1e-6)
+        assert np.array_equal(np.isinf(out32), np.isinf(ref))
