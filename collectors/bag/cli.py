@@ -9,11 +9,11 @@ def register(sub) -> None:
     """Add ``bag`` to ``vopdata collect``."""
     s = sub.add_parser(
         "bag",
-        help="convert ROS 1/ROS 2 bags (LaserScan + odometry) into shards",
+        help="convert ROS 1/ROS 2 bags (scans or clouds, odometry, tracks) into shards",
         description="Convert ROS 1 .bag files, ROS 2 bag folders (sqlite3 or mcap) and .mcap "
         "files into a dataset folder: one shard per bag, scans resampled onto --beams beams "
         "(beams outside a narrower field of view are NaN: unseen), robot state interpolated from odometry (or a pose topic) to the scan "
-        "stamps, no obstacle ground truth.",
+        "stamps, obstacle tracks (with the scan's static structure) for labels.",
     )
     s.add_argument("paths", nargs="+", metavar="PATH", help="bag file or ROS 2 bag folder")
     s.add_argument(
@@ -34,6 +34,15 @@ def register(sub) -> None:
     s.add_argument("--cloud-range-max", type=float, default=10.0, metavar="M",
                    help="farther cloud points are no return; the shards' range_max "
                    "(default: 10.0 m)")  # fmt: skip
+    s.add_argument("--tracks-topic", action="append", default=None, metavar="T",
+                   help="obstacle tracks: geometry_msgs/PoseArray, people_msgs/People, or one "
+                   "geometry_msgs/PoseStamped per person; repeatable (default: every PoseArray "
+                   "and People topic)")  # fmt: skip
+    s.add_argument("--track-radius", type=float, default=0.3, metavar="R",
+                   help="radius of a tracked obstacle's circle (default: 0.3 m)")  # fmt: skip
+    s.add_argument("--static-obstacles", choices=("points", "none"), default="points",
+                   help="with tracks: scan returns no track explains become static point "
+                   "obstacles of the label (default: points)")  # fmt: skip
     s.add_argument("--odom-topic", default=None, help="nav_msgs/Odometry topic (default: by type)")
     s.add_argument("--pose-topic", default=None,
                    help="geometry_msgs/PoseStamped topic, used without odometry (default: by type)")  # fmt: skip
@@ -76,6 +85,9 @@ def run_bag(args) -> int:
         slice_height=args.slice_height,
         cloud_range_min=args.cloud_range_min,
         cloud_range_max=args.cloud_range_max,
+        tracks_topics=tuple(args.tracks_topic or ()),
+        track_radius=args.track_radius,
+        static_obstacles=args.static_obstacles,
     )
     res = convert_bags(cfg)
     if cfg.dry_run:

@@ -46,6 +46,7 @@ from pathlib import Path
 
 import numpy as np
 
+from vopdata.collectors.bag.tracks import bag_typestore
 from vopdata.errors import ConfigError, DatasetError, ShardError, VopdataError
 
 __all__ = [
@@ -92,6 +93,11 @@ class BagConfig:
         slice_height: h, m: cloud points within +-h of the horizontal plane at sensor height.
         cloud_range_min: m, nearer cloud points are no return.
         cloud_range_max: m, farther cloud points are no return (the shard's range_max).
+        tracks_topics: obstacle track topics (PoseArray, People, or one PoseStamped per person);
+            empty: every PoseArray and People topic (see :mod:`vopdata.collectors.bag.tracks`).
+        track_radius: m, the circle radius of a tracked obstacle.
+        static_obstacles: ``"points"`` (scan returns no track explains become static point
+            obstacles) or ``"none"``; only where there are tracks.
     """
 
     paths: tuple[str, ...]
@@ -110,6 +116,9 @@ class BagConfig:
     slice_height: float = 0.1
     cloud_range_min: float = 0.1
     cloud_range_max: float = 10.0
+    tracks_topics: tuple[str, ...] = ()
+    track_radius: float = 0.3
+    static_obstacles: str = "points"
 
     def check(self) -> None:
         """Raise ConfigError for a value outside its range."""
@@ -121,6 +130,10 @@ class BagConfig:
             raise ConfigError(f"--time {self.time!r}: must be 'header' or 'record'")
         if self.rate is not None and not (0 < self.rate <= 1000):
             raise ConfigError(f"--rate {self.rate}: must be above 0 and at most 1000 Hz")
+        if not self.track_radius > 0:
+            raise ConfigError(f"--track-radius {self.track_radius}: must be above 0 m")
+        if self.static_obstacles not in ("points", "none"):
+            raise ConfigError(f"--static-obstacles {self.static_obstacles!r}: 'points' or 'none'")
         if not self.slice_height > 0:
             raise ConfigError(f"--slice-height {self.slice_height}: must be above 0 m")
         if not 0 <= self.cloud_range_min < self.cloud_range_max:
@@ -157,6 +170,7 @@ class BagData:
     range_min: float
     range_max: float
     info: dict = field(default_factory=dict)
+    obstacles: list[np.ndarray] | None = None  # per sample (M_i, OBSTACLE_FIELDS); None: untracked
 
 
 @dataclass
@@ -198,11 +212,9 @@ def _bag_error(path: Path, exc: BaseException) -> ShardError:
 def _open_reader(path: Path):
     from rosbags.highlevel import AnyReader
 
-    from vopdata import schema
-
     if not path.exists():
         raise ShardError(f"{path}: no such bag file or folder")
-    reader = AnyReader([path], default_typestore=schema.typestore())
+    reader = AnyReader([path], default_typestore=bag_typestore())
     try:
         reader.open()
     except VopdataError:
@@ -285,9 +297,12 @@ def read_bag(path: str | Path, cfg: BagConfig) -> tuple[dict, dict]:
 def _read(reader, path: Path, cfg: BagConfig) -> tuple[dict, dict]:
     conns = list(reader.connections)
     found: dict = {}
+    track_c = _track_conns(conns, cfg, path, found)
     scan_t, scan_c, scan_why = _pick(conns, SCAN_TYPE, cfg.scan_topic, "--scan-topic", path, found)
     odom_t, odom_c, odom_why = _pick(conns, ODOM_TYPE, cfg.odom_topic, "--odom-topic", path, found)
-    pose_t, pose_c, pose_why = _pick(conns, POSE_TYPE, cfg.pose_topic, "--pose-topic", path, found)
+    untracked = [c for c in conns if c.topic not in track_c]  # a person's pose is no robot pose
+    pose_t, pose_c, pose_why = _pick(untracked, POSE_TYPE, cfg.pose_topic, "--pose-topic", path,
+                                     found)  # fmt: skip
     cloud_t, cloud_c, cloud_why = _pick(conns, CLOUD_TYPE, cfg.cloud_topic, "--cloud-topic", path,
                                         found)  # fmt: skip
     if cloud_t is not None and (cfg.cloud_topic is not None or scan_t is None):
@@ -300,6 +315,7 @@ def _read(reader, path: Path, cfg: BagConfig) -> tuple[dict, dict]:
         "found": found,
         "scan_topic": scan_t,
         "scan_why": scan_why,
+        "track_topics": sorted(track_c),
     }
     if odom_t is not None and (cfg.pose_topic is None or cfg.odom_topic is not None):
         plan.update(state_topic=odom_t, state_type=ODOM_TYPE, state_why=odom_why)
@@ -356,7 +372,34 @@ def _read(reader, path: Path, cfg: BagConfig) -> tuple[dict, dict]:
     else:
         raw = _read_scans(reader, scan_c, msg, cfg)
     raw.update(state)
+    if track_c:
+        from vopdata.collectors.bag.tracks import read_tracks
+
+        raw["tracks"] = [tr for cs in track_c.values() for tr in read_tracks(
+            reader, cs, cs[0].msgtype, msg.header.frame_id, cfg.time == "header")]  # fmt: skip
+        raw["scan_frame"] = msg.header.frame_id
     return plan, raw
+
+
+def _track_conns(conns, cfg: BagConfig, path: Path, found: dict) -> dict[str, list]:
+    """Track topic -> connections: the flags' (each checked), else every topic of a track type."""
+    from vopdata.collectors.bag.tracks import TRACK_TYPES
+
+    by_topic: dict[str, list] = {}
+    for c in conns:
+        by_topic.setdefault(c.topic, []).append(c)
+    if cfg.tracks_topics:
+        ok = (*TRACK_TYPES, POSE_TYPE)
+        for t in cfg.tracks_topics:
+            if t not in by_topic:
+                raise ConfigError(f"--tracks-topic {t}: no such topic in {path}")
+            if by_topic[t][0].msgtype not in ok:
+                raise ConfigError(f"--tracks-topic {t}: in {path} it is {by_topic[t][0].msgtype}, "
+                                  f"not one of {', '.join(ok)}")  # fmt: skip
+        return {t: by_topic[t] for t in cfg.tracks_topics}
+    out = {t: cs for t, cs in sorted(by_topic.items()) if cs[0].msgtype in TRACK_TYPES}
+    found["tracks"] = {t: sum(c.msgcount for c in cs) for t, cs in out.items()}
+    return out
 
 
 def _attitude(reader, imu_c, state: dict, cfg: BagConfig, plan: dict):
@@ -662,6 +705,31 @@ def convert_one(path: str | Path, cfg: BagConfig) -> tuple[dict, BagData | None]
         state_info["assumed"] = "static at the world origin (--assume-static)"
     scans = resample_scans(ranges, a_min, inc, r_min, r_max, cfg.beams)
     sector = scan_sector(a_min, inc, n_src)
+    obstacles = track_info = None
+    if "tracks" in raw:
+        from vopdata.collectors.bag.tracks import sample_obstacles, to_world
+        from vopdata.schema import ROBOT_YAW, fov_beam_mask
+
+        def world(tr):  # robot-frame observations moved by the robot's pose at their stamps
+            if not tr.robot_frame:
+                return tr
+            if not len(st):  # assume_static: the robot frame is the world frame
+                return to_world(tr, np.zeros((len(tr.time_ns), 3)))
+            rows = interpolate_state(st, sx, np.clip(tr.time_ns, st[0], st[-1]))
+            return to_world(tr, rows[:, [0, 1, ROBOT_YAW]])
+
+        valid = None if sector is None else fov_beam_mask(*sector, cfg.beams)
+        tracks = [world(tr) for tr in raw["tracks"]]
+        obstacles = sample_obstacles(tracks, times, robot, scans, valid, cfg.track_radius,
+                                     cfg.static_obstacles == "points", VELOCITY_HALF_WINDOW_NS)  # fmt: skip
+        in_robot = any(tr.robot_frame for tr in raw["tracks"])
+        track_info = {
+            "topics": plan["track_topics"], "tracks": len(raw["tracks"]),
+            "frame": f"robot ({raw['scan_frame']})" if in_robot else
+            "world (taken as the odometry frame)",
+            "radius": cfg.track_radius, "static_obstacles": cfg.static_obstacles,
+            "obstacles_per_sample": float(np.mean([len(o) for o in obstacles])),
+        }  # fmt: skip
     info = {
         **_source_info(Path(path)),
         "scan_topic": plan["scan_topic"],
@@ -683,12 +751,15 @@ def convert_one(path: str | Path, cfg: BagConfig) -> tuple[dict, BagData | None]
     }
     if rate_info:
         info["rate"] = rate_info
+    if track_info:
+        info["tracks"] = track_info
     if "cloud" in raw:
         info["cloud"] = {k: v for k, v in raw["cloud"].items() if k != "dropped"}
         info["cloud"]["attitude"] = plan["attitude"]
         if "attitude_note" in plan:
             info["cloud"]["attitude_note"] = plan["attitude_note"]
-    return plan, BagData(str(path), times, scans, robot, episode, step, r_min, r_max, info)
+    return plan, BagData(str(path), times, scans, robot, episode, step, r_min, r_max, info,
+                         obstacles)  # fmt: skip
 
 
 def rate_grid(time_ns: np.ndarray, episode: np.ndarray, rate_hz: float):
@@ -771,7 +842,8 @@ def _write_shards(data: BagData, cfg: BagConfig, first_index: int, generator) ->
                     time_ns=int(data.time_ns[i]), env_ids=zeros,
                     episode_ids=np.array([data.episode[i]]), steps=np.array([data.step[i]]),
                     ranges=data.ranges[i : i + 1], robot=data.robot[i : i + 1], command=nan3,
-                    goal=nan2, obstacles=None, collision=np.zeros(1, bool),
+                    goal=nan2, collision=np.zeros(1, bool),
+                    obstacles=None if data.obstacles is None else data.obstacles[i][None],
                     termination=np.array([Termination.TIMEOUT if last[i] else Termination.NONE]),
                     curriculum_level=zeros,
                 ))  # fmt: skip

@@ -61,6 +61,50 @@ class SynthBag:
     extra: dict = field(default_factory=dict)
 
 
+# People walking past (x0 m, y0 m, vx m/s, vy m/s, radius m), world frame.
+PEOPLE = ((2.0, 1.5, -0.3, -0.2, 0.25), (-1.0, 2.2, 0.5, -0.4, 0.25))
+
+
+def people_at(t_s: float) -> tuple[tuple[float, float, float], ...]:
+    """The people's circles (x, y, radius) at time ``t_s`` (s), world frame."""
+    return tuple((x0 + vx * t_s, y0 + vy * t_s, r) for x0, y0, vx, vy, r in PEOPLE)
+
+
+def _track_messages(store, ns: int, t_s: float, ros1: bool, kind: str, frame: str):
+    """(topic, type, message) of the people's tracks at ``t_s``, in ``frame``."""
+    T = store.types
+    pts = []
+    x, y, yaw = trajectory(t_s)
+    c, s = math.cos(yaw), math.sin(yaw)
+    for x0, y0, vx, vy, _ in PEOPLE:
+        px, py = x0 + vx * t_s, y0 + vy * t_s
+        if frame == "base_link":  # world -> robot frame at the robot's true pose
+            dx, dy = px - x, py - y
+            px, py = c * dx + s * dy, -s * dx + c * dy
+            vx, vy = c * vx + s * vy, -s * vx + c * vy  # the robot's own motion left out
+        pts.append((px, py, vx, vy))
+    h = _header(store, ns, frame, ros1)
+    point, quat = T["geometry_msgs/msg/Point"], T["geometry_msgs/msg/Quaternion"]
+
+    def pose(px, py):
+        return T["geometry_msgs/msg/Pose"](position=point(x=px, y=py, z=0.0),
+                                           orientation=quat(x=0.0, y=0.0, z=0.0, w=1.0))  # fmt: skip
+
+    if kind == "pose_array":
+        return [("/people_poses", "geometry_msgs/msg/PoseArray",
+                 T["geometry_msgs/msg/PoseArray"](header=h, poses=[pose(*p[:2]) for p in pts]))]  # fmt: skip
+    if kind == "people":
+        person = T["people_msgs/msg/Person"]
+        people = [person(name=f"p{k}", position=point(x=p[0], y=p[1], z=0.0),
+                         velocity=point(x=p[2], y=p[3], z=0.0), reliability=1.0, tagnames=[],
+                         tags=[]) for k, p in enumerate(pts)]  # fmt: skip
+        return [("/people", "people_msgs/msg/People", T["people_msgs/msg/People"](header=h,
+                                                                                people=people))]  # fmt: skip
+    return [(f"/person_{k}/pose", "geometry_msgs/msg/PoseStamped",
+             T["geometry_msgs/msg/PoseStamped"](header=h, pose=pose(*p[:2])))
+            for k, p in enumerate(pts)]  # fmt: skip
+
+
 def _open_writer(path: Path, fmt: str):
     """A rosbags writer of ``fmt`` at ``path``, its typestore and serialiser."""
     from rosbags.typesys import Stores, get_typestore
@@ -106,8 +150,10 @@ def write_synth_bag(
     t0_ns: int = 1_700_000_000_000_000_000,
     static: bool = False,
     fov: float = 2.0 * math.pi,
+    tracks: str | None = None,
+    tracks_frame: str = "odom",
 ) -> SynthBag:
-    """Write a bag with ``/scan`` (LaserScan) and ``/odom`` (Odometry).
+    """Write a bag with ``/scan`` (LaserScan) and ``/odom`` (Odometry), maybe with people.
 
     Args:
         path: ``.bag`` file (fmt ``ros1``) or ROS 2 folder (fmt ``sqlite3`` / ``mcap``).
@@ -124,6 +170,10 @@ def write_synth_bag(
         t0_ns: stamp of the first odometry message.
         static: the robot stands at the origin (for the no-odometry case).
         fov: field of view, rad (2*pi: a 360-degree scan).
+        tracks: with people walking (:func:`people_at`, seen in the scan), their tracks at 10 Hz
+            as ``"pose_array"`` (``/people_poses``), ``"people"`` (``people_msgs/People`` on
+            ``/people``) or ``"pose_stamped"`` (``/person_K/pose``); None: no people.
+        tracks_frame: the tracks' frame: ``"odom"`` (world) or ``"base_link"`` (robot).
     """
     path = Path(path)
     ros1 = fmt == "ros1"
@@ -139,7 +189,10 @@ def write_synth_bag(
     msgs = []  # (record time ns, topic, bytes)
     for i, ns in enumerate(scan_t.tolist()):
         x, y, yaw = (0.0, 0.0, 0.0) if static else trajectory((ns - t0_ns) * 1e-9)
-        r = cast(x, y, yaw, angles).astype(np.float32)
+        t_s = (ns - t0_ns) * 1e-9
+        r = cast(x, y, yaw, angles, posts=POSTS + (people_at(t_s) if tracks else ())).astype(
+            np.float32
+        )
         m = T["sensor_msgs/msg/LaserScan"](
             header=_header(store, ns, "base_link", ros1), angle_min=angle_min,
             angle_max=angle_min + inc * (beams - 1), angle_increment=inc, time_increment=0.0,
@@ -157,14 +210,26 @@ def write_synth_bag(
             q = (0.0, 0.0, math.sin(yaw[k] / 2), math.cos(yaw[k] / 2))
             m = _odometry(T, store, ns, ros1, x[k], y[k], q)
             msgs.append((ns + 500_000, "/odom", ser(m, "nav_msgs/msg/Odometry")))
+    types = {"/scan": "sensor_msgs/msg/LaserScan"}
+    if odom:
+        types["/odom"] = "nav_msgs/msg/Odometry"
+    if tracks:
+        from vopdata.collectors.bag.tracks import PEOPLE_MSGS
+
+        if tracks == "people":
+            from rosbags.typesys import get_types_from_msg
+
+            for name, text in PEOPLE_MSGS.items():
+                store.register(get_types_from_msg(text, name))
+        track_t = t0_ns + 7_000_000 + np.arange(int(seconds * 10) + 1) * 100_000_000
+        for ns in track_t.tolist():
+            for topic, typ, m in _track_messages(store, ns, (ns - t0_ns) * 1e-9, ros1, tracks,
+                                                 tracks_frame):  # fmt: skip
+                types[topic] = typ
+                msgs.append((ns + 300_000, topic, ser(m, typ)))
     msgs.sort(key=lambda m: m[0])
     with writer:
-        conns = {"/scan": writer.add_connection("/scan", "sensor_msgs/msg/LaserScan",
-                                                typestore=store)}  # fmt: skip
-        if odom:
-            conns["/odom"] = writer.add_connection(
-                "/odom", "nav_msgs/msg/Odometry", typestore=store
-            )
+        conns = {t: writer.add_connection(t, ty, typestore=store) for t, ty in types.items()}
         for t, topic, data in msgs:
             writer.write(conns[topic], t, data)
     return SynthBag(path, scan_t, odom_t, beams, angle_min)

@@ -1,0 +1,266 @@
+"""Obstacle tracks from bags, and the obstacles of a real sample's label.
+
+Sources (``--tracks-topic``, repeatable; by type when none is given):
+
+* ``geometry_msgs/msg/PoseArray``: each message's poses are the people seen then, without
+  identities; they are chained into tracks by greedy nearest-neighbour association between
+  consecutive messages (gate ``ASSOCIATION_GATE_M``);
+* ``geometry_msgs/msg/PoseStamped``: one topic per person (only by flag, since a PoseStamped
+  topic may be the robot's own pose);
+* ``people_msgs/msg/People`` (registered from :data:`PEOPLE_MSGS` text, as a tracker in the
+  style of ROS's ``people`` stack publishes it): identities by ``name``, velocities as given.
+
+Frames: a track message in the scan's frame (the robot frame) is moved into the world frame with
+the robot's pose at its stamp; any other frame is taken as the world (odometry) frame, which
+the manifest records. At a sample's stamp a track is present when it has observations on both
+sides within ``MAX_TRACK_GAP_NS``; its position is interpolated linearly and its velocity is
+the message's (People) or the central difference over +-``VELOCITY_HALF_WINDOW_NS``.
+
+Each present track is a dynamic CIRCLE of diameter ``2 * track_radius``. The static structure
+the scan shows enters the label as **static points**: every return (a finite range, seen beam)
+farther than ``track_radius + STATIC_MARGIN_M`` from every present track becomes a CIRCLE of
+diameter 0 at the return's world position. What this misses: structure the scan does not see
+(occluded behind people or other structure, outside the field of view, above or below the scan
+plane, beyond range_max), and a person without a track, whose returns become static points (so
+the label ignores their motion).
+"""
+
+from __future__ import annotations
+
+import functools
+from dataclasses import dataclass
+
+import numpy as np
+
+from vopdata.errors import DatasetError
+
+__all__ = ["PEOPLE_MSGS", "Track", "bag_typestore", "read_tracks", "sample_obstacles", "to_world"]
+
+POSE_ARRAY_TYPE = "geometry_msgs/msg/PoseArray"
+PEOPLE_TYPE = "people_msgs/msg/People"
+TRACK_TYPES = (POSE_ARRAY_TYPE, PEOPLE_TYPE)  # found by type; PoseStamped only by flag
+ASSOCIATION_GATE_M = 1.0  # a PoseArray detection farther than this from every track starts one
+MAX_TRACK_GAP_NS = 500_000_000  # a track is absent where its observations are farther apart
+STATIC_MARGIN_M = 0.1  # returns this close to a track's circle are the person, not structure
+STATIC_ID_BASE = 100_000  # static point ids: base + beam index (stable only within a sample)
+
+# people_msgs (ROS 1 ``people`` stack), as text: a tracker message registered from its definition.
+PEOPLE_MSGS = {
+    "people_msgs/msg/Person": (
+        "string name\ngeometry_msgs/Point position\ngeometry_msgs/Point velocity\n"
+        "float64 reliability\nstring[] tagnames\nstring[] tags\n"
+    ),
+    "people_msgs/msg/People": "std_msgs/Header header\npeople_msgs/Person[] people\n",
+}
+
+
+@functools.cache
+def bag_typestore():
+    """The typestore for bags: :func:`vopdata.schema.typestore` types plus ``people_msgs``."""
+    from rosbags.typesys import Stores, get_types_from_msg, get_typestore
+
+    from vopdata import schema
+
+    store = get_typestore(Stores.ROS2_HUMBLE)
+    store.register(dict(schema.typestore().fielddefs))
+    for name, text in PEOPLE_MSGS.items():
+        store.register(get_types_from_msg(text, name))
+    return store
+
+
+@dataclass
+class Track:
+    """One tracked obstacle: observations in time order (int ns; m, world or robot frame)."""
+
+    key: str
+    time_ns: np.ndarray
+    xy: np.ndarray  # (K, 2)
+    v: np.ndarray | None = None  # (K, 2) given velocities, m/s, same frame; None: differentiate
+    robot_frame: bool = False  # the observations are in the robot frame (moved by the caller)
+
+
+def read_tracks(reader, conns, msgtype: str, scan_frame: str, use_header: bool) -> list[Track]:
+    """The tracks of one topic (its connections ``conns`` of type ``msgtype``)."""
+    from vopdata.collectors.bag.convert import _stamp_ns
+
+    frames: set[str] = set()
+    dets: list[tuple[int, np.ndarray, np.ndarray | None, list[str] | None]] = []
+    for conn, t_rec, data in reader.messages(connections=conns):
+        m = reader.deserialize(data, conn.msgtype)
+        t = _stamp_ns(m.header.stamp) if use_header else int(t_rec)
+        frames.add(m.header.frame_id)
+        if msgtype == PEOPLE_TYPE:
+            xy = np.array([(p.position.x, p.position.y) for p in m.people]).reshape(-1, 2)
+            v = np.array([(p.velocity.x, p.velocity.y) for p in m.people]).reshape(-1, 2)
+            dets.append((t, xy, v, [p.name for p in m.people]))
+        elif msgtype == POSE_ARRAY_TYPE:
+            xy = np.array([(p.position.x, p.position.y) for p in m.poses]).reshape(-1, 2)
+            dets.append((t, xy, None, None))
+        else:  # PoseStamped: one person
+            dets.append((t, np.array([[m.pose.position.x, m.pose.position.y]]), None, ["0"]))
+    robot_frame = bool(frames) and frames <= {scan_frame}
+    if len(frames) > 1:
+        raise DatasetError(f"topic {conns[0].topic}: tracks in several frames {sorted(frames)}; "
+                           "give one topic per frame")  # fmt: skip
+    dets.sort(key=lambda d: d[0])
+    tracks: dict[str, list] = {}
+    if msgtype == POSE_ARRAY_TYPE:
+        for t, xy, _, names in _associate(dets):
+            for k, name in enumerate(names):
+                tracks.setdefault(name, []).append((t, xy[k], None))
+    else:
+        for t, xy, v, names in dets:
+            for k, name in enumerate(names):
+                tracks.setdefault(name, []).append((t, xy[k], None if v is None else v[k]))
+    out = []
+    for name, obs in tracks.items():
+        times = np.array([o[0] for o in obs], np.int64)
+        keep = np.r_[True, np.diff(times) > 0]  # a repeated stamp keeps its first observation
+        given = None if obs[0][2] is None else np.array([o[2] for o in obs])[keep]
+        out.append(Track(f"{conns[0].topic}:{name}", times[keep],
+                         np.array([o[1] for o in obs])[keep], given, robot_frame))  # fmt: skip
+    return out
+
+
+def _associate(dets):
+    """PoseArray detections chained into named tracks: greedy nearest neighbours per message."""
+    last: dict[str, np.ndarray] = {}
+    next_id = 0
+    for t, xy, v, _ in dets:
+        names: list[str | None] = [None] * len(xy)
+        if last and len(xy):
+            keys = list(last)
+            prev = np.stack([last[k] for k in keys])  # (T, 2)
+            d = np.hypot(*(xy[:, None, :] - prev[None, :, :]).transpose(2, 0, 1))  # (D, T)
+            for flat in np.argsort(d, axis=None).tolist():
+                i, j = divmod(flat, len(keys))
+                if d[i, j] > ASSOCIATION_GATE_M:
+                    break
+                if names[i] is None and keys[j] is not None:
+                    names[i], keys[j] = keys[j], None
+        cur = {}
+        for i in range(len(xy)):
+            if names[i] is None:
+                names[i] = str(next_id)
+                next_id += 1
+            cur[names[i]] = xy[i]
+        last = cur
+        yield t, xy, v, names
+
+
+def to_world(track: Track, pose: np.ndarray) -> Track:
+    """A robot-frame track in the world frame, by the robot's pose at each observation.
+
+    Args:
+        track: observations in the robot frame.
+        pose: (K, 3) world-frame robot x, y (m) and yaw (rad) at the observations' stamps.
+
+    Given velocities are taken as world velocities in robot axes (rotated, not shifted by the
+    robot's own motion); without them the world positions are differentiated later.
+    """
+    c, s = np.cos(pose[:, 2]), np.sin(pose[:, 2])
+    x, y = track.xy[:, 0], track.xy[:, 1]
+    xy = np.stack([pose[:, 0] + c * x - s * y, pose[:, 1] + s * x + c * y], axis=1)
+    v = None
+    if track.v is not None:
+        vx, vy = track.v[:, 0], track.v[:, 1]
+        v = np.stack([c * vx - s * vy, s * vx + c * vy], axis=1)
+    return Track(track.key, track.time_ns, xy, v, robot_frame=False)
+
+
+def _track_at(track: Track, time_ns: np.ndarray, half_window_ns: int):
+    """(S,) present, (S, 2) positions and (S, 2) velocities of a track at ``time_ns``."""
+    t0 = int(track.time_ns[0])
+    ts = (track.time_ns - t0).astype(np.float64)
+    t = (np.asarray(time_ns, np.int64) - t0).astype(np.float64)
+    i = np.searchsorted(ts, t)
+    left = ts[np.clip(i - 1, 0, len(ts) - 1)]
+    right = ts[np.clip(i, 0, len(ts) - 1)]
+    exact = ts[np.clip(i, 0, len(ts) - 1)] == t
+    present = exact | ((i > 0) & (i < len(ts)) & (right - left <= MAX_TRACK_GAP_NS))
+
+    def pos(tt):
+        return np.stack([np.interp(tt, ts, track.xy[:, k]) for k in range(2)], axis=1)
+
+    xy = pos(t)
+    if track.v is not None:
+        v = np.stack([np.interp(t, ts, track.v[:, k]) for k in range(2)], axis=1)
+    else:
+        lo = np.clip(t - half_window_ns, ts[0], ts[-1])
+        hi = np.clip(t + half_window_ns, ts[0], ts[-1])
+        dt = np.maximum(hi - lo, 1.0)[:, None] * 1e-9
+        v = (pos(hi) - pos(lo)) / dt
+    return present, xy, v
+
+
+def sample_obstacles(tracks, time_ns, robot, scans, scan_valid, track_radius, static_points,
+                     half_window_ns) -> list[np.ndarray]:  # fmt: skip
+    """Per sample (M_i, OBSTACLE_FIELDS) world-frame obstacle rows: tracks, then static points.
+
+    Args:
+        tracks: :class:`Track` list, world frame (:func:`to_world`).
+        time_ns: (S,) sample stamps.
+        robot: (S, ROBOT_FIELDS) world-frame robot rows at the stamps.
+        scans: (S, B) ranges, m, robot frame (+inf no return, NaN unseen).
+        scan_valid: (B,) bool or None (all seen).
+        track_radius: m, the circle radius of each track.
+        static_points: add the unexplained returns as static points.
+        half_window_ns: central-difference half window for track velocities.
+    """
+    from vopdata.schema import (
+        OBS_DYNAMIC,
+        OBS_ID,
+        OBS_KIND,
+        OBS_SIZE_X,
+        OBS_SIZE_Y,
+        OBS_VISIBLE,
+        OBS_VX,
+        OBS_VY,
+        OBS_X,
+        OBS_Y,
+        OBS_YAW,
+        OBSTACLE_FIELDS,
+        ROBOT_X,
+        ROBOT_Y,
+        ROBOT_YAW,
+        ObstacleKind,
+        beam_angles,
+    )  # fmt: skip
+
+    s = len(time_ns)
+    yaw = robot[:, ROBOT_YAW]
+    if any(tr.robot_frame for tr in tracks):
+        raise ValueError("tracks: move robot-frame tracks into the world frame first (to_world)")
+    per = [_track_at(tr, time_ns, half_window_ns) for tr in tracks]  # world frame
+    ang = beam_angles(scans.shape[1])
+    out = []
+    for i in range(s):
+        rows = []
+        for k, (present, xy, v) in enumerate(per):
+            if present[i]:
+                row = np.zeros(OBSTACLE_FIELDS)
+                row[[OBS_ID, OBS_KIND, OBS_X, OBS_Y, OBS_YAW]] = (k, ObstacleKind.CIRCLE,
+                                                                  xy[i, 0], xy[i, 1], 0.0)  # fmt: skip
+                row[[OBS_SIZE_X, OBS_SIZE_Y]] = 2.0 * track_radius
+                row[[OBS_VX, OBS_VY, OBS_DYNAMIC, OBS_VISIBLE]] = (v[i, 0], v[i, 1], 1, np.nan)
+                rows.append(row)
+        tracks_xy = np.array([r[[OBS_X, OBS_Y]] for r in rows]).reshape(-1, 2)
+        if static_points:
+            r = scans[i]
+            hit = np.isfinite(r) & (True if scan_valid is None else scan_valid)
+            j = np.flatnonzero(hit)
+            a = yaw[i] + ang[j]  # world-frame beam directions
+            px = robot[i, ROBOT_X] + r[j] * np.cos(a)
+            py = robot[i, ROBOT_Y] + r[j] * np.sin(a)
+            if len(tracks_xy):
+                d = np.hypot(
+                    px[:, None] - tracks_xy[None, :, 0], py[:, None] - tracks_xy[None, :, 1]
+                )
+                far = (d > track_radius + STATIC_MARGIN_M).all(axis=1)
+                j, px, py = j[far], px[far], py[far]
+            st = np.zeros((len(j), OBSTACLE_FIELDS))
+            st[:, OBS_ID], st[:, OBS_KIND] = STATIC_ID_BASE + j, ObstacleKind.CIRCLE
+            st[:, OBS_X], st[:, OBS_Y], st[:, OBS_VISIBLE] = px, py, 1.0
+            rows.extend(st)
+        out.append(np.array(rows, np.float64).reshape(-1, OBSTACLE_FIELDS))
+    return out
