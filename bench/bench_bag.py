@@ -8,6 +8,8 @@ Builds a synthetic bag in a temp dir, then times on one thread (median of repeat
 ``--kind scan`` (default): 10 Hz 360-beam LaserScan and 100 Hz Odometry, 60 s; the target is
 ``convert`` >= 100x real time. ``--kind cloud``: a 10 Hz PointCloud2 of about 20,000 points
 (Mid-360-sized: 1250 azimuths x 20 rings) and 100 Hz Odometry, 20 s; the target is >= 20x.
+``--kind tracks``: the scan bag with two tracked people (PoseArray), converted with and without
+the static point obstacles; prints the shards' bytes per sample of each (no timing).
 
     taskset -c 0 python bench/bench_bag.py [--kind scan|cloud] [--seconds S] [--repeats 3]
         [--fmt ros1|sqlite3|mcap]
@@ -50,7 +52,7 @@ def _read_all(path: Path) -> int:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--kind", default="scan", choices=("scan", "cloud"))
+    ap.add_argument("--kind", default="scan", choices=("scan", "cloud", "tracks"))
     ap.add_argument("--seconds", type=float, default=None, help="default: 60 (scan), 20 (cloud)")
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--fmt", default="ros1", choices=("ros1", "sqlite3", "mcap"))
@@ -59,6 +61,8 @@ def main() -> None:
         bag = Path(tmp) / ("in.bag" if args.fmt == "ros1" else "in")
         if args.seconds is None:
             args.seconds = 60.0 if args.kind == "scan" else 20.0
+        if args.kind == "tracks":
+            return _bytes_per_sample(bag, tmp, args)
         if args.kind == "scan":
             write_synth_bag(bag, fmt=args.fmt, seconds=args.seconds)
         else:
@@ -85,6 +89,21 @@ def main() -> None:
         print(f"read     {r * 1e3:8.1f} ms  {args.seconds / r:7.0f}x real time (baseline)")
         print(f"convert  {c * 1e3:8.1f} ms  {args.seconds / c:7.0f}x real time "
               f"(target >= {target}x)")  # fmt: skip
+
+
+def _bytes_per_sample(bag: Path, tmp: str, args) -> None:
+    write_synth_bag(bag, fmt=args.fmt, seconds=args.seconds, tracks="pose_array")
+    untracked = Path(tmp) / "untracked.bag"
+    write_synth_bag(untracked, fmt=args.fmt, seconds=args.seconds)
+    runs = (("no tracks (no ObstacleArray)", untracked, "points"),
+            ("tracks only", bag, "none"), ("tracks + static points", bag, "points"))  # fmt: skip
+    for name, src, static in runs:
+        out = Path(tmp) / f"out-{static}-{src.stem}"
+        res = convert_bags(BagConfig(paths=(str(src),), out=str(out), static_obstacles=static))
+        size = sum(Path(w).stat().st_size for w in res.written)
+        per = res.bags[0].get("tracks", {}).get("obstacles_per_sample", 0.0)
+        print(f"{name:<30} {size / res.samples:8.0f} bytes/sample  "
+              f"({per:.1f} obstacles/sample, {res.samples} samples)")  # fmt: skip
 
 
 if __name__ == "__main__":
