@@ -219,6 +219,13 @@ def test_people_bag_converts_and_validates(tmp_path, capsys):
     assert len(a) == 1265 and np.array_equal(np.flatnonzero(a.scan_valid[0]), np.arange(90, 270))
     assert np.isnan(a.scans[:, :90]).all() and np.isfinite(a.scans[:, 90:270]).any()
     assert 99e6 < a.sample_period_ns < 101e6  # about 10 Hz
+    capsys.readouterr()
+    assert vopdata_main(["info", str(out)]) == 0
+    info = capsys.readouterr().out
+    assert "scan fov        -1.574 to 1.568 rad (beams outside are NaN: unseen)" in info
+    assert "sample period   99.7 ms" in info
+    assert f"source          {p} (2745748 bytes, sha256 " in info
+    assert "scan /scan, state None; 1265/1265 scans used, dropped: none" in info
 
 
 # --- rate ------------------------------------------------------------------------------------

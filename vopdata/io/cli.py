@@ -49,9 +49,24 @@ def run_info(args: argparse.Namespace) -> int:
         f"scenario mix    {mix}",
         f"topics          {', '.join(info['topics'])}",
     ]
+    if info.get("scan_fovs"):
+        fov = "; ".join(f"{a:.3f} to {b:.3f} rad" for a, b in info["scan_fovs"])
+        lines.append(f"scan fov        {fov} (beams outside are NaN: unseen)")
+    if info.get("sample_periods_ns"):
+        per = ", ".join(f"{p / 1e6:.1f} ms" for p in info["sample_periods_ns"])
+        lines.append(f"sample period   {per}")
     if info["generator"]:
         g = info["generator"]
         lines.append(f"generator       {g.get('collector')} (seed {g.get('seed')})")
+        for src in (g.get("config") or {}).get("sources", []):  # converted bags' provenance
+            sc = src.get("scans", {})
+            dropped = ", ".join(f"{v} {k}" for k, v in sc.get("dropped", {}).items()) or "none"
+            lines.append(
+                f"source          {src.get('path')} ({src.get('size')} bytes, sha256 "
+                f"{str(src.get('sha256'))[:12]}): scan {src.get('scan_topic')}, state "
+                f"{src.get('state_topic')}; {sc.get('used')}/{sc.get('messages')} scans used, "
+                f"dropped: {dropped}"
+            )
     if info["cache_bytes"]:
         lines.append(
             f"cache           {_size(info['cache_bytes'])} in {', '.join(info['cache_dirs'])} "

@@ -23,10 +23,14 @@ def dataset_info(path: str) -> dict:
     label_sets: set[str] = set()
     scenario_mix: Counter = Counter()
     versions: set[str] = set()
+    fovs: set = set()
+    periods: set = set()
     damaged = []
     for f in files:
         cols = load_shard(f)  # decoded once; a cached shard is only hashed
         versions.add(cols.schema_version)
+        fovs.add(cols.scan_fov)
+        periods.add(cols.sample_period_ns)
         topics.update(f"/env_*/{p.kind}" if (p := parse_topic(t)) else t for t in cols.topics)
         a = cols.arrays
         n = a["scans"].shape[0]
@@ -58,6 +62,8 @@ def dataset_info(path: str) -> dict:
         "manifest": manifest is not None,
         "generator": (manifest or {}).get("generator"),
         "damaged": damaged,
+        "scan_fovs": sorted([list(f) for f in fovs if f is not None]),  # (1.2.0) none: 360
+        "sample_periods_ns": sorted(p for p in periods if p),  # recorded (1.2.0)
         "cache_bytes": _tree_bytes(entries),
         "cache_dirs": sorted({str(e.parent) for e in entries}),
     }
