@@ -43,6 +43,9 @@ def register(sub) -> None:
     s.add_argument("--static-obstacles", choices=("points", "none"), default="points",
                    help="with tracks: scan returns no track explains become static point "
                    "obstacles of the label (default: points)")  # fmt: skip
+    s.add_argument("--base-frame", default=None, metavar="FRAME",
+                   help="the robot's base frame, related to the scan's frame through /tf and "
+                   "/tf_static (default: the odometry's child_frame_id, else base_link)")  # fmt: skip
     s.add_argument("--odom-topic", default=None, help="nav_msgs/Odometry topic (default: by type)")
     s.add_argument("--pose-topic", default=None,
                    help="geometry_msgs/PoseStamped topic, used without odometry (default: by type)")  # fmt: skip
@@ -88,6 +91,7 @@ def run_bag(args) -> int:
         tracks_topics=tuple(args.tracks_topic or ()),
         track_radius=args.track_radius,
         static_obstacles=args.static_obstacles,
+        base_frame=args.base_frame,
     )
     res = convert_bags(cfg)
     if cfg.dry_run:

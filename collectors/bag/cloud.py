@@ -146,6 +146,18 @@ def level_rotations(quat_xyzw: np.ndarray) -> np.ndarray:
     point p of the tilted robot frame becomes ``R_tilt @ p`` in a frame with z up and x along
     the robot's heading.
     """
+    r = quaternion_matrices(quat_xyzw)
+    yaw = np.arctan2(r[:, 1, 0], r[:, 0, 0])
+    c, s = np.cos(yaw), np.sin(yaw)
+    rz_t = np.zeros_like(r)  # Rz(yaw).T
+    rz_t[:, 0, 0], rz_t[:, 0, 1], rz_t[:, 1, 0], rz_t[:, 1, 1] = c, s, -s, c
+    rz_t[:, 2, 2] = 1.0
+    return rz_t @ r
+
+
+def quaternion_matrices(quat_xyzw: np.ndarray) -> np.ndarray:
+    """(S, 3, 3) rotation matrices of (S, 4) ROS quaternions (x, y, z, w)."""
+    quat_xyzw = np.asarray(quat_xyzw, np.float64).reshape(-1, 4)
     x, y, z, w = (quat_xyzw[:, k] for k in range(4))
     r = np.empty((len(x), 3, 3))
     r[:, 0, 0] = 1 - 2 * (y * y + z * z)
@@ -157,15 +169,12 @@ def level_rotations(quat_xyzw: np.ndarray) -> np.ndarray:
     r[:, 2, 0] = 2 * (x * z - y * w)
     r[:, 2, 1] = 2 * (y * z + x * w)
     r[:, 2, 2] = 1 - 2 * (x * x + y * y)
-    yaw = np.arctan2(r[:, 1, 0], r[:, 0, 0])
-    c, s = np.cos(yaw), np.sin(yaw)
-    rz_t = np.zeros_like(r)  # Rz(yaw).T
-    rz_t[:, 0, 0], rz_t[:, 0, 1], rz_t[:, 1, 0], rz_t[:, 1, 1] = c, s, -s, c
-    rz_t[:, 2, 2] = 1.0
-    return rz_t @ r
+    return r
 
 
-def slice_to_scan(points, rotation, half_height, beams, range_min, range_max) -> np.ndarray:
+def slice_to_scan(
+    points, rotation, half_height, beams, range_min, range_max, offset=(0.0, 0.0)
+) -> np.ndarray:
     """One planar scan (beams,) float32 from a cloud's points.
 
     Args:
@@ -174,6 +183,8 @@ def slice_to_scan(points, rotation, half_height, beams, range_min, range_max) ->
         half_height: h, m: points with |z| <= h after levelling are kept.
         beams: beams of the dataset's layout, beam j at ``-pi + j * 2*pi / beams``.
         range_min, range_max: m; horizontal ranges outside them are no return.
+        offset: (2,) m added to the levelled x, y: the sensor's position on the robot (levelled),
+            so that ranges are measured from the robot's origin; the slice stays at sensor height.
 
     Returns:
         (beams,) float32, m: the nearest kept point per beam, +inf where none.
@@ -181,12 +192,13 @@ def slice_to_scan(points, rotation, half_height, beams, range_min, range_max) ->
     p = np.asarray(points, dtype=np.float64)
     out = np.empty(beams, np.float32)
     _slice_kernel(p[:, 0], p[:, 1], p[:, 2], np.ascontiguousarray(rotation, np.float64),
-                  float(half_height), float(range_min), float(range_max), out)  # fmt: skip
+                  float(offset[0]), float(offset[1]), float(half_height), float(range_min),
+                  float(range_max), out)  # fmt: skip
     return out
 
 
 @numba.njit(cache=True, nogil=True)
-def _slice_kernel(x, y, z, rot, half_height, range_min, range_max, out):
+def _slice_kernel(x, y, z, rot, ox, oy, half_height, range_min, range_max, out):
     """Level, slice and bin one cloud's points into ``out`` (beams,); returns the non-finite
     points skipped. The compiled path of :func:`slice_to_scan` (its dense NumPy reference is
     ``tests/collectors/test_bag_cloud.py``)."""
@@ -202,8 +214,8 @@ def _slice_kernel(x, y, z, rot, half_height, range_min, range_max, out):
         lz = rot[2, 0] * px + rot[2, 1] * py + rot[2, 2] * pz  # levelled: z up
         if abs(lz) > half_height:
             continue
-        lx = rot[0, 0] * px + rot[0, 1] * py + rot[0, 2] * pz
-        ly = rot[1, 0] * px + rot[1, 1] * py + rot[1, 2] * pz
+        lx = rot[0, 0] * px + rot[0, 1] * py + rot[0, 2] * pz + ox
+        ly = rot[1, 0] * px + rot[1, 1] * py + rot[1, 2] * pz + oy
         r = np.hypot(lx, ly)  # horizontal range
         if r < range_min or r > range_max:
             continue
@@ -213,13 +225,14 @@ def _slice_kernel(x, y, z, rot, half_height, range_min, range_max, out):
     return bad
 
 
-def slice_columns(cols, rotation, half_height, beams, range_min, range_max):
+def slice_columns(cols, rotation, half_height, beams, range_min, range_max, offset=(0.0, 0.0)):
     """:func:`slice_to_scan` on a cloud's x, y, z columns (:meth:`CloudDecoder.columns`).
 
     Returns:
         ``(scan, nonfinite)``: the (beams,) float32 scan and the non-finite points skipped.
     """
     out = np.empty(beams, np.float32)
-    bad = _slice_kernel(*cols, np.ascontiguousarray(rotation, np.float64), float(half_height),
-                        float(range_min), float(range_max), out)  # fmt: skip
+    bad = _slice_kernel(*cols, np.ascontiguousarray(rotation, np.float64), float(offset[0]),
+                        float(offset[1]), float(half_height), float(range_min), float(range_max),
+                        out)  # fmt: skip
     return out, int(bad)

@@ -98,6 +98,8 @@ class BagConfig:
         track_radius: m, the circle radius of a tracked obstacle.
         static_obstacles: ``"points"`` (scan returns no track explains become static point
             obstacles) or ``"none"``; only where there are tracks.
+        base_frame: the robot's base frame, to which /tf and /tf_static relate the scan's frame
+            (None: the odometry's child_frame_id, else ``base_link``).
     """
 
     paths: tuple[str, ...]
@@ -119,6 +121,7 @@ class BagConfig:
     tracks_topics: tuple[str, ...] = ()
     track_radius: float = 0.3
     static_obstacles: str = "points"
+    base_frame: str | None = None
 
     def check(self) -> None:
         """Raise ConfigError for a value outside its range."""
@@ -367,11 +370,14 @@ def _read(reader, path: Path, cfg: BagConfig) -> tuple[dict, dict]:
     if cfg.dry_run:
         return plan, {}
     state = _read_state(reader, state_c, plan["state_type"], cfg)
+    mount = _mount(reader, conns, path, cfg, msg.header.frame_id.lstrip("/"),
+                   state.pop("base_frame", None), plan)  # fmt: skip
     if cloud:
-        raw = _read_clouds(reader, scan_c, decoder, _attitude(reader, imu_c, state, cfg, plan), cfg)
+        attitude = _attitude(reader, imu_c, state, cfg, plan)
+        raw = _read_clouds(reader, scan_c, decoder, attitude, cfg, mount)
     else:
         raw = _read_scans(reader, scan_c, msg, cfg)
-    raw.update(state)
+    raw.update(state, mount=mount)
     if track_c:
         from vopdata.collectors.bag.tracks import read_tracks
 
@@ -431,8 +437,12 @@ def _attitude(reader, imu_c, state: dict, cfg: BagConfig, plan: dict):
     return np.zeros(0, np.int64), np.zeros((0, 4))
 
 
-def _read_clouds(reader, conns, decoder, attitude, cfg: BagConfig) -> dict:
-    """Each PointCloud2 sliced into a scan on the dataset's beams (see :mod:`.cloud`)."""
+def _read_clouds(reader, conns, decoder, attitude, cfg: BagConfig, mount=None) -> dict:
+    """Each PointCloud2 sliced into a scan on the dataset's beams (see :mod:`.cloud`).
+
+    With a ``mount`` (:class:`~vopdata.collectors.bag.tf.Mount`) the points are moved into the
+    base frame first; ranges are then from the base's origin, the slice at sensor height.
+    """
     from vopdata.collectors.bag.cloud import Attitude, level_rotations, slice_columns
     from vopdata.schema import ANGLE_MIN
 
@@ -449,8 +459,12 @@ def _read_clouds(reader, conns, decoder, attitude, cfg: BagConfig) -> dict:
             lost.append(t)  # a missing sample: the episode ends there
             continue
         rot = level_rotations(att.at([t]))[0]  # (3, 3) levels the robot frame at t
+        offset = (0.0, 0.0)
+        if mount is not None:  # sensor -> base frame, then levelled; z stays sensor-relative
+            offset = (rot @ mount.translation)[:2]
+            rot = rot @ mount.rotation
         scan, bad = slice_columns(cols, rot, cfg.slice_height, cfg.beams, cfg.cloud_range_min,
-                                  cfg.cloud_range_max)  # fmt: skip
+                                  cfg.cloud_range_max, offset)  # fmt: skip
         nonfinite += bad
         empty_slice += int(np.isinf(scan).all())
         times.append(t)
@@ -503,9 +517,11 @@ def _read_state(reader, conns, msgtype: str | None, cfg: BagConfig) -> dict:
     if not conns:
         return {"state_time_ns": np.zeros(0, np.int64), "state_xyq": np.zeros((0, 6))}
     use_header = cfg.time == "header"
-    times, rows = [], []
+    times, rows, child = [], [], None
     for conn, t_rec, data in reader.messages(connections=conns):
         msg = reader.deserialize(data, conn.msgtype)
+        if child is None and msgtype == ODOM_TYPE:
+            child = msg.child_frame_id.lstrip("/")  # the robot's base frame
         pose = msg.pose.pose if msgtype == ODOM_TYPE else msg.pose
         p, q = pose.position, pose.orientation
         times.append(_stamp_ns(msg.header.stamp) if use_header else int(t_rec))
@@ -513,7 +529,36 @@ def _read_state(reader, conns, msgtype: str | None, cfg: BagConfig) -> dict:
     return {
         "state_time_ns": np.asarray(times, dtype=np.int64),
         "state_xyq": np.asarray(rows, dtype=np.float64).reshape(len(rows), 6),
+        "base_frame": child or None,
     }
+
+
+def _mount(reader, conns, path: Path, cfg: BagConfig, sensor: str, base: str | None, plan: dict):
+    """The scan frame's mount on the base frame from /tf and /tf_static; None: the same frame.
+
+    Without any tf topic the scan frame is taken as the robot frame (recorded), unless
+    ``--base-frame`` asked for another frame.
+    """
+    from vopdata.collectors.bag.tf import TF_TYPES, read_mount
+
+    base = cfg.base_frame or base or "base_link"
+    if sensor == base:
+        return None
+    tf_c = [c for c in conns if c.msgtype in TF_TYPES]
+    if not tf_c:
+        if cfg.base_frame is not None:
+            raise DatasetError(f"{path}: the scan frame is {sensor}, not --base-frame {base}, and "
+                               "the bag has no /tf or /tf_static to relate them; record tf_static "
+                               "or drop --base-frame")  # fmt: skip
+        plan["mount"] = {"sensor": sensor, "note": "no tf: the scan frame is the robot frame"}
+        return None
+    mount, info = read_mount(reader, tf_c, base, sensor)
+    if mount is None:
+        raise DatasetError(f"{path}: no /tf or /tf_static chain from base frame {base} to the scan "
+                           f"frame {sensor} (frames: {', '.join(info['frames']) or 'none'}); name "
+                           "the base with --base-frame or record the sensor's tf_static")  # fmt: skip
+    plan["mount"] = {"base": base, "sensor": sensor, **mount.to_dict(), **info}
+    return mount
 
 
 # --- conversion ------------------------------------------------------------------------------
@@ -703,8 +748,12 @@ def convert_one(path: str | Path, cfg: BagConfig) -> tuple[dict, BagData | None]
     else:
         robot = np.zeros((len(times), 6))  # assume_static: at the world origin, standing still
         state_info["assumed"] = "static at the world origin (--assume-static)"
-    scans = resample_scans(ranges, a_min, inc, r_min, r_max, cfg.beams)
-    sector = scan_sector(a_min, inc, n_src)
+    mount = raw.get("mount")
+    if mount is not None and "cloud" not in raw:
+        scans, sector = resample_mounted(ranges, a_min, inc, r_min, r_max, cfg.beams, mount)
+    else:
+        scans = resample_scans(ranges, a_min, inc, r_min, r_max, cfg.beams)
+        sector = scan_sector(a_min, inc, n_src)
     obstacles = track_info = None
     if "tracks" in raw:
         from vopdata.collectors.bag.tracks import sample_obstacles, to_world
@@ -753,6 +802,8 @@ def convert_one(path: str | Path, cfg: BagConfig) -> tuple[dict, BagData | None]
         info["rate"] = rate_info
     if track_info:
         info["tracks"] = track_info
+    if "mount" in plan:
+        info["mount"] = plan["mount"]
     if "cloud" in raw:
         info["cloud"] = {k: v for k, v in raw["cloud"].items() if k != "dropped"}
         info["cloud"]["attitude"] = plan["attitude"]
@@ -760,6 +811,41 @@ def convert_one(path: str | Path, cfg: BagConfig) -> tuple[dict, BagData | None]
             info["cloud"]["attitude_note"] = plan["attitude_note"]
     return plan, BagData(str(path), times, scans, robot, episode, step, r_min, r_max, info,
                          obstacles)  # fmt: skip
+
+
+def resample_mounted(ranges, angle_min, angle_increment, range_min, range_max, beams, mount):
+    """Scans of a sensor mounted off the base (:class:`~vopdata.collectors.bag.tf.Mount`).
+
+    Each return becomes a point in the base frame (a planar scanner mounted level: only the
+    mount's x, y and yaw are used) and is binned by its base-frame angle, nearest per beam.
+    Beams no return falls into are no return (+inf); a narrow field of view's sector is turned
+    by the mount's yaw (its offset ignored) and the beams outside it are NaN.
+
+    Returns:
+        ``(scans, sector)``: (S, beams) float32, and the sector or None (360 degrees).
+    """
+    from vopdata.schema import fov_beam_mask
+
+    r = np.asarray(ranges, np.float64)
+    with np.errstate(invalid="ignore"):
+        ok = np.isfinite(r) & (r >= range_min) & (r <= range_max)
+    yaw = mount.yaw
+    a = angle_min + angle_increment * np.arange(r.shape[1]) + yaw  # (n,) base-frame directions
+    rr = np.where(ok, r, 0.0)
+    px = mount.translation[0] + rr * np.cos(a)  # (S, n) base frame
+    py = mount.translation[1] + rr * np.sin(a)
+    dist = np.hypot(px, py)
+    step = 2.0 * np.pi / beams
+    j = np.rint((np.arctan2(py, px) + np.pi) / step).astype(np.int64) % beams
+    flat = np.full(r.shape[0] * beams, np.inf)
+    row = np.arange(r.shape[0])[:, None] * beams
+    np.minimum.at(flat, (row + j)[ok], dist[ok])
+    out = flat.reshape(r.shape[0], beams).astype(np.float32)
+    sector = scan_sector(angle_min, angle_increment, r.shape[1])
+    if sector is not None:
+        sector = (sector[0] + yaw, sector[1] + yaw)
+        out[:, ~fov_beam_mask(*sector, beams)] = np.nan
+    return out, sector
 
 
 def rate_grid(time_ns: np.ndarray, episode: np.ndarray, rate_hz: float):

@@ -105,6 +105,37 @@ def _track_messages(store, ns: int, t_s: float, ros1: bool, kind: str, frame: st
             for k, p in enumerate(pts)]  # fmt: skip
 
 
+def _tf_messages(store, ros1: bool, mount, kind: str, scan_t):
+    """(record ns, topic, type, message) recording the laser's mount on base_link."""
+    T = store.types
+    v3, quat = T["geometry_msgs/msg/Vector3"], T["geometry_msgs/msg/Quaternion"]
+
+    def tr(ns, parent, child, x, y, z, yaw):
+        return T["geometry_msgs/msg/TransformStamped"](
+            header=_header(store, ns, parent, ros1), child_frame_id=child,
+            transform=T["geometry_msgs/msg/Transform"](
+                translation=v3(x=x, y=y, z=z),
+                rotation=quat(x=0.0, y=0.0, z=math.sin(yaw / 2), w=math.cos(yaw / 2))),
+        )  # fmt: skip
+
+    from rosbags.typesys import get_types_from_msg
+
+    x, y, yaw = mount
+    t0 = int(scan_t[0]) - 5_000_000
+    name = "tf2_msgs/msg/TFMessage" if kind == "tf_static" else "tf/msg/tfMessage"
+    if name not in T:  # the legacy type, and tf2_msgs where the store lacks it, from text
+        store.register(get_types_from_msg("geometry_msgs/TransformStamped[] transforms", name))
+    if kind == "tf_static":
+        m = T["tf2_msgs/msg/TFMessage"](transforms=[tr(t0, "base_link", "laser", x, y, 0.3, yaw)])
+        return [(t0, "/tf_static", "tf2_msgs/msg/TFMessage", m)]
+    out = []
+    for ns in range(t0, int(scan_t[-1]), 100_000_000):  # base_link -> mast -> laser, at 10 Hz
+        edges = [tr(ns, "base_link", "mast", x / 2, 0.0, 0.2, 0.0),
+                 tr(ns, "mast", "laser", x / 2, y, 0.1, yaw)]  # fmt: skip
+        out.append((ns, "/tf", "tf/msg/tfMessage", T["tf/msg/tfMessage"](transforms=edges)))
+    return out
+
+
 def _open_writer(path: Path, fmt: str):
     """A rosbags writer of ``fmt`` at ``path``, its typestore and serialiser."""
     from rosbags.typesys import Stores, get_typestore
@@ -152,6 +183,8 @@ def write_synth_bag(
     fov: float = 2.0 * math.pi,
     tracks: str | None = None,
     tracks_frame: str = "odom",
+    mount: tuple[float, float, float] | None = None,
+    tf: str = "tf_static",
 ) -> SynthBag:
     """Write a bag with ``/scan`` (LaserScan) and ``/odom`` (Odometry), maybe with people.
 
@@ -174,6 +207,10 @@ def write_synth_bag(
             as ``"pose_array"`` (``/people_poses``), ``"people"`` (``people_msgs/People`` on
             ``/people``) or ``"pose_stamped"`` (``/person_K/pose``); None: no people.
         tracks_frame: the tracks' frame: ``"odom"`` (world) or ``"base_link"`` (robot).
+        mount: (x m, y m, yaw rad) of the scanner (frame ``laser``) on ``base_link``; its scans
+            are cast from there. None: the scan frame is ``base_link``.
+        tf: how the mount is recorded: ``"tf_static"`` (one tf2_msgs/TFMessage on /tf_static)
+            or ``"tf_legacy"`` (tf/tfMessage on /tf at 10 Hz, through a ``mast`` frame).
     """
     path = Path(path)
     ros1 = fmt == "ros1"
@@ -190,11 +227,16 @@ def write_synth_bag(
     for i, ns in enumerate(scan_t.tolist()):
         x, y, yaw = (0.0, 0.0, 0.0) if static else trajectory((ns - t0_ns) * 1e-9)
         t_s = (ns - t0_ns) * 1e-9
+        if mount is not None:  # the laser's own world pose
+            x += math.cos(yaw) * mount[0] - math.sin(yaw) * mount[1]
+            y += math.sin(yaw) * mount[0] + math.cos(yaw) * mount[1]
+            yaw += mount[2]
         r = cast(x, y, yaw, angles, posts=POSTS + (people_at(t_s) if tracks else ())).astype(
             np.float32
         )
+        frame = "base_link" if mount is None else "laser"
         m = T["sensor_msgs/msg/LaserScan"](
-            header=_header(store, ns, "base_link", ros1), angle_min=angle_min,
+            header=_header(store, ns, frame, ros1), angle_min=angle_min,
             angle_max=angle_min + inc * (beams - 1), angle_increment=inc, time_increment=0.0,
             scan_time=1.0 / scan_hz, range_min=0.05, range_max=10.0, ranges=r,
             intensities=np.zeros(0, np.float32),
@@ -227,6 +269,10 @@ def write_synth_bag(
                                                  tracks_frame):  # fmt: skip
                 types[topic] = typ
                 msgs.append((ns + 300_000, topic, ser(m, typ)))
+    if mount is not None:
+        for t_rec, topic, typ, m in _tf_messages(store, ros1, mount, tf, scan_t):
+            types[topic] = typ
+            msgs.append((t_rec, topic, ser(m, typ)))
     msgs.sort(key=lambda m: m[0])
     with writer:
         conns = {t: writer.add_connection(t, ty, typestore=store) for t, ty in types.items()}
