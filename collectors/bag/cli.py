@@ -21,8 +21,8 @@ def register(sub) -> None:
     )
     s.add_argument("--scan-topic", default=None, help="LaserScan topic (default: by type)")
     s.add_argument("--cloud-topic", default=None,
-                   help="sensor_msgs/PointCloud2 topic to slice into scans (default: by type, "
-                   "used when the bag has no LaserScan)")  # fmt: skip
+                   help="sensor_msgs/PointCloud2 or livox_ros_driver2/CustomMsg topic to slice "
+                   "into scans (default: by type, used when the bag has no LaserScan)")  # fmt: skip
     s.add_argument("--imu-topic", default=None,
                    help="sensor_msgs/Imu topic whose orientation levels the clouds (default: by "
                    "type; without one, the odometry or pose orientation)")  # fmt: skip

@@ -22,6 +22,21 @@ __all__ = [
     "slice_to_scan",
 ]  # fmt: skip
 
+CLOUD_TYPE = "sensor_msgs/msg/PointCloud2"
+# The Livox driver's own point cloud (the Mid-360 the paper mounts), registered from its text;
+# livox_ros_driver (v1) has the same layout.
+LIVOX_TYPES = ("livox_ros_driver2/msg/CustomMsg", "livox_ros_driver/msg/CustomMsg")
+LIVOX_MSGS = {
+    f"{pkg}/msg/{name}": text
+    for pkg in ("livox_ros_driver2", "livox_ros_driver")
+    for name, text in (
+        ("CustomPoint", "uint32 offset_time\nfloat32 x\nfloat32 y\nfloat32 z\n"
+                        "uint8 reflectivity\nuint8 tag\nuint8 line\n"),
+        ("CustomMsg", "std_msgs/Header header\nuint64 timebase\nuint32 point_num\n"
+                      "uint8 lidar_id\nuint8[3] rsvd\nCustomPoint[] points\n"),
+    )
+}  # fmt: skip
+
 # sensor_msgs/PointField datatypes -> numpy kinds
 _DATATYPES = {1: "i1", 2: "u1", 3: "i2", 4: "u2", 5: "i4", 6: "u4", 7: "f4", 8: "f8"}
 _AXES = ("x", "y", "z")
@@ -37,6 +52,10 @@ class CloudDecoder:
     def __init__(self, where: str) -> None:
         self.where = where
         self._dtypes: dict[tuple, np.dtype] = {}
+
+    def count(self, msg) -> int:
+        """The points a cloud message holds (valid or not)."""
+        return len(msg.points) if not hasattr(msg, "fields") else int(msg.width) * int(msg.height)
 
     def dtype(self, msg) -> np.dtype:
         """The structured dtype of one point (x, y, z only, at their offsets, point_step long).
@@ -79,6 +98,11 @@ class CloudDecoder:
     def columns(self, msg) -> tuple[tuple[np.ndarray, ...] | None, str | None]:
         """The x, y, z columns (P,) of a cloud (strided views where the byte order is native),
         or None and why the cloud is unusable: ``"empty cloud"`` or ``"truncated data"``."""
+        if not hasattr(msg, "fields"):  # a Livox CustomMsg: a list of points
+            if not len(msg.points):
+                return None, "empty cloud"
+            xyz = np.array([(p.x, p.y, p.z) for p in msg.points], np.float64)  # (P, 3)
+            return (xyz[:, 0], xyz[:, 1], xyz[:, 2]), None
         n = int(msg.width) * int(msg.height)
         if n == 0:
             return None, "empty cloud"

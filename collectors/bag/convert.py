@@ -46,6 +46,7 @@ from pathlib import Path
 
 import numpy as np
 
+from vopdata.collectors.bag.cloud import CLOUD_TYPE, LIVOX_TYPES
 from vopdata.collectors.bag.tracks import bag_typestore
 from vopdata.errors import ConfigError, DatasetError, ShardError, VopdataError
 
@@ -63,7 +64,6 @@ __all__ = [
 SCAN_TYPE = "sensor_msgs/msg/LaserScan"
 ODOM_TYPE = "nav_msgs/msg/Odometry"
 POSE_TYPE = "geometry_msgs/msg/PoseStamped"
-CLOUD_TYPE = "sensor_msgs/msg/PointCloud2"
 IMU_TYPE = "sensor_msgs/msg/Imu"
 GAP_PERIODS = 3.0  # a stamp jump above this many median scan periods ends an episode
 VELOCITY_HALF_WINDOW_NS = 50_000_000  # central-difference half window (smooths odometry jitter)
@@ -227,8 +227,11 @@ def _open_reader(path: Path):
     return reader
 
 
-def _pick(conns, msgtype: str, flag: str | None, flag_name: str, path: Path, found: dict):
-    """The connections of one topic: the flag's, else the busiest topic of ``msgtype``."""
+def _pick(conns, msgtype, flag: str | None, flag_name: str, path: Path, found: dict):
+    """The connections of one topic: the flag's, else the busiest topic of ``msgtype`` (a type
+    or a tuple of types, the first preferred)."""
+    types = (msgtype,) if isinstance(msgtype, str) else tuple(msgtype)
+    key = types[0] if len(types) == 1 else "clouds/msg/" + "|".join(t.split("/")[-1] for t in types)
     by_topic: dict[str, list] = {}
     for c in conns:
         by_topic.setdefault(c.topic, []).append(c)
@@ -236,18 +239,21 @@ def _pick(conns, msgtype: str, flag: str | None, flag_name: str, path: Path, fou
         if flag not in by_topic:
             have = ", ".join(f"{t} ({cs[0].msgtype})" for t, cs in sorted(by_topic.items()))
             raise ConfigError(f"{flag_name} {flag}: no such topic in {path}; it has: {have}")
-        if by_topic[flag][0].msgtype != msgtype:
+        if by_topic[flag][0].msgtype not in types:
             raise ConfigError(
-                f"{flag_name} {flag}: in {path} it is {by_topic[flag][0].msgtype}, not {msgtype}"
+                f"{flag_name} {flag}: in {path} it is {by_topic[flag][0].msgtype}, not "
+                f"{' or '.join(types)}"
             )
         return flag, by_topic[flag], f"given by {flag_name}"
-    cands = {t: cs for t, cs in by_topic.items() if cs[0].msgtype == msgtype}
-    found[msgtype] = {t: sum(c.msgcount for c in cs) for t, cs in sorted(cands.items())}
-    if not cands:
-        return None, [], f"no {msgtype} topic"
-    topic = max(sorted(cands), key=lambda t: found[msgtype][t])
-    why = "the only " if len(cands) == 1 else f"the busiest of {len(cands)} "
-    return topic, cands[topic], why + f"{msgtype} topic"
+    counts = {t: sum(c.msgcount for c in cs) for t, cs in sorted(by_topic.items())}
+    found[key] = {t: n for t, n in counts.items() if by_topic[t][0].msgtype in types}
+    for typ in types:  # the first type with a topic wins
+        cands = {t: cs for t, cs in by_topic.items() if cs[0].msgtype == typ}
+        if cands:
+            topic = max(sorted(cands), key=lambda t: counts[t])
+            why = "the only " if len(cands) == 1 else f"the busiest of {len(cands)} "
+            return topic, cands[topic], why + f"{typ} topic"
+    return None, [], f"no {' or '.join(types)} topic"
 
 
 def _stamp_ns(stamp) -> int:
@@ -306,8 +312,8 @@ def _read(reader, path: Path, cfg: BagConfig) -> tuple[dict, dict]:
     untracked = [c for c in conns if c.topic not in track_c]  # a person's pose is no robot pose
     pose_t, pose_c, pose_why = _pick(untracked, POSE_TYPE, cfg.pose_topic, "--pose-topic", path,
                                      found)  # fmt: skip
-    cloud_t, cloud_c, cloud_why = _pick(conns, CLOUD_TYPE, cfg.cloud_topic, "--cloud-topic", path,
-                                        found)  # fmt: skip
+    cloud_t, cloud_c, cloud_why = _pick(conns, (CLOUD_TYPE, *LIVOX_TYPES), cfg.cloud_topic,
+                                        "--cloud-topic", path, found)  # fmt: skip
     if cloud_t is not None and (cfg.cloud_topic is not None or scan_t is None):
         # A cloud is sliced only when asked for, or when the bag has no LaserScan.
         scan_t, scan_c = cloud_t, cloud_c
@@ -331,12 +337,12 @@ def _read(reader, path: Path, cfg: BagConfig) -> tuple[dict, dict]:
         state_c = []
     if scan_t is None:
         plan["problem"] = (
-            f"{path}: no {SCAN_TYPE} topic and no {CLOUD_TYPE} topic (it has: "
+            f"{path}: no {SCAN_TYPE} topic and no {CLOUD_TYPE} (or Livox CustomMsg) topic (it has: "
             + (", ".join(f"{t} ({m})" for t, m in sorted(plan["topics"].items())) or "no topics")
             + "); record the scan or name it with --scan-topic or --cloud-topic"
         )
         return plan, {}
-    cloud = scan_c[0].msgtype == CLOUD_TYPE
+    cloud = scan_c[0].msgtype in (CLOUD_TYPE, *LIVOX_TYPES)
     it = reader.messages(connections=scan_c)
     first = next(it, None)
     if first is None:
@@ -347,15 +353,19 @@ def _read(reader, path: Path, cfg: BagConfig) -> tuple[dict, dict]:
         from vopdata.collectors.bag.cloud import CloudDecoder
 
         decoder = CloudDecoder(f"{path}: topic {scan_t}")
-        decoder.dtype(msg)  # a field table without x, y, z is refused before anything is read
         imu_t, imu_c, imu_why = _pick(conns, IMU_TYPE, cfg.imu_topic, "--imu-topic", path, found)
         plan.update(imu_topic=imu_t, imu_why=imu_why)
         plan["scan_layout"] = {
-            "cloud_fields": [f.name for f in msg.fields], "point_step": int(msg.point_step),
-            "points": int(msg.width) * int(msg.height), "is_bigendian": bool(msg.is_bigendian),
+            "cloud_type": scan_c[0].msgtype, "points": decoder.count(msg),
             "slice_height": cfg.slice_height, "range_min": cfg.cloud_range_min,
             "range_max": cfg.cloud_range_max, "fov_deg": 360.0,
         }  # fmt: skip
+        if hasattr(msg, "fields"):  # PointCloud2: refuse a table without x, y, z before reading
+            decoder.dtype(msg)
+            plan["scan_layout"].update(
+                cloud_fields=[f.name for f in msg.fields], point_step=int(msg.point_step),
+                is_bigendian=bool(msg.is_bigendian),
+            )  # fmt: skip
     else:
         a_min, inc, n, r_min, r_max = _scan_layout(msg)
         plan["scan_layout"] = {"angle_min": a_min, "angle_increment": inc, "beams": n,
@@ -465,7 +475,7 @@ def _read_clouds(reader, conns, decoder, attitude, cfg: BagConfig, mount=None) -
             rot = rot @ mount.rotation
         scan, bad = slice_columns(cols, rot, cfg.slice_height, cfg.beams, cfg.cloud_range_min,
                                   cfg.cloud_range_max, offset)  # fmt: skip
-        nonfinite += bad
+        nonfinite += bad  # of every cloud type: the kernel skips and counts them
         empty_slice += int(np.isinf(scan).all())
         times.append(t)
         ranges.append(scan)

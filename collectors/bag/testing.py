@@ -348,6 +348,7 @@ def write_cloud_bag(
     nonfinite: int = 0,
     empty: tuple[int, ...] = (),
     t0_ns: int = 1_700_000_000_000_000_000,
+    livox: bool = False,
 ) -> SynthBag:
     """Write a bag with ``/points`` (PointCloud2), ``/odom`` (Odometry) and maybe ``/imu``.
 
@@ -362,12 +363,21 @@ def write_cloud_bag(
         big_endian: encode the points big-endian (``is_bigendian``).
         nonfinite: NaN points appended to every cloud (then ``is_dense`` is false).
         empty: indices of clouds written with no points.
+        livox: write the clouds as ``livox_ros_driver2/msg/CustomMsg`` on ``/livox/lidar``
+            (registered from its text) instead.
     """
     from vopdata.schema import beam_angles
 
     path = Path(path)
     ros1 = fmt == "ros1"
     writer, store, ser = _open_writer(path, fmt)
+    if livox:
+        from rosbags.typesys import get_types_from_msg
+
+        from vopdata.collectors.bag.cloud import LIVOX_MSGS
+
+        for name, text in LIVOX_MSGS.items():
+            store.register(get_types_from_msg(text, name))
     T = store.types
     order = ">" if big_endian else "<"
     f, size = ("f8", 8) if float64 else ("f4", 4)
@@ -396,6 +406,10 @@ def write_cloud_bag(
         rec = np.zeros(len(p), dtype=point_dt)
         rec["x"], rec["y"], rec["z"] = p[:, 0], p[:, 1], p[:, 2]
         rec["intensity"], rec["ring"] = 100.0, 7
+        if livox:
+            msgs.append((ns + 1_000_000, "/livox/lidar", ser(_livox(store, ns, ros1, p),
+                                                             LIVOX)))  # fmt: skip
+            continue
         m = T["sensor_msgs/msg/PointCloud2"](
             header=_header(store, ns, "base_link", ros1), height=1, width=len(p), fields=fields,
             is_bigendian=big_endian, point_step=point_dt.itemsize,
@@ -427,14 +441,27 @@ def write_cloud_bag(
             )  # fmt: skip
             msgs.append((ns + 200_000, "/imu", ser(m, "sensor_msgs/msg/Imu")))
     msgs.sort(key=lambda m: m[0])
-    types = {"/points": "sensor_msgs/msg/PointCloud2", "/odom": "nav_msgs/msg/Odometry",
-             "/imu": "sensor_msgs/msg/Imu"}  # fmt: skip
+    types = {"/odom": "nav_msgs/msg/Odometry", "/imu": "sensor_msgs/msg/Imu"}
+    types.update({"/livox/lidar": LIVOX} if livox else {"/points": "sensor_msgs/msg/PointCloud2"})
     with writer:
         conns = {t: writer.add_connection(t, ty, typestore=store) for t, ty in types.items()
                  if t != "/imu" or imu}  # fmt: skip
         for t, topic, data in msgs:
             writer.write(conns[topic], t, data)
     return SynthBag(path, cloud_t, odom_t, azimuths, -math.pi)
+
+
+LIVOX = "livox_ros_driver2/msg/CustomMsg"
+
+
+def _livox(store, ns: int, ros1: bool, p: np.ndarray):
+    """A Livox CustomMsg of points ``p`` (P, 3), m, one offset_time per point."""
+    T = store.types
+    point = T["livox_ros_driver2/msg/CustomPoint"]
+    pts = [point(offset_time=k, x=float(a), y=float(b), z=float(c), reflectivity=100, tag=0,
+                 line=k % 4) for k, (a, b, c) in enumerate(p.tolist())]  # fmt: skip
+    return T[LIVOX](header=_header(store, ns, "base_link", ros1), timebase=ns,
+                    point_num=len(pts), lidar_id=0, rsvd=np.zeros(3, np.uint8), points=pts)  # fmt: skip
 
 
 def _odometry(T, store, ns: int, ros1: bool, x: float, y: float, q) -> object:

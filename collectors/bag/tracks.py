@@ -56,14 +56,17 @@ PEOPLE_MSGS = {
 
 @functools.cache
 def bag_typestore():
-    """The typestore for bags: :func:`vopdata.schema.typestore` types plus ``people_msgs``."""
+    """The typestore for bags: :func:`vopdata.schema.typestore` types, ``people_msgs`` and the
+    Livox drivers' ``CustomMsg``, the last two registered from their message text."""
     from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
     from vopdata import schema
 
     store = get_typestore(Stores.ROS2_HUMBLE)
     store.register(dict(schema.typestore().fielddefs))
-    for name, text in PEOPLE_MSGS.items():
+    from vopdata.collectors.bag.cloud import LIVOX_MSGS
+
+    for name, text in {**PEOPLE_MSGS, **LIVOX_MSGS}.items():
         store.register(get_types_from_msg(text, name))
     return store
 

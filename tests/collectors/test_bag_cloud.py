@@ -207,3 +207,20 @@ def test_slice_kernel_matches_the_dense_reference():
         assert bad == len(pts[::97]) and np.isfinite(ref).sum() > beams // 2
         np.testing.assert_allclose(out32, ref, rtol=1e-6)
         assert np.array_equal(np.isinf(out32), np.isinf(ref))
+
+
+@pytest.mark.parametrize("fmt", ["ros1", "mcap"])
+def test_livox_custom_msg_matches_analytic_truth(tmp_path, fmt, capsys):
+    path = tmp_path / ("in.bag" if fmt == "ros1" else "in_mcap")
+    bag = write_cloud_bag(path, fmt=fmt, seconds=1.0, livox=True, nonfinite=2, empty=(4,))
+    out = tmp_path / "ds"
+    assert vopdata_main(["collect", "bag", str(bag.path), "--out", str(out)]) == 0
+    assert "9/10 scans used (1 empty cloud), 2 episodes" in capsys.readouterr().out
+    s = load_samples(out, cache=False)
+    truth = _truth(s.time_ns)
+    assert np.array_equal(np.isinf(truth), np.isinf(s.scans))
+    fin = np.isfinite(truth)
+    assert fin.sum() > 300 and np.abs(s.scans[fin] - truth[fin]).max() < 0.01
+    src = _sources(out)
+    assert src["scan_layout"]["cloud_type"] == "livox_ros_driver2/msg/CustomMsg"
+    assert src["cloud"]["nonfinite_points_dropped"] == 2 * 9
