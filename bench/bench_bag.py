@@ -8,7 +8,8 @@ Builds a synthetic bag in a temp dir, then times on one thread (median of repeat
 ``--kind scan`` (default): 10 Hz 360-beam LaserScan and 100 Hz Odometry, 60 s; the target is
 ``convert`` >= 100x real time. ``--kind cloud``: a 10 Hz PointCloud2 of about 20,000 points
 (Mid-360-sized: 1250 azimuths x 20 rings) and 100 Hz Odometry, 20 s; the target is >= 20x.
-``--kind tracks``: the scan bag with two tracked people (PoseArray), converted with and without
+``--kind livox``: the same cloud as a Livox CustomMsg (the issue sets no target; rosbags
+deserialises its points one object each, the converter views them in place). ``--kind tracks``: the scan bag with two tracked people (PoseArray), converted with and without
 the static point obstacles; prints the shards' bytes per sample of each (no timing).
 
     taskset -c 0 python bench/bench_bag.py [--kind scan|cloud] [--seconds S] [--repeats 3]
@@ -52,7 +53,7 @@ def _read_all(path: Path) -> int:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--kind", default="scan", choices=("scan", "cloud", "tracks"))
+    ap.add_argument("--kind", default="scan", choices=("scan", "cloud", "livox", "tracks"))
     ap.add_argument("--seconds", type=float, default=None, help="default: 60 (scan), 20 (cloud)")
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--fmt", default="ros1", choices=("ros1", "sqlite3", "mcap"))
@@ -67,7 +68,7 @@ def main() -> None:
             write_synth_bag(bag, fmt=args.fmt, seconds=args.seconds)
         else:
             write_cloud_bag(bag, fmt=args.fmt, seconds=args.seconds, azimuths=CLOUD_AZIMUTHS,
-                            elevations_deg=CLOUD_RINGS)  # fmt: skip
+                            elevations_deg=CLOUD_RINGS, livox=args.kind == "livox")  # fmt: skip
         read_s, conv_s = [], []
         for k in range(args.repeats):
             t = time.perf_counter()
@@ -81,7 +82,7 @@ def main() -> None:
         r, c = statistics.median(read_s), statistics.median(conv_s)
         target = 100 if args.kind == "scan" else 20
         extra = ""
-        if args.kind == "cloud":
+        if args.kind in ("cloud", "livox"):
             pts = res.bags[0]["scan_layout"]["points"]
             extra = f", {pts} points in the first cloud"
         print(f"bag: {args.kind} {args.fmt}, {args.seconds:.0f} s, {n} messages, "

@@ -42,6 +42,52 @@ _DATATYPES = {1: "i1", 2: "u1", 3: "i2", 4: "u2", 5: "i4", 6: "u4", 7: "f4", 8: 
 _AXES = ("x", "y", "z")
 
 
+def livox_raw(data, ros2: bool) -> tuple[int, tuple[np.ndarray, ...] | None, str | None]:
+    """A serialised Livox CustomMsg's header stamp (int ns) and x, y, z columns, unparsed.
+
+    Deserialising its points one object each costs about 60 ms a 20,000-point cloud, so the
+    point array is viewed in place: ROS 1 packs each CustomPoint in 19 bytes; ROS 2 CDR aligns
+    each to 4 (a 20-byte stride, ``offset_time`` first) after a 4-byte encapsulation header whose
+    second byte gives the byte order.
+
+    Returns:
+        ``(stamp_ns, (x, y, z) or None, why)``: why is ``"empty cloud"`` or ``"truncated data"``.
+    """
+    import struct
+
+    buf = bytes(data)
+    try:
+        if ros2:
+            e = "<" if buf[1] == 1 else ">"
+            sec, nsec, flen = struct.unpack_from(e + "iII", buf, 4)
+            pos = 16 + flen
+            pos = 4 + -(-(pos - 4) // 8) * 8 + 8 + 4 + 1 + 3  # align 8; timebase, point_num, ids
+            pos = 4 + -(-(pos - 4) // 4) * 4  # the sequence length aligns to 4
+            stride, first = 20, 4  # offset_time, then x, y, z
+        else:
+            e = "<"
+            _, sec, nsec, flen = struct.unpack_from("<IIII", buf, 0)
+            pos = 16 + flen + 8 + 4 + 1 + 3
+            stride, first = 19, 4
+        (n,) = struct.unpack_from(e + "I", buf, pos)
+    except (struct.error, IndexError):
+        return 0, None, "truncated data"
+    stamp = int(sec) * 1_000_000_000 + int(nsec)
+    pos += 4
+    if n == 0:
+        return stamp, None, "empty cloud"
+    if len(buf) < pos + (n - 1) * stride + 19:
+        return stamp, None, "truncated data"
+    body = buf[pos : pos + n * stride]
+    if len(body) < n * stride:  # the last ROS 2 point carries no padding
+        body += b"\0" * (n * stride - len(body))
+    dt = np.dtype({"names": list(_AXES), "formats": [e + "f4"] * 3,
+                   "offsets": [first, first + 4, first + 8], "itemsize": stride})  # fmt: skip
+    pts = np.frombuffer(body, dtype=dt, count=n)
+    cols = tuple(pts[a] if pts[a].dtype.isnative else pts[a].astype("=f4") for a in _AXES)
+    return stamp, cols, None
+
+
 class CloudDecoder:
     """Decodes the x, y, z of PointCloud2 messages of one topic, by each message's field table.
 

@@ -453,17 +453,22 @@ def _read_clouds(reader, conns, decoder, attitude, cfg: BagConfig, mount=None) -
     With a ``mount`` (:class:`~vopdata.collectors.bag.tf.Mount`) the points are moved into the
     base frame first; ranges are then from the base's origin, the slice at sensor height.
     """
-    from vopdata.collectors.bag.cloud import Attitude, level_rotations, slice_columns
+    from vopdata.collectors.bag.cloud import Attitude, level_rotations, livox_raw, slice_columns
     from vopdata.schema import ANGLE_MIN
 
     att = Attitude(*attitude)
     use_header = cfg.time == "header"
     times, ranges, dropped, lost = [], [], {}, []
     nonfinite = empty_slice = 0
+    livox = conns[0].msgtype in LIVOX_TYPES
     for conn, t_rec, data in reader.messages(connections=conns):
-        msg = reader.deserialize(data, conn.msgtype)
-        cols, why = decoder.columns(msg)
-        t = _stamp_ns(msg.header.stamp) if use_header else int(t_rec)
+        if livox:  # viewed in place: rosbags would build one object per point
+            t, cols, why = livox_raw(data, reader.is2)
+        else:
+            msg = reader.deserialize(data, conn.msgtype)
+            cols, why = decoder.columns(msg)
+            t = _stamp_ns(msg.header.stamp)
+        t = t if use_header else int(t_rec)
         if why:
             dropped[why] = dropped.get(why, 0) + 1
             lost.append(t)  # a missing sample: the episode ends there

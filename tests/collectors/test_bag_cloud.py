@@ -224,3 +224,26 @@ def test_livox_custom_msg_matches_analytic_truth(tmp_path, fmt, capsys):
     src = _sources(out)
     assert src["scan_layout"]["cloud_type"] == "livox_ros_driver2/msg/CustomMsg"
     assert src["cloud"]["nonfinite_points_dropped"] == 2 * 9
+
+
+@pytest.mark.parametrize("fmt", ["ros1", "sqlite3"])
+def test_livox_raw_view_equals_rosbags_deserialisation(tmp_path, fmt):
+    from rosbags.highlevel import AnyReader
+
+    from vopdata.collectors.bag.cloud import livox_raw
+    from vopdata.collectors.bag.tracks import bag_typestore
+
+    path = tmp_path / ("in.bag" if fmt == "ros1" else "in_sqlite3")
+    write_cloud_bag(path, fmt=fmt, seconds=0.3, livox=True)
+    with AnyReader([path], default_typestore=bag_typestore()) as reader:
+        conns = [c for c in reader.connections if c.topic == "/livox/lidar"]
+        n = 0
+        for conn, _, data in reader.messages(connections=conns):
+            msg = reader.deserialize(data, conn.msgtype)
+            stamp, cols, why = livox_raw(data, reader.is2)
+            want = np.array([(p.x, p.y, p.z) for p in msg.points], np.float32)
+            assert why is None and stamp == msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec
+            np.testing.assert_array_equal(np.stack(cols, axis=1), want)
+            assert livox_raw(bytes(data)[:-30], reader.is2)[2] == "truncated data"
+            n += 1
+    assert n == 3
