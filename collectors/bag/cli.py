@@ -46,6 +46,13 @@ def register(sub) -> None:
     s.add_argument("--base-frame", default=None, metavar="FRAME",
                    help="the robot's base frame, related to the scan's frame through /tf and "
                    "/tf_static (default: the odometry's child_frame_id, else base_link)")  # fmt: skip
+    s.add_argument("--depth-topic", default=None, metavar="T",
+                   help="sensor_msgs/Image depth (16UC1 mm or 32FC1 m): holes filled, 22 x 40, "
+                   "into the depth topic (default: none)")  # fmt: skip
+    s.add_argument("--depth-mount-height", type=float, default=0.5, metavar="M",
+                   help="the depth camera's height above the floor (default: 0.5 m)")  # fmt: skip
+    s.add_argument("--depth-pitch", type=float, default=0.0, metavar="DEG",
+                   help="the depth camera's downward tilt (default: 0 degrees)")  # fmt: skip
     s.add_argument("--odom-topic", default=None, help="nav_msgs/Odometry topic (default: by type)")
     s.add_argument("--pose-topic", default=None,
                    help="geometry_msgs/PoseStamped topic, used without odometry (default: by type)")  # fmt: skip
@@ -92,6 +99,9 @@ def run_bag(args) -> int:
         track_radius=args.track_radius,
         static_obstacles=args.static_obstacles,
         base_frame=args.base_frame,
+        depth_topic=args.depth_topic,
+        depth_mount_height=args.depth_mount_height,
+        depth_pitch_deg=args.depth_pitch,
     )
     res = convert_bags(cfg)
     if cfg.dry_run:

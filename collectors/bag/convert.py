@@ -65,6 +65,8 @@ SCAN_TYPE = "sensor_msgs/msg/LaserScan"
 ODOM_TYPE = "nav_msgs/msg/Odometry"
 POSE_TYPE = "geometry_msgs/msg/PoseStamped"
 IMU_TYPE = "sensor_msgs/msg/Imu"
+IMAGE_TYPE = "sensor_msgs/msg/Image"
+CAMERA_INFO_TYPE = "sensor_msgs/msg/CameraInfo"
 GAP_PERIODS = 3.0  # a stamp jump above this many median scan periods ends an episode
 VELOCITY_HALF_WINDOW_NS = 50_000_000  # central-difference half window (smooths odometry jitter)
 FULL_CIRCLE = 2.0 * math.pi
@@ -100,6 +102,10 @@ class BagConfig:
             obstacles) or ``"none"``; only where there are tracks.
         base_frame: the robot's base frame, to which /tf and /tf_static relate the scan's frame
             (None: the odometry's child_frame_id, else ``base_link``).
+        depth_topic: a 16UC1/32FC1 ``sensor_msgs/Image`` topic for the depth images (None:
+            none; see :mod:`vopdata.collectors.bag.depth`).
+        depth_mount_height: m, the depth camera's height above the floor.
+        depth_pitch_deg: degrees, the depth camera's downward tilt.
     """
 
     paths: tuple[str, ...]
@@ -122,6 +128,9 @@ class BagConfig:
     track_radius: float = 0.3
     static_obstacles: str = "points"
     base_frame: str | None = None
+    depth_topic: str | None = None
+    depth_mount_height: float = 0.5
+    depth_pitch_deg: float = 0.0
 
     def check(self) -> None:
         """Raise ConfigError for a value outside its range."""
@@ -174,6 +183,8 @@ class BagData:
     range_max: float
     info: dict = field(default_factory=dict)
     obstacles: list[np.ndarray] | None = None  # per sample (M_i, OBSTACLE_FIELDS); None: untracked
+    depth: np.ndarray | None = None  # (S, rows, cols) float32 z-depth, m
+    depth_geometry: object | None = None  # its DepthGeometry
 
 
 @dataclass
@@ -388,6 +399,8 @@ def _read(reader, path: Path, cfg: BagConfig) -> tuple[dict, dict]:
     else:
         raw = _read_scans(reader, scan_c, msg, cfg)
     raw.update(state, mount=mount)
+    if cfg.depth_topic:
+        raw.update(_read_depth(reader, conns, path, cfg))
     if track_c:
         from vopdata.collectors.bag.tracks import read_tracks
 
@@ -395,6 +408,58 @@ def _read(reader, path: Path, cfg: BagConfig) -> tuple[dict, dict]:
             reader, cs, cs[0].msgtype, msg.header.frame_id, cfg.time == "header")]  # fmt: skip
         raw["scan_frame"] = msg.header.frame_id
     return plan, raw
+
+
+def _read_depth(reader, conns, path: Path, cfg: BagConfig) -> dict:
+    """The depth images, filled and downsampled as they are read, and their camera."""
+    from vopdata.collectors.bag.depth import decode_depth, fill_and_downsample, fov_from_camera_info
+    from vopdata.records import DepthGeometry
+
+    topic = cfg.depth_topic
+    image_c = [c for c in conns if c.topic == topic]
+    if not image_c or image_c[0].msgtype != IMAGE_TYPE:
+        what = f"is {image_c[0].msgtype}" if image_c else "does not exist"
+        raise ConfigError(f"--depth-topic {topic}: in {path} it {what}; name a {IMAGE_TYPE} "
+                          "topic of 16UC1 or 32FC1 depth")  # fmt: skip
+    g = DepthGeometry(mount_height=cfg.depth_mount_height, pitch_deg=cfg.depth_pitch_deg)
+    info_c = [c for c in conns if c.msgtype == CAMERA_INFO_TYPE
+              and c.topic.rsplit("/", 1)[0] == topic.rsplit("/", 1)[0]]  # fmt: skip
+    fov_source = "DepthGeometry defaults (no CameraInfo beside the image topic)"
+    for conn, _, data in reader.messages(connections=info_c):
+        hfov, vfov = fov_from_camera_info(reader.deserialize(data, conn.msgtype))
+        g = DepthGeometry(hfov_deg=hfov, vfov_deg=vfov, mount_height=cfg.depth_mount_height,
+                          pitch_deg=cfg.depth_pitch_deg)  # fmt: skip
+        fov_source = f"CameraInfo {conn.topic}"
+        break
+    times, images, dropped = [], [], {}
+    for conn, t_rec, data in reader.messages(connections=image_c):
+        msg = reader.deserialize(data, conn.msgtype)
+        z, why = decode_depth(msg)
+        if why:
+            dropped[why] = dropped.get(why, 0) + 1
+            continue
+        times.append(_stamp_ns(msg.header.stamp) if cfg.time == "header" else int(t_rec))
+        images.append(fill_and_downsample(z, g.rows, g.cols, g.range_max))
+    if not images:
+        raise DatasetError(f"{path}: depth topic {topic} has no usable image "
+                           f"({_describe(dropped) or 'no messages'}); give 16UC1 or 32FC1 depth")  # fmt: skip
+    order = np.argsort(np.asarray(times), kind="stable")
+    return {"depth_time_ns": np.asarray(times, np.int64)[order],
+            "depth_images": np.stack(images)[order], "depth_geometry": g,
+            "depth_info": {"topic": topic, "messages": len(images) + sum(dropped.values()),
+                           "dropped": dropped, "fov": fov_source}}  # fmt: skip
+
+
+def _nearest_depth(raw: dict, times: np.ndarray) -> tuple[np.ndarray, dict]:
+    """Each sample's nearest depth image (S, rows, cols) and the offsets' summary."""
+    dt = raw["depth_time_ns"]
+    right = np.minimum(np.searchsorted(dt, times), len(dt) - 1)
+    left = np.maximum(right - 1, 0)
+    pick = np.where(np.abs(times - dt[left]) <= np.abs(dt[right] - times), left, right)
+    off = np.abs(dt[pick] - times)
+    info = {**raw["depth_info"], "used": int(len(np.unique(pick))),
+            "max_offset_ns": int(off.max()) if len(off) else 0}  # fmt: skip
+    return raw["depth_images"][pick], info
 
 
 def _track_conns(conns, cfg: BagConfig, path: Path, found: dict) -> dict[str, list]:
@@ -819,13 +884,16 @@ def convert_one(path: str | Path, cfg: BagConfig) -> tuple[dict, BagData | None]
         info["tracks"] = track_info
     if "mount" in plan:
         info["mount"] = plan["mount"]
+    depth = None
+    if "depth_images" in raw:
+        depth, info["depth"] = _nearest_depth(raw, times)
     if "cloud" in raw:
         info["cloud"] = {k: v for k, v in raw["cloud"].items() if k != "dropped"}
         info["cloud"]["attitude"] = plan["attitude"]
         if "attitude_note" in plan:
             info["cloud"]["attitude_note"] = plan["attitude_note"]
     return plan, BagData(str(path), times, scans, robot, episode, step, r_min, r_max, info,
-                         obstacles)  # fmt: skip
+                         obstacles, depth, raw.get("depth_geometry"))  # fmt: skip
 
 
 def resample_mounted(ranges, angle_min, angle_increment, range_min, range_max, beams, mount):
@@ -937,7 +1005,7 @@ def _write_shards(data: BagData, cfg: BagConfig, first_index: int, generator) ->
     for k, lo in enumerate(range(0, n, size)):
         path = Path(cfg.out) / shard_name(first_index + k)
         with ShardWriter(path, scenario=scenario, geometry=geometry, generator=generator,
-                         extra_metadata=extra) as w:  # fmt: skip
+                         extra_metadata=extra, depth_geometry=data.depth_geometry) as w:  # fmt: skip
             for i in range(lo, min(lo + size, n)):
                 w.write_step(StepBatch(
                     time_ns=int(data.time_ns[i]), env_ids=zeros,
@@ -945,6 +1013,7 @@ def _write_shards(data: BagData, cfg: BagConfig, first_index: int, generator) ->
                     ranges=data.ranges[i : i + 1], robot=data.robot[i : i + 1], command=nan3,
                     goal=nan2, collision=np.zeros(1, bool),
                     obstacles=None if data.obstacles is None else data.obstacles[i][None],
+                    depth=None if data.depth is None else data.depth[i : i + 1],
                     termination=np.array([Termination.TIMEOUT if last[i] else Termination.NONE]),
                     curriculum_level=zeros,
                 ))  # fmt: skip

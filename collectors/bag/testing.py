@@ -105,6 +105,16 @@ def _track_messages(store, ns: int, t_s: float, ros1: bool, kind: str, frame: st
             for k, p in enumerate(pts)]  # fmt: skip
 
 
+DEPTH_F = 40.0  # px: the synthetic depth camera's focal length (64 x 48 image)
+
+
+def depth_image() -> np.ndarray:
+    """(48, 64) float32 z-depth, m: a ramp 2 m + 2 cm per column, with a 5 x 6 hole (NaN)."""
+    z = (2.0 + 0.02 * np.arange(64, dtype=np.float32))[None, :].repeat(48, axis=0)
+    z[20:25, 30:36] = np.nan
+    return z
+
+
 def _tf_messages(store, ros1: bool, mount, kind: str, scan_t):
     """(record ns, topic, type, message) recording the laser's mount on base_link."""
     T = store.types
@@ -185,6 +195,7 @@ def write_synth_bag(
     tracks_frame: str = "odom",
     mount: tuple[float, float, float] | None = None,
     tf: str = "tf_static",
+    depth: str | None = None,
 ) -> SynthBag:
     """Write a bag with ``/scan`` (LaserScan) and ``/odom`` (Odometry), maybe with people.
 
@@ -211,6 +222,8 @@ def write_synth_bag(
             are cast from there. None: the scan frame is ``base_link``.
         tf: how the mount is recorded: ``"tf_static"`` (one tf2_msgs/TFMessage on /tf_static)
             or ``"tf_legacy"`` (tf/tfMessage on /tf at 10 Hz, through a ``mast`` frame).
+        depth: ``"16UC1"`` or ``"32FC1"``: 15 Hz depth images (:func:`depth_image`) on
+            ``/camera/depth/image_raw`` with a CameraInfo beside them; None: no depth.
     """
     path = Path(path)
     ros1 = fmt == "ros1"
@@ -269,6 +282,30 @@ def write_synth_bag(
                                                  tracks_frame):  # fmt: skip
                 types[topic] = typ
                 msgs.append((ns + 300_000, topic, ser(m, typ)))
+    if depth:
+        info = T["sensor_msgs/msg/CameraInfo"]
+        k = np.array([DEPTH_F, 0, 31.5, 0, DEPTH_F, 23.5, 0, 0, 1], np.float64)
+        kw = {"K": k, "D": np.zeros(0), "R": np.eye(3).ravel(), "P": np.zeros(12)} if ros1 else {
+            "k": k, "d": np.zeros(0), "r": np.eye(3).ravel(), "p": np.zeros(12)}  # fmt: skip
+        cam = info(header=_header(store, t0_ns, "camera", ros1), height=48, width=64,
+                   distortion_model="plumb_bob", binning_x=0, binning_y=0,
+                   roi=T["sensor_msgs/msg/RegionOfInterest"](x_offset=0, y_offset=0, height=0,
+                                                              width=0, do_rectify=False), **kw)  # fmt: skip
+        types["/camera/depth/camera_info"] = "sensor_msgs/msg/CameraInfo"
+        msgs.append((t0_ns, "/camera/depth/camera_info", ser(cam, "sensor_msgs/msg/CameraInfo")))
+        types["/camera/depth/image_raw"] = "sensor_msgs/msg/Image"
+        for ns in range(t0_ns + 3_000_000, int(scan_t[-1]) + 70_000_000, 66_666_667):
+            z = depth_image()
+            if depth == "16UC1":
+                data = np.where(np.isnan(z), 0, np.rint(z * 1000)).astype("<u2")
+            else:
+                data = z.astype("<f4")
+            img = T["sensor_msgs/msg/Image"](
+                header=_header(store, ns, "camera", ros1), height=48, width=64, encoding=depth,
+                is_bigendian=0, step=64 * data.itemsize,
+                data=np.frombuffer(data.tobytes(), np.uint8))  # fmt: skip
+            msgs.append((ns + 500_000, "/camera/depth/image_raw",
+                         ser(img, "sensor_msgs/msg/Image")))  # fmt: skip
     if mount is not None:
         for t_rec, topic, typ, m in _tf_messages(store, ros1, mount, tf, scan_t):
             types[topic] = typ
