@@ -197,6 +197,7 @@ class ConvertResult:
     seconds: float
     bags: list[dict]
     report: list[str]
+    resumed: int = 0  # bags whose shards an earlier, killed run had written
 
 
 # --- reading ---------------------------------------------------------------------------------
@@ -769,12 +770,8 @@ def _monotonic(time_ns: np.ndarray) -> tuple[np.ndarray, int, int]:
 def convert_one(path: str | Path, cfg: BagConfig) -> tuple[dict, BagData | None]:
     """Read and convert one bag; ``(plan, None)`` on a dry run."""
     plan, raw = read_bag(path, cfg)
-    if "problem" in plan:
-        problem = plan["problem"]
-        if cfg.dry_run:
-            return plan, None
-        err = ConfigError if "--assume-static" in problem else DatasetError
-        raise err(problem)
+    if "problem" in plan and not cfg.dry_run:
+        _refuse(plan)
     if cfg.dry_run:
         return plan, None
     a_min, inc, n_src, r_min, r_max = raw["scan_layout"]
@@ -874,6 +871,7 @@ def convert_one(path: str | Path, cfg: BagConfig) -> tuple[dict, BagData | None]
         },  # fmt: skip
         "state": state_info,
         "episodes": int(len(starts)),
+        "samples": int(len(times)),
         "median_scan_period_ns": int(period),
         "sample_period_ns": int(rate_info["period_ns"] if rate_info else period),
         "scan_fov": None if sector is None else {"angle_min": sector[0], "angle_max": sector[1]},
@@ -967,6 +965,12 @@ def rate_grid(time_ns: np.ndarray, episode: np.ndarray, rate_hz: float):
     return pick, np.concatenate(eps), info
 
 
+def _refuse(plan: dict) -> None:
+    """Raise the one-line error of a plan's problem."""
+    problem = plan["problem"]
+    raise (ConfigError if "--assume-static" in problem else DatasetError)(problem)
+
+
 def _describe(counts: dict) -> str:
     return ", ".join(f"{v} {k}" for k, v in counts.items())
 
@@ -1027,36 +1031,82 @@ def convert_bags(cfg: BagConfig) -> ConvertResult:
     Raises:
         VopdataError: a one-line message naming the bag (or flag) and the fix.
     """
+    from dataclasses import replace
+
     from vopdata.io import GeneratorInfo, write_manifest
 
     cfg.check()
     t0 = _time.perf_counter()
-    plans, datas = [], []
-    for p in cfg.paths:
-        plan, data = convert_one(p, cfg)
-        plans.append(plan)
-        if data is not None:
-            datas.append(data)
+    # A cheap first pass (the first scan of each bag): problems and range limits before writing.
+    plans = [read_bag(p, replace(cfg, dry_run=True))[0] for p in cfg.paths]
     report = [_plan_line(p, cfg) for p in plans]
     if cfg.dry_run:
         return ConvertResult(None, [], 0, _time.perf_counter() - t0, [], report)
-    ranges = {(d.range_min, d.range_max) for d in datas}
+    for plan in plans:
+        if "problem" in plan:
+            _refuse(plan)
+    ranges = {(p["scan_layout"]["range_min"], p["scan_layout"]["range_max"]) for p in plans}
     if len(ranges) > 1:
         raise DatasetError(
             f"{', '.join(cfg.paths)}: scans of different range limits {sorted(ranges)}; convert "
             "each bag into its own --out folder (a dataset has one scan geometry)"
         )
-    config = {k: v for k, v in asdict(cfg).items() if k not in ("paths", "dry_run")}
-    config["sources"] = [d.info for d in datas]
-    generator = GeneratorInfo(collector="bag", config=config, seed=None)
+    out = Path(cfg.out)
+    for stale in out.glob("shard-*.mcap.tmp*"):  # a killed run's temp files; shards are intact
+        stale.unlink(missing_ok=True)
+    # Where the dataset is written is not how it was made: "out" stays out, for equal bytes.
+    config = {k: v for k, v in asdict(cfg).items() if k not in ("paths", "dry_run", "out")}
     written: list[str] = []
-    for d in datas:
-        written += _write_shards(d, cfg, len(written), generator)
+    sources: list[dict] = []
+    resumed = 0
+    for p in cfg.paths:
+        done = _converted(out, len(written), p, config, cfg)
+        if done is not None:  # written by an earlier, killed run with this config: kept
+            info, shards = done
+            resumed += 1
+        else:
+            _, data = convert_one(p, cfg)
+            info = data.info
+            # Each shard records its own bag, so a resumed run can recognise it.
+            gen = GeneratorInfo(collector="bag", config={**config, "sources": [info]}, seed=None)
+            shards = _write_shards(data, cfg, len(written), gen)
+        sources.append(info)
+        written += shards
+    generator = GeneratorInfo(collector="bag", config={**config, "sources": sources}, seed=None)
     write_manifest(cfg.out, generator=generator)
     return ConvertResult(
-        cfg.out, written, int(sum(len(d.time_ns) for d in datas)), _time.perf_counter() - t0,
-        config["sources"], report,
+        cfg.out, written, int(sum(s["samples"] for s in sources)), _time.perf_counter() - t0,
+        sources, report, resumed,
     )  # fmt: skip
+
+
+def _converted(out: Path, first: int, path, config: dict, cfg: BagConfig):
+    """``(source info, shard paths)`` when shards ``first``... already hold this bag, converted
+    with this config from these very bytes (sha256); else None."""
+    from mcap.reader import make_reader
+
+    from vopdata.io import shard_name
+
+    f = out / shard_name(first)
+    if not f.is_file():
+        return None
+    try:
+        with open(f, "rb") as fh:  # the metadata record only: the summary points at it
+            meta = {m.name: m.metadata for m in make_reader(fh).iter_metadata()}.get("vopdata", {})
+        gen = json.loads(meta.get("generator") or "null") or {}
+        old = dict(gen.get("config") or {})
+        (src,) = old.pop("sources")
+    except Exception:  # noqa: BLE001 - any unreadable file is simply converted again, over it
+        return None
+    if old != json.loads(json.dumps(config)) or src.get("path") != str(path):
+        return None
+    if src.get("sha256") != _source_info(Path(path))["sha256"]:
+        return None
+    n = -(-src["samples"] // (cfg.shard_samples or src["samples"]))
+    shards = [out / shard_name(first + k) for k in range(n)]
+    if not all(s.is_file() for s in shards):
+        return None
+    return src, [str(s) for s in shards]
 
 
 def _plan_line(plan: dict, cfg: BagConfig) -> str:
