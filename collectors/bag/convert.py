@@ -47,6 +47,7 @@ from pathlib import Path
 import numpy as np
 
 from vopdata.collectors.bag.cloud import CLOUD_TYPE, LIVOX_TYPES
+from vopdata.collectors.bag.stamps import stamp_ns as _stamp_ns
 from vopdata.collectors.bag.tracks import bag_typestore
 from vopdata.errors import ConfigError, DatasetError, ShardError, VopdataError
 
@@ -266,10 +267,6 @@ def _pick(conns, msgtype, flag: str | None, flag_name: str, path: Path, found: d
             why = "the only " if len(cands) == 1 else f"the busiest of {len(cands)} "
             return topic, cands[topic], why + f"{typ} topic"
     return None, [], f"no {' or '.join(types)} topic"
-
-
-def _stamp_ns(stamp) -> int:
-    return int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec)
 
 
 def quaternion_yaw(qx, qy, qz, qw):

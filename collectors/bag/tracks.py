@@ -84,13 +84,13 @@ class Track:
 
 def read_tracks(reader, conns, msgtype: str, scan_frame: str, use_header: bool) -> list[Track]:
     """The tracks of one topic (its connections ``conns`` of type ``msgtype``)."""
-    from vopdata.collectors.bag.convert import _stamp_ns
+    from vopdata.collectors.bag.stamps import stamp_ns
 
     frames: set[str] = set()
     dets: list[tuple[int, np.ndarray, np.ndarray | None, list[str] | None]] = []
     for conn, t_rec, data in reader.messages(connections=conns):
         m = reader.deserialize(data, conn.msgtype)
-        t = _stamp_ns(m.header.stamp) if use_header else int(t_rec)
+        t = stamp_ns(m.header.stamp) if use_header else int(t_rec)
         frames.add(m.header.frame_id)
         if msgtype == PEOPLE_TYPE:
             xy = np.array([(p.position.x, p.position.y) for p in m.people]).reshape(-1, 2)
