@@ -2,12 +2,14 @@
 
 Bags built with rosbags' writers: a robot driving past posts while two people walk by, seen in
 its 360-degree scan, their tracks as a PoseArray (world frame), a people_msgs/People message
-registered from text (robot frame, with velocities) or one PoseStamped per person.
+registered from text (robot frame, with velocities) or one PoseStamped per person. Also the
+sample-period warning of eval and viz, with the same small checkpoint.
 """
 
 from __future__ import annotations
 
 import json
+import math
 
 import numpy as np
 import pytest
@@ -25,6 +27,7 @@ from vopdata.schema import (
     OBS_VY,
     OBS_X,
     OBS_Y,
+    unseen_directions,
 )
 
 T0 = 1_700_000_000_000_000_000
@@ -109,7 +112,7 @@ def test_no_tracks_no_obstacles_and_bad_flag(tmp_path, capsys):
 
 @pytest.fixture(scope="module")
 def tiny_ckpt(tmp_path_factory):
-    """A 36-beam, 24-direction checkpoint trained 2 steps on 20 ms (50 Hz) data."""
+    """A 36-beam, 24-direction checkpoint trained 2 steps on 20 ms (50 Hz) data: (data, ckpt)."""
     import torch
     from train.vopsynth import TINY_MODEL, write_dataset
 
@@ -122,12 +125,13 @@ def tiny_ckpt(tmp_path_factory):
         model=TINY_MODEL, batch_size=8, max_steps=2, warmup_steps=1, device="cpu", num_threads=1
     )
     train(cfg, split_shards(expand_paths([ds]), seed=0), root / "run", verbose=False)
-    return root / "run" / "best.pt"
+    return ds, root / "run" / "best.pt"
 
 
 def test_end_to_end_bag_label_eval_viz(tmp_path, tiny_ckpt, capsys):
     from vopdata.labels import LabelConfig, labels_from_records
 
+    _, ckpt = tiny_ckpt
     bag = write_synth_bag(tmp_path / "in.bag", seconds=3.0, tracks="people",
                           tracks_frame="base_link")  # fmt: skip
     out = tmp_path / "ds"
@@ -142,13 +146,60 @@ def test_end_to_end_bag_label_eval_viz(tmp_path, tiny_ckpt, capsys):
     np.testing.assert_allclose(lab, ref, atol=1e-5)
     assert (lab[:, :, 1] < 4.5).any()  # the posts and people constrain the label
     capsys.readouterr()
-    assert run(["eval", str(tiny_ckpt), str(out), "--json", "--baselines"]) == 0
+    assert run(["eval", str(ckpt), str(out), "--json", "--baselines"]) == 0
     res = json.loads(capsys.readouterr().out)
     assert res["label_set"] == cid and res["samples"] == len(a)
     assert set(res["baselines"]) == {"static", "cluster"} and 0 <= res["iou"] <= 1
     assert res["warnings"] and "DATA has 100.0 ms" in res["warnings"][0]
     rrd = tmp_path / "e2e.rrd"
-    assert run(["viz", str(out), "--ckpt", str(tiny_ckpt), "--out", str(rrd)]) == 0
+    assert run(["viz", str(out), "--ckpt", str(ckpt), "--out", str(rrd)]) == 0
     printed = capsys.readouterr().out
     assert rrd.stat().st_size > 0 and "WARNING" in printed
     assert "no obstacle states" not in printed and "no labels" not in printed
+
+
+# --- the period warning of eval and viz (the checkpoint above trained at 20 ms) ----------
+
+
+def test_eval_warns_on_another_sample_period(tiny_ckpt, tmp_path, monkeypatch, capsys):
+    import torch
+    from train import vopsynth
+
+    ds, ckpt = tiny_ckpt
+    assert torch.load(ckpt, weights_only=False)["sample_period_ns"] == 20_000_000
+    assert vopdata_main(["eval", str(ckpt), str(ds)]) == 0
+    assert "WARNING" not in capsys.readouterr().out
+    monkeypatch.setattr(vopsynth, "DT_NS", 100_000_000)  # the same scenes at 10 Hz
+    slow = vopsynth.write_dataset(tmp_path / "slow", shards=1, envs=2, steps=12, episode_len=6)
+    assert vopdata_main(["eval", str(ckpt), str(slow)]) == 0
+    warn = [ln for ln in capsys.readouterr().out.splitlines() if ln.startswith("WARNING")]
+    assert warn == [
+        f"WARNING: {ckpt}: trained on samples every 20.0 ms, DATA has 100.0 ms: its 5-frame "
+        "history spans 500 ms instead of 100 ms; convert bags with `vopdata collect bag --rate "
+        "50`, or train on data of this period"
+    ]
+
+
+def test_viz_warns_and_empties_unseen_predictions(tiny_ckpt, tmp_path, capsys):
+    from vopdata.models.runtime import load_predictor
+    from vopdata.viz.episode import load_episode, with_predictions
+
+    _, ckpt = tiny_ckpt
+    # 180 beams over -90 .. +90 degrees: the dataset's (36-beam) back half unseen.
+    bag = write_synth_bag(tmp_path / "half.bag", seconds=2.0, beams=180, angle_min=-math.pi / 2,
+                          fov=math.pi)  # fmt: skip
+    out = tmp_path / "ds"
+    convert_bags(BagConfig(paths=(str(bag.path),), out=str(out), beams=36))
+    rrd = tmp_path / "bag.rrd"
+    assert vopdata_main(["viz", str(out), "--ckpt", str(ckpt), "--out", str(rrd)]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    assert rrd.is_file()
+    assert any(
+        ln.startswith(f"WARNING: {ckpt}: trained on samples every 20.0 ms, the data has 100.0 ms")
+        for ln in lines
+    ), lines
+    pred = load_predictor(ckpt)
+    ep = with_predictions(load_episode(out, history=pred.history), pred)
+    unseen = unseen_directions(ep.scan_valid, pred.directions)  # (n, d)
+    assert unseen[0].sum() == pred.directions // 2
+    assert (ep.pred[unseen] == 0).all() and (ep.pred[~unseen][:, 1] > 0).any()
