@@ -797,8 +797,12 @@ def convert_one(path: str | Path, cfg: BagConfig) -> tuple[dict, BagData | None]
         times, ranges = times[inside], ranges[inside]
     if len(times) == 0:
         raise DatasetError(
-            f"{path}: no scan left to convert ({_describe(dropped) or 'no scans'}); check the "
-            "stamps (try --time record) and the odometry topic"
+            f"{path}: no scan left to convert ({_describe(dropped) or 'no scans'}); "
+            + (
+                "record or name a cloud topic with points (--cloud-topic)"
+                if set(dropped) <= {"empty cloud", "truncated data"}
+                else "check the stamps (try --time record) and the odometry topic"
+            )
         )
     # Episodes: a jump over GAP_PERIODS median periods starts a new one at step 0.
     d = np.diff(times)

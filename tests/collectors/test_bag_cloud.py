@@ -104,7 +104,10 @@ def test_empty_clouds_are_counted_and_end_the_episode(tmp_path, capsys):
     assert vopdata_main(["collect", "bag", str(allempty.path), "--out", str(tmp_path / "x")]) == 2
     err = capsys.readouterr().err.strip()
     assert "\n" not in err and str(allempty.path) in err
-    assert "no scan left to convert (5 empty cloud)" in err
+    assert err.endswith(
+        "no scan left to convert (5 empty cloud); record or name a cloud topic "
+        "with points (--cloud-topic)"
+    )
 
 
 def test_dry_run_names_the_cloud_and_the_imu(tmp_path, capsys):
