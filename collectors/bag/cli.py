@@ -113,7 +113,7 @@ def run_bag(args) -> int:
             sc = src["scans"]
             dropped = ", ".join(f"{v} {k}" for k, v in sc["dropped"].items()) or "none dropped"
             print(f"{src['path']}: {sc['used']}/{sc['messages']} scans used ({dropped}), "
-                  f"{src['episodes']} episodes")  # fmt: skip
+                  f"{src['episodes']} episodes, {src['samples']} samples")  # fmt: skip
         kept = f" ({res.resumed} bags kept from an earlier run)" if res.resumed else ""
         print(f"converted {res.out}: {len(res.written)} shards, {res.samples} samples in "
               f"{res.seconds:.2f} s{kept}")  # fmt: skip

@@ -812,10 +812,12 @@ def convert_one(path: str | Path, cfg: BagConfig) -> tuple[dict, BagData | None]
     new_ep[after_lost[(after_lost > 0) & (after_lost < len(times))]] = True  # a dropped sample
     episode = np.cumsum(new_ep) - 1
     rate_info = None
+    scans_used = len(times)  # distinct scans in the samples (--rate may repeat or skip some)
     if cfg.rate is not None:
         pick, episode, rate_info = rate_grid(times, episode, cfg.rate)
         if rate_info["scans_not_picked"]:
             dropped["not picked by --rate"] = rate_info["scans_not_picked"]
+        scans_used = len(times) - rate_info["scans_not_picked"]
         times, ranges = rate_info.pop("time_ns"), ranges[pick]
     starts = np.flatnonzero(np.r_[True, episode[1:] != episode[:-1]])
     step = np.arange(len(times)) - starts[episode]  # episodes are 0, 1, ... in time order
@@ -867,7 +869,7 @@ def convert_one(path: str | Path, cfg: BagConfig) -> tuple[dict, BagData | None]
         "scans": {
             "messages": int(len(raw["scan_time_ns"]))
             + int(sum(raw.get("cloud", {}).get("dropped", {}).values())),
-            "used": int(len(times)),
+            "used": int(scans_used),
             "dropped": dropped,
         },  # fmt: skip
         "state": state_info,

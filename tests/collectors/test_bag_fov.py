@@ -264,6 +264,7 @@ def test_rate_resamples_and_records_the_period(tmp_path, rate):
         assert src["scans"]["dropped"]["not picked by --rate"] == len(bag.scan_time_ns) - len(a)
     else:
         assert src["rate"]["scans_repeated"] == len(a) - len(bag.scan_time_ns)
+    assert src["scans"]["used"] == len(np.unique(nearest)) and src["samples"] == len(a)
     assert validate(str(out)) == []
 
 
