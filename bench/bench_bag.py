@@ -9,7 +9,8 @@ Builds a synthetic bag in a temp dir, then times on one thread (median of repeat
 ``convert`` >= 100x real time. ``--kind cloud``: a 10 Hz PointCloud2 of about 20,000 points
 (Mid-360-sized: 1250 azimuths x 20 rings) and 100 Hz Odometry, 20 s; the target is >= 20x.
 ``--kind livox``: the same cloud as a Livox CustomMsg (the issue sets no target; rosbags
-deserialises its points one object each, the converter views them in place). ``--kind tracks``: the scan bag with two tracked people (PoseArray), converted with and without
+deserialises its points one object each, the converter views them in place).
+``--kind tracks``: the scan bag with two tracked people (PoseArray), converted with and without
 the static point obstacles; prints the shards' bytes per sample of each (no timing).
 
     taskset -c 0 python bench/bench_bag.py [--kind scan|cloud] [--seconds S] [--repeats 3]
@@ -80,7 +81,7 @@ def main() -> None:
             conv_s.append(time.perf_counter() - t)
             shutil.rmtree(out)
         r, c = statistics.median(read_s), statistics.median(conv_s)
-        target = 100 if args.kind == "scan" else 20
+        target = {"scan": ">= 100x", "cloud": ">= 20x", "livox": "none set; clouds: >= 20x"}
         extra = ""
         if args.kind in ("cloud", "livox"):
             pts = res.bags[0]["scan_layout"]["points"]
@@ -89,7 +90,7 @@ def main() -> None:
               f"{res.samples} samples{extra}")  # fmt: skip
         print(f"read     {r * 1e3:8.1f} ms  {args.seconds / r:7.0f}x real time (baseline)")
         print(f"convert  {c * 1e3:8.1f} ms  {args.seconds / c:7.0f}x real time "
-              f"(target >= {target}x)")  # fmt: skip
+              f"(target {target[args.kind]})")  # fmt: skip
 
 
 def _bytes_per_sample(bag: Path, tmp: str, args) -> None:
