@@ -203,3 +203,27 @@ def test_viz_warns_and_empties_unseen_predictions(tiny_ckpt, tmp_path, capsys):
     unseen = unseen_directions(ep.scan_valid, pred.directions)  # (n, d)
     assert unseen[0].sum() == pred.directions // 2
     assert (ep.pred[unseen] == 0).all() and (ep.pred[~unseen][:, 1] > 0).any()
+
+
+def test_eval_empties_unseen_directions_of_baselines(tmp_path):
+    from vopdata.evaluate import evaluate
+    from vopdata.evaluate.baselines import static_world_labels
+    from vopdata.evaluate.core import evaluate_predictions
+    from vopdata.schema import clear_unseen
+
+    bag = write_synth_bag(tmp_path / "half.bag", seconds=2.0, beams=180, angle_min=-math.pi / 2,
+                          fov=math.pi, tracks="pose_array")  # fmt: skip
+    out = tmp_path / "ds"
+    convert_bags(BagConfig(paths=(str(bag.path),), out=str(out), beams=36))
+    assert vopdata_main(["label", str(out), "--directions", "24", "--quiet"]) == 0
+    res = evaluate("baseline:static", [out])
+    a = load_samples(out, history=5, cache=False)
+    meta = a.label_meta[res["label_set"]]
+    rows = np.arange(len(a))
+    gt = a.labels[res["label_set"]]
+    raw = static_world_labels(a, rows, meta)  # reads the NaN (unseen) beams as free
+    cleared = clear_unseen(raw, a.scan_valid)
+    assert (gt[:, unseen_directions(a.scan_valid[0], 24)] == 0).all()
+    want = evaluate_predictions(cleared, gt, a, rows, meta.robot_radius)
+    naive = evaluate_predictions(raw, gt, a, rows, meta.robot_radius)
+    assert res["iou"] == pytest.approx(want["iou"]) and res["iou"] > naive["iou"]
