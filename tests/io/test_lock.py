@@ -126,7 +126,7 @@ def test_a_killed_holder_leaves_the_folder_unlocked(tmp_path, ds):
 
 def test_lock_in_process(tmp_path):
     """The library side: a refused lock names the holder; a fresh folder that stays empty goes."""
-    from vopdata.errors import ConfigError, DatasetError
+    from vopdata.errors import ConfigError, DatasetError, OutputError
 
     new = tmp_path / "new"
     with pytest.raises(DatasetError, match=rf"new: locked by pid {os.getpid()} \(test\)"):
@@ -136,10 +136,10 @@ def test_lock_in_process(tmp_path):
                 pass
     assert not new.exists()  # created for the lock, left empty: removed
     (tmp_path / "f").write_text("x")
-    with pytest.raises(DatasetError, match="f: exists and is not a folder"):
+    with pytest.raises(OutputError, match="f: exists and is a file, not a folder"):
         with dataset_lock(tmp_path / "f"):
             pass
-    with pytest.raises(DatasetError, match=r"cannot create the dataset folder \(.*/f is a file\)"):
+    with pytest.raises(OutputError, match=r"/f is a file, not a folder"):
         with dataset_lock(tmp_path / "f" / "sub" / "ds"):
             pass
     with pytest.raises(ConfigError, match="--lock-timeout: must be >= 0"):

@@ -23,7 +23,8 @@ import time
 from collections.abc import Iterator
 from pathlib import Path
 
-from vopdata.errors import ConfigError, DatasetError
+from vopdata.errors import ConfigError, DatasetError, OutputError
+from vopdata.io.outputs import check_output, explain_os_error
 
 __all__ = ["LOCK_FILE", "add_lock_timeout", "dataset_lock"]
 
@@ -79,7 +80,7 @@ def _try_lock(path: Path) -> int | None:
 
 @contextlib.contextmanager
 def dataset_lock(folder: str | os.PathLike, *, timeout: float = 0.0, command: str | None = None,
-                 verb: str = "vopdata") -> Iterator[Path]:  # fmt: skip
+                 verb: str = "vopdata", flag: str = "--out") -> Iterator[Path]:  # fmt: skip
     """Hold the dataset folder's write lock for the duration of the block.
 
     Args:
@@ -88,29 +89,25 @@ def dataset_lock(folder: str | os.PathLike, *, timeout: float = 0.0, command: st
         timeout: seconds to wait for another holder (0: refuse at once; ``inf``: no limit).
         command: recorded for the message another writer prints (default: this command line).
         verb: prefix of the one "waiting" line printed on stderr.
+        flag: the option that named ``folder``, for the messages.
 
     Yields:
         the lock file's path.
 
     Raises:
-        DatasetError: another process holds the lock (at once, or after ``timeout`` s), or
-            ``folder`` is not a folder.
+        DatasetError: another process holds the lock (at once, or after ``timeout`` s).
+        OutputError: ``folder`` is not a folder, or cannot be created or written.
         ConfigError: ``timeout`` is negative or NaN.
     """
     if not timeout >= 0:
         raise ConfigError(f"--lock-timeout: must be >= 0 seconds, got {timeout}")
-    folder = Path(folder)
-    if folder.exists() and not folder.is_dir():
-        raise DatasetError(f"{folder}: exists and is not a folder; pass a dataset folder")
+    # The same checks, and the same messages, as every other output of the verbs.
+    folder = check_output(folder, flag=flag, kind="folder")
     created = not folder.exists()
     try:
         folder.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
-        why = exc.strerror
-        if blocker := next((p for p in folder.parents if p.exists() and not p.is_dir()), None):
-            why = f"{blocker} is a file"
-        raise DatasetError(f"{folder}: cannot create the dataset folder ({why}); "
-                           "pass a writable location") from None  # fmt: skip
+        raise OutputError(explain_os_error(exc, folder)) from None
     path = folder / LOCK_FILE
     try:
         fd = _try_lock(path)

@@ -45,7 +45,7 @@ def run(args: argparse.Namespace) -> int:
         list_shards(target)  # raises its one-line error
     # One writer per dataset: a shard is locked through its folder.
     with dataset_lock(target if target.is_dir() else target.parent,
-                      timeout=args.lock_timeout, verb="vopdata label"):  # fmt: skip
+                      timeout=args.lock_timeout, verb="vopdata label", flag="DATASET"):  # fmt: skip
         report = label_dataset(
             args.dataset,
             config=config,
