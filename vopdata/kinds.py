@@ -74,6 +74,10 @@ KINDS: dict[ObstacleKind, KindInfo] = {
         ObstacleKind.SEGMENT, "segment", _MOTION + (OBS_YAW, OBS_SIZE_X), (OBS_SIZE_X,),
         "a wall of zero thickness: centre, yaw along it, size_x = length",
     ),
+    ObstacleKind.POLYGON: KindInfo(
+        ObstacleKind.POLYGON, "polygon", _MOTION + (OBS_SIZE_X,), (OBS_SIZE_X,),
+        "a convex polygon: vertices on the footprints topic, size_x = bounding diameter",
+    ),
 }  # fmt: skip
 
 
@@ -167,14 +171,20 @@ def clearance(points: np.ndarray, obstacles: np.ndarray) -> np.ndarray:
 def bounding_radius(obstacles: np.ndarray) -> np.ndarray:
     """(..., M) radius of the circle about each row's centre that holds it (m); NaN: absent.
 
-    Circles: their radius; boxes: the circumscribed circle; segments: half their length.
+    Circles: their radius; boxes: the circumscribed circle; segments: half their length;
+    polygons: half their stored bounding diameter.
     """
     ob = np.asarray(obstacles, dtype=np.float64)
     kind = ob[..., OBS_KIND]
     sx, sy = ob[..., OBS_SIZE_X], np.nan_to_num(ob[..., OBS_SIZE_Y])
     r = np.select(
-        [kind == ObstacleKind.CIRCLE, kind == ObstacleKind.BOX, kind == ObstacleKind.SEGMENT],
-        [0.5 * sx, 0.5 * np.hypot(sx, sy), 0.5 * sx],
+        [
+            kind == ObstacleKind.CIRCLE,
+            kind == ObstacleKind.BOX,
+            kind == ObstacleKind.SEGMENT,
+            kind == ObstacleKind.POLYGON,
+        ],
+        [0.5 * sx, 0.5 * np.hypot(sx, sy), 0.5 * sx, 0.5 * sx],  # fmt: skip
         default=np.nan,
     )
     return np.where(np.isnan(ob[..., OBS_X]), np.nan, r)

@@ -78,6 +78,9 @@ class ObstacleKind(IntEnum):
     CIRCLE = 0  # size_x = size_y = diameter
     BOX = 1  # size_x, size_y = full side lengths along the box's own x/y
     SEGMENT = 2  # a wall of zero thickness: centre, yaw along the wall, size_x = length
+    # A convex polygon (since 1.2.0): its vertices on the footprints topic; x, y a point inside,
+    # size_x = size_y = the diameter of the circle about (x, y) that holds it.
+    POLYGON = 3
 
 
 class Termination(IntEnum):

@@ -138,7 +138,7 @@ def test_a_bad_stored_obstacle_row_names_the_shard(capsys, tmp_path):
     rc, _, err = run_cli(capsys, "label", str(tmp_path / "bad.mcap"), "--no-progress")
     assert rc == 2 and err.count("\n") == 1
     assert "bad.mcap: a stored obstacle row cannot be labelled" in err
-    assert "unknown kind 7 (OBS_KIND; known: 0 circle, 1 box, 2 segment)" in err
+    assert "unknown kind 7 (OBS_KIND; known: 0 circle, 1 box, 2 segment, 3 polygon)" in err
     assert "re-collect it" in err
 
 

@@ -158,7 +158,7 @@ def test_input_errors():
         safe_velocity_regions(np.zeros((1, 3)), boxes=half)
     with pytest.raises(ConfigError, match="radius"):
         safe_velocity_regions(np.zeros((1, 3)), circles=np.array([[[1.0, 0, -0.1, 0, 0]]]))
-    with pytest.raises(ConfigError, match="Circle, Box or Segment"):
+    with pytest.raises(ConfigError, match="Circle, Box, Segment or Polygon"):
         safe_velocity_region((0, 0, 0), [(1.0, 2.0)])
 
 

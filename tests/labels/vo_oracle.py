@@ -3,7 +3,7 @@
 It never forms a Minkowski sum or a velocity obstacle. For each direction it tries every
 speed on a grid (``step`` m/s apart) and decides collision with each obstacle by the closest
 approach, over t in [0, tau], between the robot centre and the obstacle's TRUE shape (disk,
-rectangle or segment), all in the world frame; contact means closest distance <= r_A. The
+rectangle, segment or convex polygon), all in the world frame; contact means closest distance <= r_A. The
 distance to a convex shape along a straight relative path is convex in t, so a golden-section
 search finds its minimum. Algorithm 1's rules are then applied to each obstacle's colliding
 speeds, and boundaries are placed half-way between grid speeds (error <= step/2).
@@ -29,6 +29,17 @@ def _dist_segment(px, py, ax, ay, bx, by):
     ll = dx * dx + dy * dy
     t = np.clip(((px - ax) * dx + (py - ay) * dy) / ll, 0.0, 1.0) if ll > 0 else 0.0
     return np.hypot(px - ax - t * dx, py - ay - t * dy)
+
+
+def _dist_polygon(px, py, verts):
+    """Distance to a convex ccw polygon (k, 2): 0 inside, else to the nearest edge."""
+    d = np.full(np.shape(px), np.inf)
+    inside = np.ones(np.shape(px), dtype=bool)
+    for i in range(len(verts)):
+        (ax, ay), (bx, by) = verts[i], verts[(i + 1) % len(verts)]
+        d = np.minimum(d, _dist_segment(px, py, ax, ay, bx, by))
+        inside &= (bx - ax) * (py - ay) - (by - ay) * (px - ax) >= 0.0
+    return np.where(inside, 0.0, d)
 
 
 def _min_over_t(dist_at, tau, iters=32):
@@ -68,6 +79,14 @@ def _collides(robot_xy, vel, obstacle, tau, r_a):
         def f(t):
             return _dist_rect(bx0 + t * bvx, by0 + t * bvy, 0.5 * sx, 0.5 * sy)
 
+    elif kind == "polygon":
+        _, verts, vx, vy = obstacle
+        rel = robot_xy
+        rv = vel - np.array([vx, vy])  # the polygon stands still in its own moving frame
+
+        def f(t):
+            return _dist_polygon(rel[0] + t * rv[:, 0], rel[1] + t * rv[:, 1], verts)
+
     else:
         _, x0, y0, x1, y1 = obstacle
 
@@ -85,7 +104,8 @@ def oracle_region(robot, obstacles, directions, v_max, tau, r_a, which=None, ste
     Args:
         robot: world pose (x, y, yaw).
         obstacles: list of ("circle", x, y, r, vx, vy), ("box", x, y, yaw, sx, sy, vx, vy)
-            or ("segment", x0, y0, x1, y1) tuples, world frame.
+            ("segment", x0, y0, x1, y1) or ("polygon", vertices (k, 2), vx, vy) tuples,
+            world frame.
         directions, v_max, tau, r_a: the label configuration.
         which: direction indices to compute.
         step: speed grid spacing, m/s.

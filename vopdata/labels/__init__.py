@@ -13,7 +13,7 @@ from vopdata.labels.region import (
     safe_velocity_region,
     safe_velocity_regions,
 )
-from vopdata.labels.shapes import Box, Circle, Segment
+from vopdata.labels.shapes import Box, Circle, Polygon, Segment
 
 __all__ = [
     "BOX_MODELS",
@@ -21,6 +21,7 @@ __all__ = [
     "Circle",
     "Box",
     "Segment",
+    "Polygon",
     "safe_velocity_region",
     "safe_velocity_regions",
     "labels_from_records",

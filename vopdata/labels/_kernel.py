@@ -4,7 +4,9 @@ The entry points (``kernel_arrays``, ``kernel_records``) read world-frame obstac
 each into one *rounded rectangle* in the robot frame: a core rectangle (centre, orientation,
 half sides ``hx``, ``hy`` >= 0) grown by ``R`` = obstacle radius + robot radius. A circle has
 ``hx = hy = 0``, a wall segment ``hy = 0``. ``S'`` below is that grown shape. Moving boxes
-translate without turning; for them, as for everything else, the result is exact.
+translate without turning; for them, as for everything else, the result is exact. A convex
+polygon is one capsule per edge under the polygon's own Algorithm 1 rule (see
+:func:`_polygon`).
 
 Geometry (see ``shared/design/vo-geometry.md``), positions scaled by the horizon ``tau``:
 the robot at velocity ``s*u`` hits the obstacle moving at ``w`` within ``tau`` iff the segment
@@ -54,6 +56,7 @@ from vopdata.schema import (
 _KIND, _X, _Y, _YAW, _SX, _SY = OBS_KIND, OBS_X, OBS_Y, OBS_YAW, OBS_SIZE_X, OBS_SIZE_Y
 _VX, _VY = OBS_VX, OBS_VY
 _CIRCLE, _BOX = float(ObstacleKind.CIRCLE), float(ObstacleKind.BOX)
+_POLYGON = float(ObstacleKind.POLYGON)
 
 # Columns of a packed robot-frame obstacle row, shape (B, M, PACKED_FIELDS), as built by
 # ``region.pack_scene`` for the dense reference.
@@ -527,8 +530,12 @@ def _circle_dirs(
 
 
 @njit(cache=True, error_model="numpy")
-def _moving(cx, cy, c, s, hx, hy, r, r1, wx, wy, ux_t, uy_t, rho, tau, v_max, lo, hi):
-    """Applies Algorithm 1's per-obstacle rule for a moving obstacle to lo/hi."""
+def _moving(cx, cy, c, s, hx, hy, r, r1, wx, wy, ux_t, uy_t, rho, tau, v_max, lo, hi, force_zero):
+    """Applies Algorithm 1's per-obstacle rule for a moving obstacle to lo/hi.
+
+    ``force_zero`` applies the 0-in-VO rule even when this shape alone does not reach the
+    standing robot: a polygon's edge pieces take the rule of the whole polygon.
+    """
     d = ux_t.shape[0]
     step = 2.0 * math.pi / d
     # Tangent rays from the origin to S' and their tangent points T1 = l1*e1, T2 = l2*e2.
@@ -553,7 +560,9 @@ def _moving(cx, cy, c, s, hx, hy, r, r1, wx, wy, ux_t, uy_t, rho, tau, v_max, lo
     pwy = -s * (w0x - cx) + c * (w0y - cy)
     exw = max(abs(pwx) - hx, 0.0)
     eyw = max(abs(pwy) - hy, 0.0)
-    zero_in = (exw * exw + eyw * eyw <= r * r) or (k1 >= 0.0 and k2 >= 0.0 and k3 >= 0.0)
+    zero_in = (
+        force_zero or (exw * exw + eyw * eyw <= r * r) or (k1 >= 0.0 and k2 >= 0.0 and k3 >= 0.0)
+    )
 
     j0 = 0
     j1 = d - 1
@@ -679,7 +688,7 @@ def _moving(cx, cy, c, s, hx, hy, r, r1, wx, wy, ux_t, uy_t, rho, tau, v_max, lo
 
 
 @njit(cache=True, error_model="numpy")
-def _obstacle(cx, cy, c, s, hx, hy, r, wx, wy, ux_t, uy_t, v_max, tau, lo, hi, pieces):
+def _obstacle(cx, cy, c, s, hx, hy, r, wx, wy, ux_t, uy_t, v_max, tau, lo, hi, pieces, force_zero):
     """Folds one robot-frame rounded rectangle into lo/hi. Returns True if it overlaps now."""
     # Distance from the robot origin to the core, in the box frame.
     ex = max(abs(c * cx + s * cy) - hx, 0.0)
@@ -693,7 +702,105 @@ def _obstacle(cx, cy, c, s, hx, hy, r, wx, wy, ux_t, uy_t, v_max, tau, lo, hi, p
         if r1 <= rho:
             _static(cx, cy, c, s, hx, hy, r, ux_t, uy_t, tau, rho, hi, pieces)
     elif r1 <= rho + tau * math.sqrt(wx * wx + wy * wy):
-        _moving(cx, cy, c, s, hx, hy, r, r1, wx, wy, ux_t, uy_t, rho, tau, v_max, lo, hi)
+        _moving(
+            cx, cy, c, s, hx, hy, r, r1, wx, wy, ux_t, uy_t, rho, tau, v_max, lo, hi, force_zero
+        )
+    return False
+
+
+@njit(cache=True, error_model="numpy")
+def _seg_dist2(ax, ay, bx, by, px, py):
+    """Squared distance from the point P to the segment A-B."""
+    dx = bx - ax
+    dy = by - ay
+    ll = dx * dx + dy * dy
+    t = 0.0
+    if ll > 0.0:
+        t = min(max(((px - ax) * dx + (py - ay) * dy) / ll, 0.0), 1.0)
+    ex = ax + t * dx - px
+    ey = ay + t * dy - py
+    return ex * ex + ey * ey
+
+
+@njit(cache=True, error_model="numpy")
+def _path_meets_capsule(wx, wy, ax, ay, bx, by, r):
+    """Whether the segment from the origin to W comes within r of the segment A-B."""
+    # Proper crossing: A, B on opposite sides of 0-W and 0, W on opposite sides of A-B.
+    ca = wx * ay - wy * ax
+    cb = wx * by - wy * bx
+    co = (bx - ax) * (-ay) - (by - ay) * (-ax)
+    cw = (bx - ax) * (wy - ay) - (by - ay) * (wx - ax)
+    if ca * cb < 0.0 and co * cw < 0.0:
+        return True
+    r2 = r * r
+    return (
+        _seg_dist2(ax, ay, bx, by, 0.0, 0.0) <= r2
+        or _seg_dist2(ax, ay, bx, by, wx, wy) <= r2
+        or _seg_dist2(0.0, 0.0, wx, wy, ax, ay) <= r2
+        or _seg_dist2(0.0, 0.0, wx, wy, bx, by) <= r2
+    )
+
+
+@njit(cache=True, error_model="numpy")
+def _polygon(rx, ry, cr, sr, verts, vx, vy, r, ux_t, uy_t, v_max, tau, lo, hi, pieces):
+    """Folds one world-frame convex polygon into lo/hi. Returns True if it overlaps now.
+
+    ``verts`` is (K, 2), counter-clockwise, NaN rows after the last vertex; the polygon moves
+    (without turning) at the world-frame (vx, vy). ``S'`` = polygon ⊕ disk(r) is the polygon
+    plus one capsule (a rounded rectangle with hy = 0) per edge. With the robot outside ``S'``
+    the capsules alone give the VO: a path from outside meets ``S'`` first on its boundary,
+    which lies on the capsules. ``VO(S')`` is the union of the capsules' VOs, one interval per
+    direction; Algorithm 1's rule is the whole polygon's, so when the polygon reaches the
+    standing robot every capsule takes the 0-in-VO rule (``force_zero``).
+    """
+    k = 0
+    while k < verts.shape[0] and verts[k, 0] == verts[k, 0]:
+        k += 1
+    if vx == 0.0 and vy == 0.0:
+        wx = 0.0
+        wy = 0.0
+    else:
+        wx = cr * vx + sr * vy  # robot frame
+        wy = -sr * vx + cr * vy
+    w0x = -tau * wx
+    w0y = -tau * wy
+    moving = wx != 0.0 or wy != 0.0
+    inside = True
+    zero_in = False
+    for i in range(k):
+        j = i + 1 if i + 1 < k else 0
+        dx = verts[i, 0] - rx
+        dy = verts[i, 1] - ry
+        ax = cr * dx + sr * dy
+        ay = -sr * dx + cr * dy
+        dx = verts[j, 0] - rx
+        dy = verts[j, 1] - ry
+        bx = cr * dx + sr * dy
+        by = -sr * dx + cr * dy
+        if (bx - ax) * (-ay) - (by - ay) * (-ax) < 0.0:
+            inside = False  # the origin is right of a ccw edge
+        if moving and not zero_in:
+            zero_in = _path_meets_capsule(w0x, w0y, ax, ay, bx, by, r)
+    if inside:
+        return True
+    for i in range(k):
+        j = i + 1 if i + 1 < k else 0
+        dx = verts[i, 0] - rx
+        dy = verts[i, 1] - ry
+        ax = cr * dx + sr * dy
+        ay = -sr * dx + cr * dy
+        dx = verts[j, 0] - rx
+        dy = verts[j, 1] - ry
+        bx = cr * dx + sr * dy
+        by = -sr * dx + cr * dy
+        ln = math.sqrt((bx - ax) ** 2 + (by - ay) ** 2)
+        ca = (bx - ax) / ln if ln > 0.0 else 1.0
+        sa = (by - ay) / ln if ln > 0.0 else 0.0
+        if _obstacle(
+            0.5 * (ax + bx), 0.5 * (ay + by), ca, sa, 0.5 * ln, 0.0, r, wx, wy, ux_t, uy_t,
+            v_max, tau, lo, hi, pieces, zero_in,
+        ):  # fmt: skip
+            return True
     return False
 
 
@@ -730,7 +837,7 @@ def _world_obstacle(
         wx = cr * vx + sr * vy
         wy = -sr * vx + cr * vy
     return _obstacle(
-        cx, cy, c, s, hx, hy, rad + r_a, wx, wy, ux_t, uy_t, v_max, tau, lo, hi, pieces
+        cx, cy, c, s, hx, hy, rad + r_a, wx, wy, ux_t, uy_t, v_max, tau, lo, hi, pieces, False
     )
 
 
@@ -753,12 +860,15 @@ def _box_part(x, y, yaw, sx, sy, k, corners):
 
 
 @njit(cache=True, error_model="numpy")
-def kernel_arrays(robots, circles, boxes, segments, corners, r_a, ux_t, uy_t, v_max, tau, out):
+def kernel_arrays(
+    robots, circles, boxes, segments, polygons, poly_vel, corners, r_a, ux_t, uy_t, v_max, tau, out
+):
     """Labels for world-frame obstacle arrays (see ``safe_velocity_regions``).
 
     Args:
         robots: (B, 3) x, y, yaw. circles: (B, Nc, 5). boxes: (B, Nb, 7). segments: (B, Ns, 4).
-            A NaN x (column 0) marks an absent obstacle.
+            A NaN x (column 0) marks an absent obstacle. polygons: (B, P, K, 2) ccw convex
+            vertices, NaN-padded (a NaN first vertex: absent); poly_vel: (B, P, 2).
         corners: True for box_model="corners". r_a: robot radius.
         ux_t, uy_t: (d,) robot-frame direction vectors times the horizon tau.
         out: (B, d, 2) float32, written in place; empty intervals are (0, 0).
@@ -816,15 +926,26 @@ def kernel_arrays(robots, circles, boxes, segments, corners, r_a, ux_t, uy_t, v_
             ):  # fmt: skip
                 blocked = True
                 break
+        for m in range(polygons.shape[1]):
+            if blocked:
+                break
+            if polygons[b, m, 0, 0] != polygons[b, m, 0, 0]:
+                continue
+            blocked = _polygon(
+                rx, ry, cr, sr, polygons[b, m], poly_vel[b, m, 0], poly_vel[b, m, 1], r_a,
+                ux_t, uy_t, v_max, tau, lo, hi, pieces,
+            )  # fmt: skip
         _finish(b, blocked, lo, hi, out)
 
 
 @njit(cache=True, error_model="numpy")
-def kernel_records(robots, obstacles, corners, r_a, ux_t, uy_t, v_max, tau, out):
+def kernel_records(robots, obstacles, footprints, corners, r_a, ux_t, uy_t, v_max, tau, out):
     """Labels for stored rows: robots (B, >=3) x, y, yaw...; obstacles (B, M, 11) OBS_* rows.
 
     Kinds: 0 circle (size_x = diameter), 1 box (full sides), 2 segment (centre, yaw along the
-    wall, size_x = length; never split into corners). A NaN OBS_X marks an absent row.
+    wall, size_x = length; never split into corners), 3 polygon (its world-frame ccw vertices
+    in ``footprints[b, m]``, (B, M, K, 2) NaN-padded; velocity from the row). A NaN OBS_X
+    marks an absent row.
     """
     n_b = robots.shape[0]
     n_m = obstacles.shape[1]
@@ -852,6 +973,14 @@ def kernel_records(robots, obstacles, corners, r_a, ux_t, uy_t, v_max, tau, out)
             sx = obstacles[b, m, _SX]
             vx = obstacles[b, m, _VX]
             vy = obstacles[b, m, _VY]
+            if kind == _POLYGON:
+                if _polygon(
+                    rx, ry, cr, sr, footprints[b, m], vx, vy, r_a, ux_t, uy_t, v_max, tau,
+                    lo, hi, pieces,
+                ):  # fmt: skip
+                    blocked = True
+                    break
+                continue
             if kind == _CIRCLE:
                 x, y, ca, sa, hx, hy = obstacles[b, m, _X], obstacles[b, m, _Y], 1.0, 0.0, 0.0, 0.0
                 rad = 0.5 * sx

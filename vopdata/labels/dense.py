@@ -12,7 +12,14 @@ import numpy as np
 
 from vopdata.labels._kernel import P_COS, P_HX, P_HY, P_R, P_SIN, P_WX, P_WY, P_X, P_Y
 from vopdata.labels.config import LabelConfig
-from vopdata.labels.region import direction_angles, pack_scene
+from vopdata.labels.region import (
+    _check_polygons,
+    _check_robots,
+    _to_robot_frame,
+    direction_angles,
+    pack_scene,
+    polygon_rows,
+)
 
 __all__ = ["safe_velocity_regions_dense", "regions_dense_packed"]
 
@@ -63,11 +70,12 @@ def _line_rrect(px, py, dx, dy, hx, hy, r):
     return hit, t0, t1
 
 
-def _fold(ob: np.ndarray, disk: bool, config: LabelConfig, ux, uy):
+def _fold(ob: np.ndarray, disk: bool, config: LabelConfig, ux, uy, force_zero):
     """Per-obstacle safe-interval bounds for packed rows ob (B, M, 9), all present.
 
     Returns (lo (B, M, d), hi (B, M, d), overlap (B, M)). ``disk`` says every row has
-    hx = hy = 0, which allows the plain line/disk formula and two tangent rays.
+    hx = hy = 0, which allows the plain line/disk formula and two tangent rays. ``force_zero``
+    (B, M) rows take the 0-in-VO rule whatever their own shape says (a polygon's edges).
     """
     tau, v_max = config.horizon, config.v_max
     cx, cy, c, s = ob[..., P_X], ob[..., P_Y], ob[..., P_COS], ob[..., P_SIN]  # (B, M)
@@ -116,7 +124,7 @@ def _fold(ob: np.ndarray, disk: bool, config: LabelConfig, ux, uy):
     pwx = c * (w0x - cx) + s * (w0y - cy)
     pwy = -s * (w0x - cx) + c * (w0y - cy)
     d_w = np.hypot(np.maximum(np.abs(pwx) - hx, 0.0), np.maximum(np.abs(pwy) - hy, 0.0))
-    zero_in = (d_w <= r) | ((k1 >= 0) & (k2 >= 0) & (k3 >= 0))  # (B, M)
+    zero_in = force_zero | (d_w <= r) | ((k1 >= 0) & (k2 >= 0) & (k3 >= 0))  # (B, M)
 
     def e(a):  # (B, M) -> (B, M, 1) to broadcast against directions
         return a[..., None]
@@ -150,8 +158,16 @@ def _fold(ob: np.ndarray, disk: bool, config: LabelConfig, ux, uy):
     return lo_i, hi_i, overlap
 
 
-def regions_dense_packed(packed: np.ndarray, config: LabelConfig) -> np.ndarray:
+def regions_dense_packed(
+    packed: np.ndarray, config: LabelConfig, force_zero=None, blocked=None
+) -> np.ndarray:
     """Labels from packed robot-frame rows (B, M, 9), every triple evaluated.
+
+    Args:
+        packed: (B, M, 9) rows (columns ``_kernel.P_*``), NaN = absent.
+        config: the label configuration.
+        force_zero: (B, M) bool rows that take the 0-in-VO rule; None: none.
+        blocked: (B,) bool samples already overlapping an obstacle; None: none.
 
     Returns:
         (B, d, 2) float32, identical in meaning to the kernel's output.
@@ -162,7 +178,8 @@ def regions_dense_packed(packed: np.ndarray, config: LabelConfig) -> np.ndarray:
     n = packed.shape[0]
     lo = np.zeros((n, config.directions))  # (B, d)
     hi = np.full((n, config.directions), v_max)
-    blocked = np.zeros(n, dtype=bool)
+    blocked = np.zeros(n, dtype=bool) if blocked is None else np.array(blocked, dtype=bool)
+    force_zero = np.zeros(packed.shape[:2], bool) if force_zero is None else force_zero
     present = ~np.isnan(packed[..., P_X])  # (B, M)
     is_disk = (packed[..., P_HX] == 0) & (packed[..., P_HY] == 0)
     used = present.any(axis=0)  # (M,) columns with at least one present row
@@ -177,7 +194,7 @@ def regions_dense_packed(packed: np.ndarray, config: LabelConfig) -> np.ndarray:
         pres = present[:, cols]
         # Absent rows get a harmless far static disk, masked out of the result below.
         ob = np.where(pres[..., None], ob, np.array([100.0, 0, 1, 0, 0, 0, 1, 0, 0]))
-        lo_i, hi_i, overlap = _fold(ob, disk, config, ux, uy)
+        lo_i, hi_i, overlap = _fold(ob, disk, config, ux, uy, force_zero[:, cols])
         pres3 = pres[..., None]
         lo = np.maximum(lo, np.where(pres3, lo_i, 0.0).max(axis=1))
         hi = np.minimum(hi, np.where(pres3, hi_i, v_max).min(axis=1))
@@ -187,6 +204,49 @@ def regions_dense_packed(packed: np.ndarray, config: LabelConfig) -> np.ndarray:
     return out.astype(np.float32)  # (B, d, 2)
 
 
+def _seg_dist(ax, ay, bx, by, px, py):
+    """Broadcast distance from points P to segments A-B."""
+    dx, dy = bx - ax, by - ay
+    ll = dx * dx + dy * dy
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t = np.clip(np.where(ll > 0, ((px - ax) * dx + (py - ay) * dy) / ll, 0.0), 0.0, 1.0)
+    return np.hypot(ax + t * dx - px, ay + t * dy - py)
+
+
+def _polygon_rules(robots, polygons, velocities, config: LabelConfig):
+    """Per polygon (B, P): the robot inside it now, and the polygon reaching the standing robot.
+
+    World frame. Reaching: the relative path from the robot's position p to p - tau*w comes
+    within the robot radius of an edge (or crosses one).
+    """
+    k = polygons.shape[2]
+    idx = np.arange(k)
+    count = (~np.isnan(polygons[..., 0])).sum(-1)  # (B, P)
+    nxt = np.where(idx + 1 < count[..., None], idx + 1, 0)
+    a = polygons
+    b = np.take_along_axis(polygons, nxt[..., None].repeat(2, -1), axis=-2)  # (B, P, K, 2)
+    edge = idx < count[..., None]  # (B, P, K)
+    px = robots[:, 0, None, None]
+    py = robots[:, 1, None, None]
+    side = (b[..., 0] - a[..., 0]) * (py - a[..., 1]) - (b[..., 1] - a[..., 1]) * (px - a[..., 0])
+    inside = (count > 0) & np.where(edge, side >= 0.0, True).all(-1)
+    qx = px - config.horizon * velocities[..., 0, None]  # (B, P, 1) end of the relative path
+    qy = py - config.horizon * velocities[..., 1, None]
+    # Proper crossing of p-q with a-b, else the closest of the four end-point distances.
+    c1 = (qx - px) * (a[..., 1] - py) - (qy - py) * (a[..., 0] - px)
+    c2 = (qx - px) * (b[..., 1] - py) - (qy - py) * (b[..., 0] - px)
+    c4 = (b[..., 0] - a[..., 0]) * (qy - a[..., 1]) - (b[..., 1] - a[..., 1]) * (qx - a[..., 0])
+    cross = (c1 * c2 < 0) & (side * c4 < 0)
+    dist = np.minimum.reduce([
+        _seg_dist(a[..., 0], a[..., 1], b[..., 0], b[..., 1], px, py),
+        _seg_dist(a[..., 0], a[..., 1], b[..., 0], b[..., 1], qx, qy),
+        _seg_dist(px, py, qx, qy, a[..., 0], a[..., 1]),
+        _seg_dist(px, py, qx, qy, b[..., 0], b[..., 1]),
+    ])  # fmt: skip
+    reach = ((cross | (dist <= config.robot_radius)) & edge).any(-1)  # (B, P)
+    return inside, reach
+
+
 def safe_velocity_regions_dense(
     robots,
     circles=None,
@@ -194,14 +254,29 @@ def safe_velocity_regions_dense(
     segments=None,
     config: LabelConfig | None = None,
     chunk: int = 64,
+    *,
+    polygons=None,
+    polygon_velocities=None,
 ) -> np.ndarray:
     """Same contract as :func:`vopdata.labels.safe_velocity_regions`, dense numpy maths.
 
-    ``chunk`` samples are evaluated at a time (all their obstacles x all directions).
+    ``chunk`` samples are evaluated at a time (all their obstacles x all directions). A
+    polygon is its edge capsules (see :func:`vopdata.labels.region.polygon_rows`) under the
+    polygon's own Algorithm 1 rule, with its inside checked separately.
     """
     config = LabelConfig() if config is None else config
     packed = pack_scene(robots, circles, boxes, segments, config)
-    out = np.empty((packed.shape[0], config.directions, 2), dtype=np.float32)  # (B, d, 2)
-    for i in range(0, packed.shape[0], chunk):
-        out[i : i + chunk] = regions_dense_packed(packed[i : i + chunk], config)
+    n = packed.shape[0]
+    polys, vel = _check_polygons(polygons, polygon_velocities, n)
+    r = _check_robots(robots)
+    edges = _to_robot_frame(r, polygon_rows(polys, vel), config.robot_radius)  # (B, P*K, 9)
+    inside, reach = _polygon_rules(r, polys, vel, config)
+    packed = np.concatenate([packed, edges], axis=1)
+    force = np.zeros(packed.shape[:2], dtype=bool)
+    force[:, packed.shape[1] - edges.shape[1] :] = np.repeat(reach, polys.shape[2], axis=1)
+    blocked = inside.any(axis=1)  # (B,)
+    out = np.empty((n, config.directions, 2), dtype=np.float32)  # (B, d, 2)
+    for i in range(0, n, chunk):
+        sl = slice(i, i + chunk)
+        out[sl] = regions_dense_packed(packed[sl], config, force[sl], blocked[sl])
     return out

@@ -10,8 +10,8 @@ from vopdata.errors import ConfigError
 from vopdata.kinds import check_rows
 from vopdata.labels._kernel import PACKED_FIELDS, kernel_arrays, kernel_records
 from vopdata.labels.config import LabelConfig
-from vopdata.labels.shapes import Box, Circle, Segment
-from vopdata.schema import OBSTACLE_FIELDS, ROBOT_FIELDS, beam_angles
+from vopdata.labels.shapes import Box, Circle, Polygon, Segment, check_polygons
+from vopdata.schema import OBS_KIND, OBS_X, OBSTACLE_FIELDS, ROBOT_FIELDS, ObstacleKind, beam_angles
 
 __all__ = [
     "safe_velocity_region",
@@ -152,6 +152,54 @@ def _check_scene(robots, circles, boxes, segments):
     )
 
 
+def _check_polygons(polygons, velocities, batch: int) -> tuple[np.ndarray, np.ndarray]:
+    """The validated (B, P, K, 2) vertices and (B, P, 2) velocities; None -> no polygons."""
+    if polygons is None:
+        if velocities is not None:
+            raise ConfigError("polygon_velocities given without polygons")
+        return np.zeros((batch, 0, 3, 2)), np.zeros((batch, 0, 2))
+    arr = np.ascontiguousarray(polygons, dtype=np.float64)
+    if arr.ndim != 4 or arr.shape[0] != batch or arr.shape[3] != 2:
+        raise ConfigError(f"polygons must have shape (B={batch}, P, K, 2), got {tuple(arr.shape)}")
+    check_polygons(arr)
+    if velocities is None:
+        vel = np.zeros(arr.shape[:2] + (2,))
+    else:
+        vel = np.ascontiguousarray(velocities, dtype=np.float64)
+        if vel.shape != arr.shape[:2] + (2,):
+            raise ConfigError(
+                f"polygon_velocities must have shape {arr.shape[:2] + (2,)}, got {vel.shape}"
+            )
+    absent = np.isnan(arr[:, :, 0, 0])  # (B, P)
+    if not np.isfinite(vel[~absent]).all():
+        raise ConfigError("polygon_velocities of present polygons must be finite")
+    return arr, np.where(absent[..., None], 0.0, vel)
+
+
+def polygon_rows(polygons: np.ndarray, velocities: np.ndarray) -> np.ndarray:
+    """World-frame segment rows (B, P*K, 8) of the edges of validated polygons, NaN = absent.
+
+    The dense reference's view of a polygon: one capsule per edge (rounded-rectangle rows with
+    hy = 0), moving with the polygon. Row ``p*K + i`` is edge i of polygon p.
+    """
+    b, p, k, _ = polygons.shape
+    count = (~np.isnan(polygons[..., 0])).sum(-1)  # (B, P)
+    idx = np.arange(k)
+    nxt = np.where(idx + 1 < count[..., None], idx + 1, 0)  # (B, P, K)
+    a = polygons
+    e = np.take_along_axis(polygons, nxt[..., None].repeat(2, -1), axis=-2)
+    rows = np.full((b, p, k, _W_FIELDS), np.nan)
+    dx, dy = e[..., 0] - a[..., 0], e[..., 1] - a[..., 1]
+    rows[..., 0] = 0.5 * (a[..., 0] + e[..., 0])
+    rows[..., 1] = 0.5 * (a[..., 1] + e[..., 1])
+    rows[..., 2] = np.arctan2(dy, dx)
+    rows[..., 3] = 0.5 * np.hypot(dx, dy)
+    rows[..., 4:6] = 0.0
+    rows[..., 6:8] = velocities[:, :, None, :]
+    rows[(idx >= count[..., None])] = np.nan
+    return rows.reshape(b, p * k, _W_FIELDS)
+
+
 def pack_scene(robots, circles=None, boxes=None, segments=None, config: LabelConfig | None = None):
     """Validates world-frame inputs and packs them into robot-frame rounded rectangles.
 
@@ -177,6 +225,9 @@ def safe_velocity_regions(
     boxes=None,
     segments=None,
     config: LabelConfig | None = None,
+    *,
+    polygons=None,
+    polygon_velocities=None,
 ) -> np.ndarray:
     """Exact safe velocity regions for a batch of world-frame scenes (Algorithm 1).
 
@@ -186,6 +237,9 @@ def safe_velocity_regions(
         boxes: (B, Nb, 7) x, y, yaw, size_x, size_y (full sides), vx, vy; or None.
         segments: (B, Ns, 4) x0, y0, x1, y1 static walls of zero thickness; or None.
         config: the :class:`LabelConfig`; defaults to ``LabelConfig()``.
+        polygons: (B, P, K, 2) convex polygons, k >= 3 counter-clockwise vertices each, padded
+            with NaN vertices after the last and all-NaN when absent; or None.
+        polygon_velocities: (B, P, 2) vx, vy of each polygon (it does not turn); None: static.
         An all-NaN obstacle row is an absent obstacle. Velocities are world-frame, absolute.
 
     Returns:
@@ -195,10 +249,11 @@ def safe_velocity_regions(
     config = LabelConfig() if config is None else config
     robots, circles, boxes, segments = _check_scene(robots, circles, boxes, segments)
     n = robots.shape[0]
+    polys, poly_vel = _check_polygons(polygons, polygon_velocities, n)
     ux, uy = _direction_tables(config)
     out = np.empty((n, config.directions, 2), dtype=np.float32)  # (B, d, 2)
     kernel_arrays(
-        robots, circles, boxes, segments, config.box_model == "corners",
+        robots, circles, boxes, segments, polys, poly_vel, config.box_model == "corners",
         config.robot_radius, ux, uy, config.v_max, config.horizon, out,
     )  # fmt: skip
     return out
@@ -213,13 +268,14 @@ def safe_velocity_region(
 
     Args:
         robot: world-frame pose (x, y, yaw).
-        obstacles: :class:`Circle`, :class:`Box` and :class:`Segment` instances.
+        obstacles: :class:`Circle`, :class:`Box`, :class:`Segment` and :class:`Polygon`
+            instances.
         config: the :class:`LabelConfig`; defaults to ``LabelConfig()``.
 
     Returns:
         (d, 2) float32 (v_lo, v_hi) per robot-frame direction, as :func:`safe_velocity_regions`.
     """
-    circles, boxes, segments = [], [], []
+    circles, boxes, segments, polygons = [], [], [], []
     for ob in obstacles:
         if isinstance(ob, Circle):
             circles.append((ob.x, ob.y, ob.radius, ob.vx, ob.vy))
@@ -227,9 +283,12 @@ def safe_velocity_region(
             boxes.append((ob.x, ob.y, ob.yaw, ob.size_x, ob.size_y, ob.vx, ob.vy))
         elif isinstance(ob, Segment):
             segments.append((ob.x0, ob.y0, ob.x1, ob.y1))
+        elif isinstance(ob, Polygon):
+            polygons.append(ob)
         else:
             raise ConfigError(
-                f"obstacles must be Circle, Box or Segment instances, got {type(ob).__name__}"
+                "obstacles must be Circle, Box, Segment or Polygon instances, got "
+                f"{type(ob).__name__}"
             )
     robot = np.asarray(robot, dtype=np.float64)
     if robot.shape != (3,):
@@ -238,12 +297,44 @@ def safe_velocity_region(
     def arr(rows, width):
         return np.asarray(rows, dtype=np.float64).reshape(1, len(rows), width)
 
+    k = max((len(p.vertices) for p in polygons), default=3)
+    verts = np.full((1, len(polygons), k, 2), np.nan)  # (1, P, K, 2) NaN-padded
+    for i, p in enumerate(polygons):
+        verts[0, i, : len(p.vertices)] = p.vertices
+    vel = np.array([[(p.vx, p.vy) for p in polygons]], dtype=np.float64).reshape(1, -1, 2)
     return safe_velocity_regions(
-        robot[None], arr(circles, 5), arr(boxes, 7), arr(segments, 4), config=config
-    )[0]
+        robot[None], arr(circles, 5), arr(boxes, 7), arr(segments, 4), config=config,
+        polygons=verts, polygon_velocities=vel,
+    )[0]  # fmt: skip
 
 
-def labels_from_records(robot, obstacles, config: LabelConfig | None = None) -> np.ndarray:
+def _record_footprints(obstacles: np.ndarray, footprints) -> np.ndarray:
+    """The validated (B, M, K, 2) float64 footprints of stored rows; (B, M, 0, 2) if unused."""
+    poly = ~np.isnan(obstacles[..., OBS_X]) & (obstacles[..., OBS_KIND] == ObstacleKind.POLYGON)
+    if footprints is None:
+        if poly.any():
+            b, m = np.argwhere(poly)[0]
+            raise ConfigError(
+                f"obstacles[{b}, {m}] is a POLYGON (kind 3) row but no footprints were given; "
+                "pass the shard's footprint vertices (SampleArrays.footprints)"
+            )
+        return np.zeros(obstacles.shape[:2] + (0, 2))
+    fp = np.ascontiguousarray(footprints, dtype=np.float64)
+    if fp.ndim != 4 or fp.shape[:2] != obstacles.shape[:2] or fp.shape[3] != 2:
+        raise ConfigError(
+            f"footprints must have shape {obstacles.shape[:2] + ('K', 2)}, got {fp.shape}"
+        )
+    count = check_polygons(fp, "footprints")
+    missing = poly & (count == 0)
+    if missing.any():
+        b, m = np.argwhere(missing)[0]
+        raise ConfigError(f"obstacles[{b}, {m}] is a POLYGON (kind 3) row with no footprint")
+    return fp
+
+
+def labels_from_records(
+    robot, obstacles, config: LabelConfig | None = None, footprints=None
+) -> np.ndarray:
     """Labels for stored samples: robot rows and obstacle rows as in :mod:`vopdata.records`.
 
     Args:
@@ -254,7 +345,11 @@ def labels_from_records(robot, obstacles, config: LabelConfig | None = None) -> 
             as stored (a moving wall is labelled exactly too). Every present row counts,
             whatever its OBS_VISIBLE / OBS_DYNAMIC flags: the label is ground truth. A present
             row with NaN in a field its kind uses (including velocity) is a ConfigError.
+            POLYGON: its vertices in ``footprints``, velocity from the row.
         config: the :class:`LabelConfig`; defaults to ``LabelConfig()``.
+        footprints: (B, M, K, 2) world-frame ccw vertices of the POLYGON rows (NaN-padded,
+            all NaN for other rows), as :attr:`SampleArrays.footprints`; None when no row is a
+            polygon.
 
     Returns:
         (B, d, 2) float32 labels, as :func:`safe_velocity_regions`.
@@ -275,10 +370,11 @@ def labels_from_records(robot, obstacles, config: LabelConfig | None = None) -> 
         )
     robots = _check_robots(robot[:, :3])
     check_rows(obstacles)
+    fp = _record_footprints(obstacles, footprints)
     ux, uy = _direction_tables(config)
     out = np.empty((robots.shape[0], config.directions, 2), dtype=np.float32)  # (B, d, 2)
     kernel_records(
-        robots, np.ascontiguousarray(obstacles), config.box_model == "corners",
+        robots, np.ascontiguousarray(obstacles), fp, config.box_model == "corners",
         config.robot_radius, ux, uy, config.v_max, config.horizon, out,
     )  # fmt: skip
     return out
