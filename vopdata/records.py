@@ -93,6 +93,9 @@ class StepBatch:
         termination: (E,) :class:`Termination` code, non-zero on an episode's last sample.
         curriculum_level: (E,) curriculum level 0..9.
         depth: (E, rows, cols) float32 z-depth images (:class:`DepthGeometry`), or None.
+        footprints: (E, M, K, 2) world-frame vertices of the POLYGON rows of ``obstacles``
+            (counter-clockwise, NaN-padded; all NaN for other rows), or None: no footprints
+            topic (scenes without polygons).
     """
 
     time_ns: int
@@ -108,6 +111,7 @@ class StepBatch:
     termination: np.ndarray
     curriculum_level: np.ndarray
     depth: np.ndarray | None = None
+    footprints: np.ndarray | None = None
 
 
 @dataclass(frozen=True)
@@ -161,6 +165,9 @@ class SampleArrays:
         geometry: the scan layout shared by all samples.
         depth: (N, rows, cols) float32 z-depth images (NaN where a sample has none), or None
             unless every shard has images from one camera (``depth_geometry``).
+        footprints: (N, M, K, 2) float32 world-frame vertices of the POLYGON rows of
+            ``obstacles`` (counter-clockwise, NaN-padded, all NaN for other rows), or None
+            when no shard has a footprints topic.
     """
 
     time_ns: np.ndarray
@@ -186,6 +193,7 @@ class SampleArrays:
     geometry: ScanGeometry = ScanGeometry()
     depth: np.ndarray | None = None
     depth_geometry: DepthGeometry | None = None
+    footprints: np.ndarray | None = None
 
     def __len__(self) -> int:
         return int(self.time_ns.shape[0])

@@ -28,12 +28,13 @@ ROBOT = "vopdata_msgs/msg/RobotState"
 OBSTACLES = "vopdata_msgs/msg/ObstacleArray"
 INFO = "vopdata_msgs/msg/EpisodeInfo"
 LABEL = "vopdata_msgs/msg/SafeVelocityRegion"
-MESSAGE_TYPES = (SCAN, ROBOT, OBSTACLES, INFO, LABEL, IMAGE)
+FOOTPRINTS = "vopdata_msgs/msg/FootprintArray"  # POLYGON obstacles' vertices (since 1.2.0)
+MESSAGE_TYPES = (SCAN, ROBOT, OBSTACLES, INFO, LABEL, IMAGE, FOOTPRINTS)
 
 # -- topics and metadata ---------------------------------------------------------------------
 
 # ``/env_KKKK/KIND``: group 1 the env, group 2 the kind, group 3 a label set's id.
-TOPIC_RE = re.compile(r"^/env_(\d+)/(scan|robot|obstacles|info|depth|label/(.+))$")
+TOPIC_RE = re.compile(r"^/env_(\d+)/(scan|robot|obstacles|info|depth|footprints|label/(.+))$")
 METADATA_NAME = "vopdata"  # the MCAP metadata record holding the version, scenario, geometry
 
 
@@ -46,7 +47,7 @@ class TopicParts(NamedTuple):
     """A parsed vopdata topic: ``topic(env, kind)`` gives it back."""
 
     env: int
-    kind: str  # "scan", "robot", "obstacles", "info", "depth" or "label/ID"
+    kind: str  # "scan", "robot", "obstacles", "info", "depth", "footprints" or "label/ID"
     label_set: str | None  # the ID of a "label/ID" topic
 
 

@@ -20,6 +20,7 @@ from vopdata import schema
 from vopdata.errors import DatasetError, ShardError
 from vopdata.io import cdr
 from vopdata.io.dataset import list_shards, sha256_file
+from vopdata.io.footprints import align_footprints
 from vopdata.io.mcapraw import RawMessages, gather_rows
 from vopdata.io.shard import open_raw
 from vopdata.records import DepthGeometry, LabelMeta, SampleArrays, ScanGeometry
@@ -202,6 +203,10 @@ def decode_shard(path: str | os.PathLike, raw: RawMessages | None = None) -> Sha
                 v = oc[f"obstacles.{name}"].astype(np.float32)
                 obs[at, :, col] = np.where(valid, v, np.nan)
         arrays["obstacles"] = obs
+        if "footprints" in by_kind:  # POLYGON rows' vertices (since 1.2.0)
+            rows, at = match("footprints")
+            fc = decode_messages(raw, schema.FOOTPRINTS, rows)
+            arrays["footprints"] = align_footprints(path, fc, at, obs)
 
     depth_geometry = None
     if "depth" in by_kind:
@@ -445,6 +450,10 @@ def load_samples(
     cat: dict[str, list] = {k: [] for k in ("time_ns", "env", "episode", "step", "scans", "robot",
         "command", "goal", "collision", "termination", "curriculum_level", "scenario", "shard")}  # fmt: skip
     obs_parts, lab_parts = [], {k: [] for k in label_ids}
+    # Footprints: only when some shard has them, padded to the widest polygon.
+    k_fp = max((p.arrays["footprints"].shape[2] for p in parts if "footprints" in p.arrays),
+               default=0)  # fmt: skip
+    fp_parts = []
     for si, p in enumerate(parts):
         a = p.arrays
         n = a["scans"].shape[0]
@@ -460,6 +469,12 @@ def load_samples(
             o = np.full((n, m, OBSTACLE_FIELDS), np.nan, np.float32)
             o[:, : a["obstacles"].shape[1]] = a["obstacles"]
             obs_parts.append(o)
+            if k_fp:
+                f = np.full((n, m, k_fp, 2), np.nan, np.float32)
+                if "footprints" in a:
+                    fa = a["footprints"]
+                    f[:, : fa.shape[1], : fa.shape[2]] = fa
+                fp_parts.append(f)
         for k in label_ids:
             key = f"label/{k}"
             if key in a:
@@ -485,4 +500,5 @@ def load_samples(
         geometry=parts[0].geometry,
         depth=np.concatenate([p.arrays["depth"] for p in parts]) if has_depth else None,
         depth_geometry=parts[0].depth_geometry if has_depth else None,
+        footprints=np.concatenate(fp_parts) if fp_parts else None,
     )  # fmt: skip

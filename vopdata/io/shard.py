@@ -7,6 +7,8 @@ Topics, one set per env ``k`` (``KKKK`` zero-padded to 4 digits):
 * ``/env_KKKK/obstacles``  ``vopdata_msgs/msg/ObstacleArray`` (absent for untracked data);
 * ``/env_KKKK/info``       ``vopdata_msgs/msg/EpisodeInfo``;
 * ``/env_KKKK/depth``      ``sensor_msgs/msg/Image`` (32FC1 z-depth; optional, since 1.1.0);
+* ``/env_KKKK/footprints`` ``vopdata_msgs/msg/FootprintArray`` (the POLYGON obstacles'
+  vertices; only in shards whose steps carry footprints, since 1.2.0);
 * ``/env_KKKK/label/ID``   ``vopdata_msgs/msg/SafeVelocityRegion``, one topic per label set.
 
 All messages of one sample share ``log_time`` (sim or bag time, int ns) and ``header.stamp``.
@@ -28,7 +30,15 @@ from vopdata.io import cdr
 from vopdata.io.mcapraw import RawMessages, read_raw
 from vopdata.io.mcapwrite import BatchMcapWriter
 from vopdata.records import DepthGeometry, LabelMeta, ScanGeometry, StepBatch
-from vopdata.schema import COMMAND_MSG_FIELDS, OBS_X, OBSTACLE_MSG_FIELDS, ROBOT_MSG_FIELDS
+from vopdata.schema import (
+    COMMAND_MSG_FIELDS,
+    OBS_ID,
+    OBS_KIND,
+    OBS_X,
+    OBSTACLE_MSG_FIELDS,
+    ROBOT_MSG_FIELDS,
+    ObstacleKind,
+)
 
 CHUNK_SIZE = 4 * 1024 * 1024
 
@@ -214,6 +224,10 @@ class ShardWriter:
         self._emit(batch.env_ids, "robot", schema.ROBOT, batch.time_ns, r)
         if batch.obstacles is not None:
             self._write_obstacles(batch.env_ids, stamp, batch.time_ns, batch.obstacles)
+        if batch.footprints is not None:
+            if batch.obstacles is None:
+                raise ValueError("batch.footprints: footprints need batch.obstacles")
+            self._write_footprints(batch.env_ids, batch.time_ns, batch.obstacles, batch.footprints)
         if (batch.depth is None) != (self.depth_geometry is None):
             raise ValueError(
                 "batch.depth: give depth images exactly when the writer has a depth_geometry"
@@ -288,6 +302,47 @@ class ShardWriter:
             blobs = full[rows, :size]  # (e, size)
             blobs[:, count_at : count_at + 4] = np.frombuffer(np.uint32(m).tobytes(), np.uint8)
             self._emit(env_ids[rows], "obstacles", schema.OBSTACLES, time_ns, blobs)
+
+    def _write_footprints(self, env_ids, time_ns, obstacles, footprints) -> None:
+        """One FootprintArray per env: its present POLYGON rows' ids and vertices, row order."""
+        obs = np.asarray(obstacles)
+        fp = np.asarray(footprints, dtype=np.float32)  # (E, M, K, 2)
+        if fp.shape[:2] != obs.shape[:2] or fp.ndim != 4 or fp.shape[3] != 2:
+            raise ValueError(
+                f"batch.footprints: expected shape {obs.shape[:2] + ('K', 2)}, got {fp.shape}"
+            )
+        poly = ~np.isnan(obs[..., OBS_X]) & (obs[..., OBS_KIND] == ObstacleKind.POLYGON)
+        count = (~np.isnan(fp[..., 0])).sum(-1) * poly  # (E, M) vertices written per row
+        if (poly & (count < 3)).any():
+            raise ValueError("batch.footprints: a POLYGON row has fewer than 3 vertices")
+        env_ids = np.asarray(env_ids)
+        per_env = []
+        for e in range(len(env_ids)):
+            rows = np.flatnonzero(poly[e])
+            v = fp[e, rows][~np.isnan(fp[e, rows, :, 0])]  # (n, 2) the vertices, polygon order
+            ids = obs[e, rows, OBS_ID].astype(np.uint32)
+            per_env.append((ids, count[e, rows].astype(np.uint32), v))
+        sizes = [(len(i), len(v)) for i, _, v in per_env]
+        for p, n in sorted(set(sizes)):
+            idx = [e for e, sz in enumerate(sizes) if sz == (p, n)]
+            lay = cdr.layout_for_lengths(
+                schema.FOOTPRINTS,
+                (("header.frame_id", 6), ("obstacle_id", p), ("vertex_count", p), ("x", n),
+                 ("y", n)),
+            )  # fmt: skip
+            blobs = self._encode(
+                lay,
+                len(idx),
+                {"header.frame_id": b"world"},
+                {
+                    **_stamp(np.full(len(idx), time_ns, np.int64)),
+                    "obstacle_id": np.stack([per_env[e][0] for e in idx]),
+                    "vertex_count": np.stack([per_env[e][1] for e in idx]),
+                    "x": np.stack([per_env[e][2][:, 0] for e in idx]),
+                    "y": np.stack([per_env[e][2][:, 1] for e in idx]),
+                },
+            )
+            self._emit(env_ids[idx], "footprints", schema.FOOTPRINTS, time_ns, blobs)
 
     def write_labels(
         self, env_ids: np.ndarray, time_ns: np.ndarray, meta: LabelMeta, labels: np.ndarray

@@ -67,7 +67,8 @@ def label_shard(path: str, config, replace: bool = False) -> ShardLabelResult:
     robot = np.asarray(cols.arrays["robot"], dtype=np.float64)
     obstacles = np.asarray(cols.arrays["obstacles"], dtype=np.float64)
     try:
-        labels = labels_from_records(robot, obstacles, config)  # (n, d, 2)
+        fp = cols.arrays.get("footprints")  # POLYGON rows' vertices, if the shard has any
+        labels = labels_from_records(robot, obstacles, config, footprints=fp)  # (n, d, 2)
     except ConfigError as exc:
         # The rows came from the file, not from the user's config: a data fault of this shard.
         raise ShardError(
