@@ -33,3 +33,7 @@ class ScenarioError(ConfigError):
 
 class CheckpointError(VopdataError):
     """A checkpoint or exported model cannot be used."""
+
+
+class MeshError(ConfigError):
+    """A mesh file cannot be used as an obstacle: unreadable, empty, or nothing in the band."""
