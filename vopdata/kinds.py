@@ -135,12 +135,36 @@ def _local(dx: np.ndarray, dy: np.ndarray, yaw: np.ndarray) -> tuple[np.ndarray,
     return c * dx + s * dy, -s * dx + c * dy
 
 
-def clearance(points: np.ndarray, obstacles: np.ndarray) -> np.ndarray:
+def _polygon_distance(p: np.ndarray, verts: np.ndarray) -> np.ndarray:
+    """(n, M) signed distance from points p (n, 1, 2) to ccw convex polygons (n, M, K, 2)."""
+    count = (~np.isnan(verts[..., 0])).sum(-1)  # (n, M)
+    k = verts.shape[-2]
+    idx = np.arange(k)
+    nxt = np.where(idx + 1 < count[..., None], idx + 1, 0)  # (n, M, K)
+    a = verts
+    b = np.take_along_axis(verts, nxt[..., None].repeat(2, -1), axis=-2)
+    e = b - a
+    q = p[:, :, None, :] - a  # (n, M, K, 2) point relative to each vertex
+    ll = (e**2).sum(-1)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        t = np.clip((q * e).sum(-1) / ll, 0.0, 1.0)
+    d = np.hypot(q[..., 0] - t * e[..., 0], q[..., 1] - t * e[..., 1])  # (n, M, K) to each edge
+    edge = idx < count[..., None]
+    dist = np.where(edge, d, np.inf).min(-1)
+    side = e[..., 0] * q[..., 1] - e[..., 1] * q[..., 0]  # >= 0: left of a ccw edge
+    inside = np.where(edge, side >= 0.0, True).all(-1)
+    return np.where(count > 0, np.where(inside, -dist, dist), np.nan)
+
+
+def clearance(points: np.ndarray, obstacles: np.ndarray, footprints=None) -> np.ndarray:
     """Distance from each point to each obstacle's true surface (negative inside).
 
     Args:
         points: (n, 2) world-frame positions (the robot centre).
         obstacles: (n, M, OBSTACLE_FIELDS) world-frame obstacles, NaN rows absent.
+        footprints: (n, M, K, 2) world-frame vertices of the POLYGON rows (NaN-padded), as
+            :attr:`SampleArrays.footprints`; None: a polygon counts as its bounding circle
+            (size_x about x, y), whose distance is a lower bound of the true one.
 
     Returns:
         (n, M) float64 distances in metres; NaN for absent rows and unknown kinds.
@@ -160,11 +184,17 @@ def clearance(points: np.ndarray, obstacles: np.ndarray) -> np.ndarray:
     # Segment: distance to the segment along the wall's own x.
     half = 0.5 * ob[..., OBS_SIZE_X]
     d_seg = np.hypot(lx - np.clip(lx, -half, half), ly)
+    # Polygon: exact with its vertices, else its bounding circle (size_x is its diameter).
+    is_poly = kind == ObstacleKind.POLYGON
+    d_poly = d_circle
+    if footprints is not None and is_poly.any():
+        d_poly = _polygon_distance(p, np.asarray(footprints, dtype=np.float64))
     out = np.select(
-        [kind == ObstacleKind.CIRCLE, kind == ObstacleKind.BOX, kind == ObstacleKind.SEGMENT],
-        [d_circle, d_box, d_seg],
+        [kind == ObstacleKind.CIRCLE, kind == ObstacleKind.BOX, kind == ObstacleKind.SEGMENT,
+         is_poly],
+        [d_circle, d_box, d_seg, d_poly],
         default=np.nan,
-    )
+    )  # fmt: skip
     return np.where(np.isnan(ob[..., OBS_X]), np.nan, out)
 
 

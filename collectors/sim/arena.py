@@ -16,6 +16,9 @@ Layout:
   the motion model in :mod:`vopdata.collectors.sim.obstacles`; an inactive slot is parked far
   below the floor. Box slots are compiled at the largest size of their group, so the compiled
   bounding volumes cover every size the slot takes per episode;
+* **mesh slots** (``shape: mesh``): a mocap body whose ray-visible mesh geom is the real,
+  concave mesh and whose contacts go through contact-only convex prisms of its footprint
+  pieces (MuJoCo collides with a mesh's convex hull), the walls' visible/contact split;
 * **robot**: a base body with x/y slide joints and a yaw hinge, driven by velocity servos (see
   :mod:`vopdata.collectors.sim.robot`);
 * **floor**: only with the optional depth camera, a plane at z = 0 that only its rays see
@@ -35,7 +38,7 @@ from __future__ import annotations
 import copy
 import math
 from collections import OrderedDict
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import mujoco
 import numpy as np
@@ -44,8 +47,10 @@ from vopdata.collectors.sim.robot import RobotHandles, add_robot
 from vopdata.collectors.sim.scenario import Scenario
 from vopdata.schema import ObstacleKind
 
-# The obstacle kind each recipe ``shape`` is logged (and labelled) as.
-SHAPE_KINDS = {"cylinder": ObstacleKind.CIRCLE, "box": ObstacleKind.BOX}
+# The obstacle kind each recipe ``shape`` is logged (and labelled) as; a mesh is one POLYGON
+# row per convex piece of its footprint.
+SHAPE_KINDS = {"cylinder": ObstacleKind.CIRCLE, "box": ObstacleKind.BOX,
+               "mesh": ObstacleKind.POLYGON}  # fmt: skip
 
 ROBOT_GROUP = 5  # geom group of every robot geom; excluded from LiDAR rays
 CONTACT_ONLY_GROUP = 4  # solids that collide but that rays ignore (walls: rays see their faces)
@@ -68,19 +73,35 @@ DEPTH_GEOMGROUP = np.array(
 class SlotLayout:
     """Static description of the obstacle slots and walls (rows of the logged obstacle array).
 
-    Row ``i < slots`` is obstacle slot ``i``; rows ``slots + k`` are the walls.
+    Row ``i < slots`` is obstacle slot ``i``; rows ``slots + k`` are the walls. A mesh slot's
+    first footprint piece is its slot row; its further pieces follow the walls, in slot order
+    (``extra_slot``, ``extra_piece``), so scenes without meshes keep their rows.
     """
 
     group: np.ndarray  # (S,) index into scenario.obstacles
     kind: np.ndarray  # (S,) int8 ObstacleKind of each slot's logged rows (SHAPE_KINDS)
     dynamic: np.ndarray  # (S,) bool
-    radius: np.ndarray  # (S,) cylinder radius (0 for boxes)
-    height: np.ndarray  # (S,) cylinder height (0 for boxes)
+    radius: np.ndarray  # (S,) cylinder radius (0 for boxes; meshes: the footprint's bound)
+    height: np.ndarray  # (S,) cylinder height (0 for boxes; meshes: the mesh top)
     walls: np.ndarray  # (W, 4) x0, y0, x1, y1
+    # Per slot, its footprint's convex pieces ((k, 2) ccw, body frame); () unless a mesh.
+    pieces: tuple = ()
+    extra_slot: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))  # (X,) slot
+    extra_piece: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))  # (X,) >= 1
 
     @property
     def slots(self) -> int:
         return int(self.group.shape[0])
+
+    @property
+    def is_mesh(self) -> np.ndarray:
+        """(S,) bool: mesh slots."""
+        return self.kind == ObstacleKind.POLYGON
+
+    @property
+    def rows(self) -> int:
+        """Logged obstacle rows: slots, walls, then the mesh slots' further pieces."""
+        return self.slots + self.walls.shape[0] + int(self.extra_slot.shape[0])
 
     @property
     def is_box(self) -> np.ndarray:
@@ -144,14 +165,22 @@ class ModelVariants:
 
 
 def slot_layout(scenario: Scenario) -> SlotLayout:
-    group, kind, dyn, rad, hgt = [], [], [], [], []
+    from vopdata.collectors.sim.scenario import group_footprint
+
+    group, kind, dyn, rad, hgt, pieces = [], [], [], [], [], []
+    extra_slot, extra_piece = [], []
     for gi, g in enumerate(scenario.obstacles):
+        fp = group_footprint(g, scenario.robot.height_band) if g.shape == "mesh" else None
         for _ in range(g.max_count):
+            if fp is not None:
+                extra_slot += [len(group)] * (len(fp.pieces) - 1)
+                extra_piece += list(range(1, len(fp.pieces)))
             group.append(gi)
             kind.append(SHAPE_KINDS[g.shape])
             dyn.append(g.dynamic)
             rad.append(g.radius)
             hgt.append(g.height)
+            pieces.append(fp.pieces if fp is not None else ())
     walls = np.array(scenario.arena.walls, dtype=np.float64).reshape(-1, 4)
     return SlotLayout(
         group=np.array(group, dtype=np.int64),
@@ -160,7 +189,47 @@ def slot_layout(scenario: Scenario) -> SlotLayout:
         radius=np.array(rad, dtype=np.float64),
         height=np.array(hgt, dtype=np.float64),
         walls=walls,
+        pieces=tuple(pieces),
+        extra_slot=np.array(extra_slot, dtype=np.int64),
+        extra_piece=np.array(extra_piece, dtype=np.int64),
     )
+
+
+def _add_mesh_assets(spec, scenario: Scenario) -> dict[int, tuple[str, list[str]]]:
+    """Per mesh group: its ray-visible mesh asset and one convex prism asset per footprint piece.
+
+    The visible mesh is the placed one (scaled, rolled, pitched, on the floor) in the body frame
+    of its slots; MuJoCo recentres a mesh on its inertial frame and compiles the geom's pose to
+    match, so the mesh stays where its vertices say in the body frame, as the footprint does.
+    MuJoCo collides with a mesh's convex hull, so contacts go through the pieces' prisms
+    (floor to the band's top, or the mesh's if lower); rays see the real, concave mesh.
+    """
+    from vopdata.collectors.sim.scenario import group_footprint
+    from vopdata.meshes import BUILTIN, builtin_mesh, load_mesh
+    from vopdata.meshes.footprint import placed
+
+    out = {}
+    z_hi = scenario.robot.height_band[1]
+    for gi, g in enumerate(scenario.obstacles):
+        if g.shape != "mesh" or g.max_count == 0:
+            continue
+        fp = group_footprint(g, scenario.robot.height_band)
+        src = builtin_mesh(g.mesh) if g.mesh in BUILTIN else load_mesh(g.mesh)
+        m = placed(src, g.scale, g.roll, g.pitch)
+        spec.add_mesh(
+            name=f"mesh{gi}", uservert=m.vertices.ravel().tolist(),
+            userface=m.faces.ravel().tolist(), inertia=mujoco.mjtMeshInertia.mjMESH_INERTIA_SHELL,
+        )  # fmt: skip
+        top = min(fp.height, z_hi)
+        names = []
+        for k, piece in enumerate(fp.pieces):
+            prism = np.concatenate(
+                [np.c_[piece, np.zeros(len(piece))], np.c_[piece, np.full(len(piece), top)]]
+            )
+            spec.add_mesh(name=f"mesh{gi}_piece{k}", uservert=prism.ravel().tolist())
+            names.append(f"mesh{gi}_piece{k}")
+        out[gi] = (f"mesh{gi}", names)
+    return out
 
 
 def _wall_box(seg, thickness: float, height: float):
@@ -230,10 +299,24 @@ def build_arena(scenario: Scenario) -> ArenaModel:
             contype=0, conaffinity=0, group=DEPTH_ONLY_GROUP, rgba=[0.8, 0.8, 0.8, 1.0],
         )  # fmt: skip
 
+    meshes = _add_mesh_assets(spec, sc)
     for i in range(layout.slots):
         g = sc.obstacles[layout.group[i]]
         body = world.add_body(name=f"obstacle{i}", mocap=True, pos=[0.0, 0.0, PARK_Z])
-        if g.shape == "cylinder":
+        if g.shape == "mesh":
+            visible, pieces = meshes[int(layout.group[i])]
+            body.add_geom(
+                name=f"obstacle{i}", type=mujoco.mjtGeom.mjGEOM_MESH, meshname=visible,
+                contype=0, conaffinity=0, group=ARENA_GROUP,
+                rgba=[0.85, 0.35, 0.2, 1.0] if g.dynamic else [0.55, 0.45, 0.35, 1.0],
+            )  # fmt: skip
+            for k, piece in enumerate(pieces):
+                body.add_geom(
+                    name=f"obstacle{i}_piece{k}", type=mujoco.mjtGeom.mjGEOM_MESH,
+                    meshname=piece, contype=0, conaffinity=1, group=CONTACT_ONLY_GROUP,
+                    rgba=[0.55, 0.45, 0.35, 0.3],
+                )  # fmt: skip
+        elif g.shape == "cylinder":
             body.add_geom(
                 name=f"obstacle{i}", type=mujoco.mjtGeom.mjGEOM_CYLINDER,
                 size=[g.max_radius, 0.5 * g.height, 0.0], contype=0, conaffinity=1,

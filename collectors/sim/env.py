@@ -275,6 +275,8 @@ class SimEnvs:
             termination=term,
             curriculum_level=self.levels.astype(np.int8),
             depth=self._depth,
+            # The mesh pieces' vertices; the obstacles have not moved since rows were observed.
+            footprints=self.obstacles.footprints(),
         )
         self._account(self.levels, collision, self._clear, term)
         done = term != _NONE

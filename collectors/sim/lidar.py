@@ -34,6 +34,7 @@ from vopdata.schema import OBS_KIND, ObstacleKind, beam_angles
 
 _CIRCLE = int(ObstacleKind.CIRCLE)
 _BOX = int(ObstacleKind.BOX)
+_POLYGON = int(ObstacleKind.POLYGON)
 
 
 class Lidar:
@@ -103,7 +104,8 @@ class Lidar:
         """Visible fraction (E, M) of each obstacle row: beams that hit it / beams it spans.
 
         The span is the exact angular interval the obstacle's shape covers from the sensor; an
-        obstacle entirely beyond ``range_max`` is 0 and absent rows are NaN.
+        obstacle entirely beyond ``range_max`` is 0 and absent rows are NaN, as are the POLYGON
+        rows of mesh pieces (one mesh geom is hit for all its pieces).
         """
         out = np.full(rows.shape[:2], np.nan)
         _visible_kernel(dist, gid, self.arena.geom_row, float(self.cfg.range_max), x, y, yaw,
@@ -209,6 +211,8 @@ def _visible_kernel(dist, gid, geom_row, range_max, xs, ys, yaws, rows, out):
                 continue
             cy = rows[e, m, 3]
             kind = int(rows[e, m, OBS_KIND])
+            if kind == _POLYGON:
+                continue  # a mesh piece: its beams hit the whole mesh, so NaN (unknown)
             oyaw = rows[e, m, 4]
             sx, sy = rows[e, m, 5], rows[e, m, 6]
             mid = _wrap(_rel_angle(cx, cy, ox, oy, yaw))

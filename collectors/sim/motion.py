@@ -218,6 +218,8 @@ class OrcaMotion:
             x, y = field.pos[e, k]
             if self.layout.is_box[k]:
                 out.append(box_polygon(x, y, field.yaw[e, k], *field.dims[e, k, :2]))
+            elif self.layout.is_mesh[k]:  # a mesh: its footprint's convex pieces
+                out.extend(field.mesh_polygons(e, k))
             else:
                 out.append(circle_polygon(x, y, 0.5 * field.dims[e, k, 0]))
         return out
@@ -235,6 +237,8 @@ class OrcaMotion:
         static = rows.copy()
         static[:, slots] = np.nan  # only the posts, boxes and walls
         static_rep = np.repeat(static, self.PLACE_TRIES, axis=0)  # one row set per candidate
+        fp = field.footprints()  # mesh pieces' vertices, None without meshes
+        fp_rep = None if fp is None else np.repeat(fp[idx], self.PLACE_TRIES, axis=0)
         placed = np.full((idx.shape[0], 0, 2), np.nan)
         placed_r = np.zeros((idx.shape[0], 0))
         for k in slots.tolist():
@@ -242,7 +246,7 @@ class OrcaMotion:
             u = rng.random((idx.shape[0], self.PLACE_TRIES, 2))
             cand = np.stack([x0 + r[:, None] + u[..., 0] * (x1 - x0 - 2 * r[:, None]),
                              y0 + r[:, None] + u[..., 1] * (y1 - y0 - 2 * r[:, None])], -1)  # fmt: skip
-            c = clearance(cand.reshape(-1, 2), static_rep)  # (n * tries, S + W) surfaces, m
+            c = clearance(cand.reshape(-1, 2), static_rep, fp_rep)  # (n * tries, S + W) surfaces, m
             free = np.where(np.isnan(c), np.inf, c).min(axis=1).reshape(cand.shape[:2])
             free -= r[:, None]  # (n, tries) clearance to what is placed
             if placed.shape[1]:

@@ -134,6 +134,17 @@ class ObstacleField:
                     yaw[:, sel] = np.pi * u[:, sel, 3]
                 dims[:, sel, :] = sizes[pick]
                 choice[:, sel] = pick
+            elif g.shape == "mesh":  # only the yaw is drawn
+                if g.placement == "fixed":
+                    yaw[:, sel] = np.array([pose[2] for pose in g.poses])[None, :]
+                else:
+                    yaw[:, sel] = 2.0 * np.pi * u[:, sel, 3]
+                # The turned footprint's half extents about the body origin keep it in the
+                # zone (placement, reflection), as a box's do; a fixed mesh is never moved.
+                verts = np.concatenate(self.layout.pieces[int(np.flatnonzero(sel)[0])])
+                c, s = np.cos(yaw[:, sel, None]), np.sin(yaw[:, sel, None])  # (n, k, 1)
+                half[:, sel, 0] = np.abs(c * verts[:, 0] - s * verts[:, 1]).max(-1)
+                half[:, sel, 1] = np.abs(s * verts[:, 0] + c * verts[:, 1]).max(-1)
             elif g.radii:  # cylinders of a radius drawn per slot and episode
                 radii = np.asarray(g.radii)
                 pick = np.minimum((u[:, sel, 2] * len(radii)).astype(np.int64), len(radii) - 1)
@@ -201,12 +212,13 @@ class ObstacleField:
         """Straight-line motion over ``dt`` s, reflected specularly at the zone's boundary."""
         self.pos += self.vel * dt
         x0, x1, y0, y1 = self.zone
+        moving = self.layout.dynamic[None, :]  # static obstacles stay put, even on the edge
         for ax, (lo0, hi0) in enumerate(((x0, x1), (y0, y1))):
             lo = lo0 + self.half[..., ax]
             hi = hi0 - self.half[..., ax]
             p = self.pos[..., ax]
             v = self.vel[..., ax]
-            below, above = p < lo, p > hi
+            below, above = (p < lo) & moving, (p > hi) & moving
             p[below] = 2.0 * lo[below] - p[below]
             v[below] = np.abs(v[below])
             p[above] = 2.0 * hi[above] - p[above]
@@ -219,6 +231,7 @@ class ObstacleField:
         pos = np.empty((E, S, 3))
         pos[..., :2] = self.pos
         pos[..., 2] = 0.5 * self.dims[..., 2]  # every obstacle stands on the floor
+        pos[:, self.layout.is_mesh, 2] = 0.0  # a mesh's body frame is on the floor already
         pos[~self.present] = (0.0, 0.0, PARK_Z)
         quat = np.zeros((E, S, 4))
         quat[..., 0] = np.cos(0.5 * self.yaw)
@@ -232,7 +245,7 @@ class ObstacleField:
         """
         E, S = self.active.shape
         W = self._wall_rows.shape[0]
-        out = np.empty((E, S + W, OBSTACLE_FIELDS))
+        out = np.empty((E, self.layout.rows, OBSTACLE_FIELDS))
         o = out[:, :S]
         o[..., OBS_ID] = np.arange(S)
         o[..., OBS_KIND] = self.layout.kind
@@ -244,10 +257,68 @@ class ObstacleField:
         o[..., OBS_VX] = self.vel[..., 0]
         o[..., OBS_VY] = self.vel[..., 1]
         o[..., OBS_DYNAMIC] = self.layout.dynamic
-        out[:, S:] = self._wall_rows
+        out[:, S : S + W] = self._wall_rows
         out[..., OBS_VISIBLE] = np.nan
+        if self.layout.is_mesh.any():
+            self._mesh_rows(out)
         o[~self.present] = np.nan
         return out
+
+    # -- mesh slots -------------------------------------------------------------------------
+    def _mesh_pieces(self):
+        """(row, slot, body-frame ccw vertices (k, 2)) of every mesh footprint piece."""
+        lay = self.layout
+        out = [(int(s), int(s), lay.pieces[s][0]) for s in np.flatnonzero(lay.is_mesh)]
+        base = lay.slots + lay.walls.shape[0]
+        for x, (s, k) in enumerate(
+            zip(lay.extra_slot.tolist(), lay.extra_piece.tolist(), strict=True)
+        ):
+            out.append((base + x, s, lay.pieces[s][k]))
+        return out
+
+    def _world(self, slot: int, verts: np.ndarray) -> np.ndarray:
+        """(E, k, 2) world-frame vertices of body-frame ``verts`` on slot ``slot`` of each env."""
+        c, s = np.cos(self.yaw[:, slot, None]), np.sin(self.yaw[:, slot, None])  # (E, 1)
+        x = self.pos[:, slot, 0, None] + c * verts[None, :, 0] - s * verts[None, :, 1]
+        y = self.pos[:, slot, 1, None] + s * verts[None, :, 0] + c * verts[None, :, 1]
+        return np.stack([x, y], axis=-1)
+
+    def _mesh_rows(self, out: np.ndarray) -> None:
+        """POLYGON rows of the mesh slots' pieces: x, y the piece's vertex mean (inside it),
+        size_x = size_y its bounding diameter about that point, the slot's yaw and velocity."""
+        for row, slot, verts in self._mesh_pieces():
+            mean = verts.mean(axis=0)
+            diam = 2.0 * float(np.linalg.norm(verts - mean, axis=1).max())
+            centre = self._world(slot, mean[None])[:, 0]  # (E, 2)
+            r = out[:, row]
+            r[:, OBS_ID] = row
+            r[:, OBS_KIND] = ObstacleKind.POLYGON
+            r[:, OBS_X], r[:, OBS_Y] = centre[:, 0], centre[:, 1]
+            r[:, OBS_YAW] = self.yaw[:, slot]
+            r[:, OBS_SIZE_X] = r[:, OBS_SIZE_Y] = diam
+            r[:, OBS_VX], r[:, OBS_VY] = self.vel[:, slot, 0], self.vel[:, slot, 1]
+            r[:, OBS_DYNAMIC] = self.layout.dynamic[slot]
+            r[:, OBS_VISIBLE] = np.nan
+            r[~self.present[:, slot]] = np.nan
+
+    def footprints(self) -> np.ndarray | None:
+        """(E, rows, K, 2) world-frame vertices of the mesh pieces' POLYGON rows (NaN-padded,
+        all NaN for other rows and absent slots), aligned with :meth:`rows`; None: no meshes."""
+        pieces = self._mesh_pieces()
+        if not pieces:
+            return None
+        k = max(len(v) for _, _, v in pieces)
+        E = self.active.shape[0]
+        out = np.full((E, self.layout.rows, k, 2), np.nan)
+        for row, slot, verts in pieces:
+            w = self._world(slot, verts)
+            w[~self.present[:, slot]] = np.nan
+            out[:, row, : len(verts)] = w
+        return out
+
+    def mesh_polygons(self, e: int, slot: int) -> list[np.ndarray]:
+        """World-frame ccw pieces of mesh slot ``slot`` in env ``e`` (for the crowd model)."""
+        return [self._world(slot, v)[e] for v in self.layout.pieces[slot]]
 
 
 def _wall_rows(layout: SlotLayout) -> np.ndarray:

@@ -144,10 +144,16 @@ class ObstacleGroup:
     ``grid = (rows, cols)`` tiling of the zone, row-major, moved by up to ``jitter`` m along
     each axis) or ``fixed`` (slot ``i`` at ``poses[i] = (x, y, yaw)``; a box takes
     ``sizes[i % len(sizes)]``).
+
+    ``shape: mesh`` obstacles are ``mesh`` (a built-in furniture name of
+    :data:`vopdata.meshes.BUILTIN`, or an OBJ/STL/PLY/GLB file relative to the recipe), scaled,
+    rolled and pitched, standing on the floor; a yaw uniform in [0, 2 pi) per episode (the
+    pose's with ``placement: fixed``). Their footprint in the robot's ``height_band`` is logged
+    as one POLYGON row per convex piece.
     """
 
     name: str
-    shape: str  # "cylinder" or "box"
+    shape: str  # "cylinder", "box" or "mesh"
     dynamic: bool
     max_count: int
     radius: float = 0.0  # cylinders
@@ -159,6 +165,10 @@ class ObstacleGroup:
     grid: tuple[int, int] = ()  # placement "grid": rows, cols
     jitter: float = 0.0  # placement "grid": m
     poses: tuple[tuple[float, float, float], ...] = ()  # placement "fixed": x, y (m), yaw (rad)
+    mesh: str = ""  # shape "mesh": a built-in furniture name or a resolved mesh file path
+    scale: tuple[float, float, float] = (1.0, 1.0, 1.0)  # shape "mesh": per-axis scale
+    roll: float = 0.0  # shape "mesh": rad about x, applied before pitch
+    pitch: float = 0.0  # shape "mesh": rad about y
 
     @property
     def max_radius(self) -> float:
@@ -245,6 +255,9 @@ class RobotConfig:
     max_yaw_rate: float = 3.0
     max_accel: float = 4.0  # m/s^2, norm of the planar acceleration
     max_yaw_accel: float = 12.0  # rad/s^2
+    # m above the floor: what the robot's body can touch; mesh obstacles' footprints are cut
+    # to this band (the built-in robot is about 0.6 m tall).
+    height_band: tuple[float, float] = (0.0, 0.6)
 
 
 @dataclass(frozen=True)
@@ -326,8 +339,10 @@ class Scenario:
         # Fields added since the first recipes are left out while at their defaults, so an older
         # recipe records the same config (and so writes the same shard bytes) as it did.
         _drop_defaults(d["motion"], MotionConfig, ("model", "orca", "replay"))
+        _drop_defaults(d["robot"], RobotConfig, ("height_band",))
         for g in d["obstacles"]:
-            _drop_defaults(g, ObstacleGroup, ("radii", "placement", "grid", "jitter", "poses"))
+            _drop_defaults(g, ObstacleGroup, ("radii", "placement", "grid", "jitter", "poses",
+                                              "mesh", "scale", "roll", "pitch"))  # fmt: skip
         return _jsonable(d)
 
 
@@ -455,10 +470,52 @@ def _arena(ctx, raw) -> ArenaConfig:
 
 
 _GROUP_FIELDS = {"name", "shape", "dynamic", "max_count", "radius", "height", "sizes", "count",
-                 "radii", "placement", "grid", "jitter", "poses"}  # fmt: skip
+                 "radii", "placement", "grid", "jitter", "poses", "mesh", "scale", "roll",
+                 "pitch"}  # fmt: skip
+_MESH_FIELDS = ("mesh", "scale", "roll", "pitch")
 
 
-def _groups(ctx, raw, zone) -> tuple[ObstacleGroup, ...]:
+def group_footprint(g: ObstacleGroup, band: tuple[float, float]):
+    """The (cached) :class:`vopdata.meshes.Footprint` of a ``shape: mesh`` group."""
+    from vopdata.meshes import mesh_footprint
+
+    return mesh_footprint(g.mesh, z_lo=band[0], z_hi=band[1], scale=g.scale, roll=g.roll,
+                          pitch=g.pitch)  # fmt: skip
+
+
+def _mesh_group(ctx, g, p, base_dir: Path, band):
+    """(mesh, scale, roll, pitch, footprint) of a ``shape: mesh`` group."""
+    from vopdata.errors import MeshError
+    from vopdata.meshes import BUILTIN
+
+    for k in ("radius", "radii", "height", "sizes"):
+        if k in g:
+            raise ctx.fail(f"{p}.{k}", "is not for meshes; a mesh takes mesh, scale, roll, pitch")
+    mesh = g.get("mesh")
+    if not isinstance(mesh, str) or not mesh:
+        raise ctx.fail(f"{p}.mesh", f"must be a built-in ({', '.join(BUILTIN)}) or a mesh file")
+    if mesh not in BUILTIN:
+        path = Path(mesh).expanduser()
+        mesh = str((path if path.is_absolute() else base_dir / path).resolve())
+    sc = g.get("scale", 1.0)
+    if isinstance(sc, int | float) and not isinstance(sc, bool):
+        scale = (_num(ctx, sc, f"{p}.scale", None, lo=0.0, lo_open=True),) * 3
+    else:
+        scale = _vec(ctx, g, f"{p}.scale", None, 3, lo=0.0)
+        if min(scale) <= 0:
+            raise ctx.fail(f"{p}.scale", f"must be a number or [x, y, z], all > 0, got {sc!r}")
+    roll = _num(ctx, g, f"{p}.roll", 0.0)
+    pitch = _num(ctx, g, f"{p}.pitch", 0.0)
+    probe = ObstacleGroup("probe", "mesh", False, 0, mesh=mesh, scale=scale, roll=roll,
+                          pitch=pitch)  # fmt: skip
+    try:
+        fp = group_footprint(probe, band)
+    except MeshError as exc:
+        raise ctx.fail(f"{p}.mesh", str(exc)) from None
+    return mesh, scale, roll, pitch, fp
+
+
+def _groups(ctx, raw, zone, base_dir: Path, band) -> tuple[ObstacleGroup, ...]:
     if raw is None:
         return ()
     if not isinstance(raw, list):
@@ -471,7 +528,11 @@ def _groups(ctx, raw, zone) -> tuple[ObstacleGroup, ...]:
         if not isinstance(name, str) or not name or name in names:
             raise ctx.fail(f"{p}.name", f"must be a unique non-empty string, got {name!r}")
         names.add(name)
-        shape = _choice(ctx, g, f"{p}.shape", None, ("cylinder", "box"))
+        shape = _choice(ctx, g, f"{p}.shape", None, ("cylinder", "box", "mesh"))
+        if shape != "mesh":
+            for k in _MESH_FIELDS:
+                if k in g:
+                    raise ctx.fail(f"{p}.{k}", "goes with shape: mesh")
         dyn = g.get("dynamic", False)
         if not isinstance(dyn, bool):
             raise ctx.fail(f"{p}.dynamic", f"must be true or false, got {dyn!r}")
@@ -480,7 +541,13 @@ def _groups(ctx, raw, zone) -> tuple[ObstacleGroup, ...]:
         radius = height = 0.0
         sizes: tuple = ()
         radii: tuple = ()
-        if shape == "cylinder":
+        mesh_args: dict = {}
+        if shape == "mesh":
+            mesh, scale, roll, pitch, fp = _mesh_group(ctx, g, p, base_dir, band)
+            mesh_args = {"mesh": mesh, "scale": scale, "roll": roll, "pitch": pitch}
+            radius, height = fp.radius, fp.height  # the bounding circle, the top
+            extent = 2.0 * fp.radius
+        elif shape == "cylinder":
             if "sizes" in g:
                 raise ctx.fail(f"{p}.sizes", "is for boxes; a cylinder takes radius and height")
             if "radii" in g:
@@ -514,7 +581,7 @@ def _groups(ctx, raw, zone) -> tuple[ObstacleGroup, ...]:
         placement = _choice(ctx, g, f"{p}.placement", "uniform", ("uniform", "grid", "fixed"))
         grid, jitter, poses = _placement(ctx, g, p, placement, n, zone)
         out.append(ObstacleGroup(name, shape, dyn, n, radius, height, sizes, count, radii,
-                                 placement, grid, jitter, poses))  # fmt: skip
+                                 placement, grid, jitter, poses, **mesh_args))  # fmt: skip
     return tuple(out)
 
 
@@ -659,6 +726,11 @@ def _robot(ctx, raw, base_dir: Path) -> RobotConfig:
     if not isinstance(base, str) or not base:
         raise ctx.fail("robot.base_body", f"must be a body name, got {base!r}")
     pos = dict(lo=0.0, lo_open=True)
+    band = _vec(ctx, raw, "robot.height_band", list(d.height_band), 2, lo=0.0)
+    if not band[0] < band[1]:
+        raise ctx.fail(
+            "robot.height_band", f"must be [z_lo, z_hi] with z_lo < z_hi, got {list(band)}"
+        )
     return RobotConfig(
         mjcf=mjcf,
         base_body=base,
@@ -669,6 +741,7 @@ def _robot(ctx, raw, base_dir: Path) -> RobotConfig:
         max_yaw_rate=_num(ctx, raw, "robot.max_yaw_rate", d.max_yaw_rate, **pos),
         max_accel=_num(ctx, raw, "robot.max_accel", d.max_accel, **pos),
         max_yaw_accel=_num(ctx, raw, "robot.max_yaw_accel", d.max_yaw_accel, **pos),
+        height_band=band,
     )
 
 
@@ -781,7 +854,9 @@ def scenario_from_dict(raw: Any, source: str = "<dict>", base_dir: Path | None =
     if not isinstance(name, str) or not name:
         raise ctx.fail("name", f"must be a non-empty string, got {name!r}")
     arena = _arena(ctx, raw.get("arena"))
-    groups = _groups(ctx, raw.get("obstacles", []), arena.obstacle_zone)
+    robot = _robot(ctx, raw.get("robot"), base_dir)  # first: mesh footprints need its band
+    groups = _groups(ctx, raw.get("obstacles", []), arena.obstacle_zone, base_dir,
+                     robot.height_band)  # fmt: skip
     sc = Scenario(
         name=name,
         source=source,
@@ -790,7 +865,7 @@ def scenario_from_dict(raw: Any, source: str = "<dict>", base_dir: Path | None =
         motion=_motion(ctx, raw.get("motion"), base_dir),
         curriculum=_curriculum(ctx, raw.get("curriculum")),
         episode=_episode(ctx, raw.get("episode")),
-        robot=_robot(ctx, raw.get("robot"), base_dir),
+        robot=robot,
         lidar=_lidar(ctx, raw.get("lidar")),
         depth=_depth(ctx, raw.get("depth")),
         driver=_driver(ctx, raw.get("driver"), base_dir),
@@ -799,7 +874,7 @@ def scenario_from_dict(raw: Any, source: str = "<dict>", base_dir: Path | None =
     if sc.robot.radius * 2 >= min(arena.size):
         raise ctx.fail("robot.radius", "the robot does not fit the arena")
     if sc.lidar.mount_height >= min(
-        [g.height for g in groups if g.shape == "cylinder"]
+        [g.height for g in groups if g.shape in ("cylinder", "mesh")]
         + [s[2] for g in groups for s in g.sizes]
         + [arena.wall_height]
     ):

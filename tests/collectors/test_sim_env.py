@@ -43,6 +43,7 @@ def test_every_scenario_resets_and_steps_without_nan(path):
     assert env.observation.vector.shape == (6, observation_size(B)) == (6, B + 5)
     assert env.observation.vector.dtype == np.float32
     M = sum(g.max_count for g in sc.obstacles) + len(sc.arena.walls)
+    M += len(env.arena.layout.extra_slot)  # a mesh's further footprint pieces
     for _ in range(60):
         b = env.step()
         assert np.isfinite(env.observation.vector).all()
