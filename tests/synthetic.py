@@ -6,13 +6,24 @@ A plain module rather than conftest.py: several conftest.py files exist in the t
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 
 import numpy as np
 
 from vopdata.io import GeneratorInfo, ShardWriter, shard_name, write_manifest
 from vopdata.records import ScanGeometry, StepBatch
-from vopdata.schema import OBSTACLE_FIELDS, ObstacleKind
+from vopdata.schema import (
+    OBS_ID,
+    OBS_KIND,
+    OBS_SIZE_X,
+    OBS_VX,
+    OBS_VY,
+    OBS_X,
+    OBS_Y,
+    OBSTACLE_FIELDS,
+    ObstacleKind,
+)
 
 SHARED = Path(__file__).resolve().parents[1].parent / "shared"
 
@@ -58,3 +69,35 @@ def write_synthetic(folder: Path, *, shards=2, envs=3, steps=12, beams=36, m=4, 
                 w.write_step(synthetic_batch(rng, t, envs, beams, m, episode_len))
     write_manifest(folder, generator=gen)
     return folder
+
+
+def polygon_batches(steps=6, envs=3, seed=2, beams=16):
+    """Synthetic steps whose envs hold 0, 1 or 2 polygons (a triangle and a pentagon) besides
+    the circles and the wall; the pentagon moves."""
+    rng = np.random.default_rng(seed)
+    tri = np.array([(1.5, 1.0), (2.5, 1.0), (2.0, 2.0)])
+    pent = 0.4 * np.stack(
+        [np.cos(np.arange(5) * 2 * np.pi / 5), np.sin(np.arange(5) * 2 * np.pi / 5)], 1
+    )
+    out = []
+    for t in range(steps):
+        b = synthetic_batch(rng, t, envs, beams, 6, episode_len=4)
+        obs = b.obstacles.copy()  # (E, 6, F): rows 0-4 circles, 5 the wall
+        fp = np.full(obs.shape[:2] + (5, 2), np.nan, np.float32)
+        for e in range(envs):
+            for j, (shape, v) in enumerate(((tri, (0.0, 0.0)), (pent, (0.5, -0.3)))):
+                if j >= e:
+                    continue
+                row = 3 + j
+                verts = shape + (0.0 if j == 0 else -1.0 + 0.02 * t)
+                obs[e, row] = np.nan
+                obs[e, row, [OBS_ID, OBS_KIND]] = [40 + j, ObstacleKind.POLYGON]
+                obs[e, row, OBS_X : OBS_Y + 1] = verts.mean(0)
+                obs[e, row, 4] = 0.0
+                obs[e, row, OBS_SIZE_X] = 2.0
+                obs[e, row, 6] = 2.0
+                obs[e, row, OBS_VX : OBS_VY + 1] = v
+                obs[e, row, 9:11] = [j, 1.0]
+                fp[e, row, : len(verts)] = verts
+        out.append(dataclasses.replace(b, obstacles=obs, footprints=fp))
+    return out

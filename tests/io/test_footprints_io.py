@@ -6,6 +6,7 @@ import dataclasses
 
 import numpy as np
 import pytest
+from synthetic import polygon_batches as _polygon_batches
 from synthetic import synthetic_batch
 
 from vopdata import schema
@@ -14,41 +15,9 @@ from vopdata.io import ShardWriter, load_samples
 from vopdata.labels import LabelConfig, safe_velocity_regions
 from vopdata.labels.dataset import label_shard
 from vopdata.records import ScanGeometry
-from vopdata.schema import OBS_ID, OBS_KIND, OBS_SIZE_X, OBS_VX, OBS_VY, OBS_X, OBS_Y, ObstacleKind
+from vopdata.schema import OBS_ID, OBS_KIND, OBS_SIZE_X, OBS_VX, OBS_VY, ObstacleKind
 
 BEAMS = 16
-
-
-def _polygon_batches(steps=6, envs=3, seed=2):
-    """Synthetic steps whose envs hold 0, 1 or 2 polygons (a triangle and a pentagon) besides
-    the circles and the wall; the pentagon moves."""
-    rng = np.random.default_rng(seed)
-    tri = np.array([(1.5, 1.0), (2.5, 1.0), (2.0, 2.0)])
-    pent = 0.4 * np.stack(
-        [np.cos(np.arange(5) * 2 * np.pi / 5), np.sin(np.arange(5) * 2 * np.pi / 5)], 1
-    )
-    out = []
-    for t in range(steps):
-        b = synthetic_batch(rng, t, envs, BEAMS, 6, episode_len=4)
-        obs = b.obstacles.copy()  # (E, 6, F): rows 0-4 circles, 5 the wall
-        fp = np.full(obs.shape[:2] + (5, 2), np.nan, np.float32)
-        for e in range(envs):
-            for j, (shape, v) in enumerate(((tri, (0.0, 0.0)), (pent, (0.5, -0.3)))):
-                if j >= e:
-                    continue
-                row = 3 + j
-                verts = shape + (0.0 if j == 0 else -1.0 + 0.02 * t)
-                obs[e, row] = np.nan
-                obs[e, row, [OBS_ID, OBS_KIND]] = [40 + j, ObstacleKind.POLYGON]
-                obs[e, row, OBS_X : OBS_Y + 1] = verts.mean(0)
-                obs[e, row, 4] = 0.0
-                obs[e, row, OBS_SIZE_X] = 2.0
-                obs[e, row, 6] = 2.0
-                obs[e, row, OBS_VX : OBS_VY + 1] = v
-                obs[e, row, 9:11] = [j, 1.0]
-                fp[e, row, : len(verts)] = verts
-        out.append(dataclasses.replace(b, obstacles=obs, footprints=fp))
-    return out
 
 
 def _write(path, batches):

@@ -79,7 +79,8 @@ def sample_context(
         }
     ob = arr.obstacles[rows]  # (n, M, F)
     robot = arr.robot[rows]  # (n, 6)
-    dist = surface_distance(robot[:, [ROBOT_X, ROBOT_Y]], ob)  # (n, M)
+    fp = None if arr.footprints is None else arr.footprints[rows]  # POLYGON rows' vertices
+    dist = surface_distance(robot[:, [ROBOT_X, ROBOT_Y]], ob, fp)  # (n, M)
     has = ~np.all(np.isnan(dist), axis=1)
     safe = np.where(np.isnan(dist), np.inf, dist)
     nearest = np.argmin(safe, axis=1)  # (n,)

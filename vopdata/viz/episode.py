@@ -37,6 +37,7 @@ class Episode:
         robot: (n, ROBOT_FIELDS); command: (n, 3); goal: (n, 2).
         obstacles: (n, M, OBSTACLE_FIELDS) or None (data without obstacle states).
         geometry: the scan layout.
+        footprints: (n, M, K, 2) world-frame vertices of the POLYGON rows, or None.
         labels: (n, d, 2) ground truth of ``label_meta``, or None (no labels).
         label_meta: the label set shown.
         pred: (n, d', 2) predictions, or None without a model.
@@ -62,6 +63,7 @@ class Episode:
     pred: np.ndarray | None = None
     pred_v_max: float | None = None
     notes: tuple[str, ...] = ()
+    footprints: np.ndarray | None = None
 
     def __len__(self) -> int:
         return int(self.time_ns.shape[0])
@@ -226,6 +228,7 @@ def _episode_from(arr, rows, shard, env, episode, label_set, predictor) -> Episo
         labels=labels,
         label_meta=meta,
         notes=tuple(notes),
+        footprints=None if arr.footprints is None else np.asarray(arr.footprints[rows], np.float32),
     )
 
 

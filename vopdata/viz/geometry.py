@@ -78,6 +78,23 @@ def box_outlines(obstacles: np.ndarray):
     return strips, obstacles[mask][:, OBS_DYNAMIC] > 0.5, mask.sum(axis=1).astype(np.int64)
 
 
+def polygon_outlines(obstacles: np.ndarray, footprints: np.ndarray | None):
+    """POLYGON obstacles as closed outlines: ``(strips (K, P, 2), dynamic (K,), lengths (n,))``.
+
+    ``footprints`` (n, M, Kv, 2) holds their world-frame vertices; each strip closes on its
+    first vertex and repeats it to the common length P = Kv + 1. None: no polygons drawn.
+    """
+    mask = present(obstacles, ObstacleKind.POLYGON)
+    if footprints is None:
+        mask = np.zeros_like(mask)
+        return np.zeros((0, 2, 2), np.float32), np.zeros(0, bool), mask.sum(axis=1).astype(np.int64)
+    verts = np.asarray(footprints, dtype=np.float64)[mask]  # (K, Kv, 2)
+    ring = np.concatenate([verts, verts[:, :1]], axis=1)  # (K, Kv + 1, 2)
+    first = np.broadcast_to(verts[:, :1], ring.shape)
+    strips = np.where(np.isnan(ring), first, ring).astype(np.float32)
+    return strips, obstacles[mask][:, OBS_DYNAMIC] > 0.5, mask.sum(axis=1).astype(np.int64)
+
+
 def wall_segments(obstacles: np.ndarray):
     """SEGMENT obstacles (walls): ``(segments (K, 2, 2), lengths (n,))``."""
     mask = present(obstacles, ObstacleKind.SEGMENT)
@@ -256,9 +273,14 @@ def vo_outlines(robot: np.ndarray, obstacles: np.ndarray, robot_radius: float, h
     return strips.astype(np.float32), mask.sum(axis=1).astype(np.int64)
 
 
-def nearest_obstacle_distance(robot: np.ndarray, obstacles: np.ndarray) -> np.ndarray:
-    """(n,) distance from the robot centre to the nearest obstacle surface (m); NaN: none."""
-    dist = clearance(robot[:, [ROBOT_X, ROBOT_Y]], obstacles)  # (n, M)
+def nearest_obstacle_distance(
+    robot: np.ndarray, obstacles: np.ndarray, footprints=None
+) -> np.ndarray:
+    """(n,) distance from the robot centre to the nearest obstacle surface (m); NaN: none.
+
+    ``footprints``: the POLYGON rows' vertices (see :func:`vopdata.kinds.clearance`).
+    """
+    dist = clearance(robot[:, [ROBOT_X, ROBOT_Y]], obstacles, footprints)  # (n, M)
     has = ~np.all(np.isnan(dist), axis=1)
     out = np.full(len(dist), np.nan)
     out[has] = np.nanmin(dist[has], axis=1)

@@ -14,6 +14,7 @@ world/goal                     Points2D        goal
 world/lidar                    Points2D        valid returns in the world frame
 world/obstacles/circles        Ellipses2D      CIRCLE obstacles (red moving, grey static)
 world/obstacles/boxes          LineStrips2D    BOX obstacles, closed outlines
+world/obstacles/polygons       LineStrips2D    POLYGON obstacles (mesh pieces), closed outlines
 world/obstacles/velocity       Arrows2D        moving obstacles' velocities
 world/walls                    LineStrips2D    SEGMENT obstacles
 velocity/gt                    LineStrips2D    ground truth: one radial v_lo..v_hi segment
@@ -196,6 +197,17 @@ def build_layers(ep: Episode, *, vo: bool = False) -> list[Layer]:
                 lens,
             )
         )
+        if ep.footprints is not None:  # POLYGON obstacles (mesh pieces), since schema 1.2.0
+            strips, dyn, lens = geo.polygon_outlines(ob, ep.footprints)
+            colors = np.where(dyn[:, None], _rgba("dynamic"), _rgba("static")).astype(np.uint8)
+            layers.append(
+                Layer(
+                    "world/obstacles/polygons",
+                    _rr().LineStrips2D,
+                    {"strips": strips, "colors": colors},
+                    lens,
+                )
+            )
         origins, vectors, lens = geo.obstacle_velocity_arrows(ob)
         layers.append(
             Layer(
@@ -242,7 +254,7 @@ def build_layers(ep: Episode, *, vo: bool = False) -> list[Layer]:
     srows = np.flatnonzero(np.isfinite(speed))
     layers.append(Layer("state/speed", _rr().Scalars, {"scalars": speed[srows]}, rows=srows))
     if ep.obstacles is not None:
-        near = geo.nearest_obstacle_distance(ep.robot, ep.obstacles)  # (n,)
+        near = geo.nearest_obstacle_distance(ep.robot, ep.obstacles, ep.footprints)  # (n,)
         nrows = np.flatnonzero(np.isfinite(near))
         if len(nrows):
             layers.append(
@@ -290,6 +302,7 @@ def static_entities(ep: Episode, present: set[str]) -> list[tuple[str, object]]:
         ("world/lidar", rr.Points2D.from_fields(colors=[COLORS["lidar"]], radii=[0.04], draw_order=[10.0])),
         ("world/obstacles/circles", rr.Ellipses2D.from_fields(line_radii=[0.03], draw_order=[20.0])),
         ("world/obstacles/boxes", rr.LineStrips2D.from_fields(radii=[0.03], draw_order=[20.0])),
+        ("world/obstacles/polygons", rr.LineStrips2D.from_fields(radii=[0.03], draw_order=[20.0])),
         ("world/obstacles/velocity", rr.Arrows2D.from_fields(colors=[COLORS["dynamic"]], radii=[0.025], draw_order=[21.0])),
         ("world/walls", rr.LineStrips2D.from_fields(colors=[COLORS["wall"]], radii=[0.05], draw_order=[19.0])),
         ("velocity/gt", rr.LineStrips2D.from_fields(colors=[COLORS["gt"]], draw_order=[10.0])),

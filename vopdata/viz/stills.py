@@ -112,6 +112,10 @@ def _world_panel(img, ep: Episode, i: int, cfg: StillConfig) -> None:
         strips, dyn, _ = geo.box_outlines(ob)
         for poly, d in zip(panel.px(strips), dyn, strict=True):
             cv2.polylines(img, [poly], True, _bgr("dynamic" if d else "static"), 2, cv2.LINE_AA)
+        fp = None if ep.footprints is None else ep.footprints[i : i + 1]
+        strips, dyn, _ = geo.polygon_outlines(ob, fp)  # mesh pieces and other polygons
+        for poly, d in zip(panel.px(strips), dyn, strict=True):
+            cv2.polylines(img, [poly], True, _bgr("dynamic" if d else "static"), 2, cv2.LINE_AA)
         origins, vectors, _ = geo.obstacle_velocity_arrows(ob)
         for o, v in zip(origins, vectors, strict=True):
             _arrow(img, panel, o, v, _bgr("dynamic"), 2)
