@@ -9,6 +9,14 @@ between the paper's corner-circle box model and the exact box model.
 Usage:
     python bench/bench_labels.py [--batch 2000] [--repeats 7] [--directions 360] [--seed 0] [--pin]
                                  [--oracle-scenes 200 --oracle-directions 24 --oracle-step 0.001]
+                                 [--scenes 2000] [--no-scenes]
+
+With the sim installed it also times the record path (``labels_from_records``, what
+``vopdata label`` and the collector run) on sim scenes of ``training`` and ``office_mesh``
+(mesh furniture as convex POLYGON pieces, ORCA pedestrians), at their densest curriculum
+level, same run, same sample count; the
+footprint time per built-in mesh, cold (mesh built, cut, unioned and decomposed) and cached;
+and the bytes per sample the footprints topic adds to an office_mesh shard.
 
 Numba, OpenMP and BLAS are limited to one thread; the labeller itself is single-threaded.
 Absolute rates depend on machine load, so both implementations are timed in the same run.
@@ -59,6 +67,14 @@ def main() -> None:
     )
     ap.add_argument("--oracle-directions", type=int, default=24)
     ap.add_argument("--oracle-step", type=float, default=0.001, help="oracle speed grid, m/s")
+    ap.add_argument(
+        "--scenes", type=int, default=2000,
+        help="sim samples per scenario for the record-path timing (default: 2000)",
+    )  # fmt: skip
+    ap.add_argument(
+        "--no-scenes", action="store_true",
+        help="skip the sim scenes (training vs office_mesh), footprints and topic size (default: run them)",
+    )  # fmt: skip
     args = ap.parse_args()
 
     if args.pin and hasattr(os, "sched_setaffinity"):
@@ -122,6 +138,117 @@ def main() -> None:
     print(f"  directions where the corner model allows more speed than exact: {100 * looser:.2f}%")
     if args.oracle_scenes:
         _oracle(args, cfg)
+    if not args.no_scenes:
+        _sim_scenes(args, cfg)
+        _footprint_times()
+        _footprint_bytes()
+
+
+def _sim_samples(name: str, n: int, seed: int):
+    """(robot, obstacles, footprints) of ``n`` samples of a sim scenario (16 envs)."""
+    import dataclasses
+
+    from vopdata.collectors.sim.drivers import BasicDriver
+    from vopdata.collectors.sim.env import SimEnvs
+    from vopdata.collectors.sim.scenario import load_scenario
+
+    sc = load_scenario(name)
+    # The densest curriculum level: every obstacle group at its max_count.
+    top = dataclasses.replace(sc.curriculum, initial_level=sc.curriculum.levels - 1)
+    sc = dataclasses.replace(sc, curriculum=top)
+    env = SimEnvs(sc, 16, seed, BasicDriver(16, sc.dt))
+    env.start()
+    robot, obstacles, footprints = [], [], []
+    while sum(len(r) for r in robot) < n:
+        b = env.step()
+        robot.append(b.robot)
+        obstacles.append(b.obstacles)
+        footprints.append(b.footprints)
+    fp = None if footprints[0] is None else np.concatenate(footprints)[:n]
+    return np.concatenate(robot)[:n], np.concatenate(obstacles)[:n], fp
+
+
+def _sim_scenes(args, cfg: LabelConfig) -> None:
+    """Record-path labels/s on training vs office_mesh sim scenes, same run, one thread."""
+    from vopdata.labels import labels_from_records
+
+    runs = {}
+    for name in ("training", "office_mesh"):
+        robot, ob, fp = _sim_samples(name, args.scenes, args.seed)
+        labels_from_records(robot[:4], ob[:4], cfg, None if fp is None else fp[:4])  # compile
+        rate, all_ = _median_rate(
+            lambda robot=robot, ob=ob, fp=fp: labels_from_records(robot, ob, cfg, fp),
+            len(robot), args.repeats,
+        )  # fmt: skip
+        per = {k: (ob[..., 1] == k).sum() / len(robot) for k in range(4)}  # rows per sample
+        runs[name] = rate
+        print(
+            f"record path, {name:11s} ({len(robot)} sim samples; per sample {per[3]:.0f} polygons, "
+            f"{per[0]:.0f} circles, {per[1]:.0f} boxes, {per[2]:.0f} walls): {rate:12,.0f} "
+            f"labels/s  (median of {args.repeats}; min {min(all_):,.0f}, max {max(all_):,.0f})"
+        )
+    print(f"office_mesh / training: {runs['office_mesh'] / runs['training']:.2f}x")
+
+
+def _footprint_times(repeats: int = 7) -> None:
+    """Footprint time per built-in mesh in the built-in band, cold and cached (medians, ms)."""
+    from vopdata.meshes import BUILTIN, mesh_footprint
+    from vopdata.meshes.footprint import clear_cache
+    from vopdata.meshes.furniture import _built
+
+    for name in BUILTIN:
+        cold, warm = [], []
+        for _ in range(repeats):
+            clear_cache()
+            _built.cache_clear()
+            t0 = time.perf_counter()
+            fp = mesh_footprint(name, z_lo=0.0, z_hi=0.6)
+            cold.append(time.perf_counter() - t0)
+            t0 = time.perf_counter()
+            mesh_footprint(name, z_lo=0.0, z_hi=0.6)
+            warm.append(time.perf_counter() - t0)
+        print(
+            f"footprint {name:9s} ({len(fp.pieces)} pieces): cold {1e3 * statistics.median(cold):7.2f} ms, "
+            f"cached {1e6 * statistics.median(warm):6.1f} us  (median of {repeats})"
+        )
+
+
+def _footprint_bytes(steps: int = 100) -> None:
+    """Bytes per sample the footprints topic adds to an office_mesh shard: the same steps
+    written with and without it (zstd chunks, MCAP framing included)."""
+    import dataclasses
+    import tempfile
+    from pathlib import Path
+
+    from vopdata.collectors.sim.drivers import BasicDriver
+    from vopdata.collectors.sim.env import SimEnvs
+    from vopdata.collectors.sim.scenario import load_scenario
+    from vopdata.io import ShardWriter, open_raw
+    from vopdata.records import ScanGeometry
+
+    sc = load_scenario("office_mesh")
+    env = SimEnvs(sc, 16, 0, BasicDriver(16, sc.dt))
+    env.start()
+    batches = [env.step() for _ in range(steps)]
+    n = steps * 16
+    sizes = {}
+    with tempfile.TemporaryDirectory() as tmp:
+        for with_fp in (True, False):
+            path = Path(tmp) / f"s{int(with_fp)}.mcap"
+            geom = ScanGeometry(sc.lidar.beams, sc.lidar.range_min, sc.lidar.range_max)
+            with ShardWriter(path, scenario=sc.name, geometry=geom) as w:
+                for b in batches:
+                    w.write_step(b if with_fp else dataclasses.replace(b, footprints=None))
+            sizes[with_fp] = path.stat().st_size
+            if with_fp:
+                raw = open_raw(path)
+                cids = [i for i, c in raw.channels.items() if c.topic.endswith("/footprints")]
+                payload = raw.length[np.isin(raw.channel, cids)].sum()
+    print(
+        f"footprints topic, office_mesh ({n} samples): {payload / n:.0f} B/sample of CDR payload; "
+        f"shard {sizes[True] / n:.0f} vs {sizes[False] / n:.0f} B/sample with vs without it "
+        f"(+{(sizes[True] - sizes[False]) / n:.0f} B/sample after zstd)"
+    )
 
 
 def _oracle(args, cfg: LabelConfig) -> None:

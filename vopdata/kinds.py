@@ -21,6 +21,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 
 from vopdata.errors import ConfigError
@@ -88,6 +89,34 @@ def present(obstacles: np.ndarray, kind: ObstacleKind | None = None) -> np.ndarr
     return mask if kind is None else mask & (ob[..., OBS_KIND] == kind)
 
 
+@numba.njit(cache=True)
+def _first_bad(rows, codes, uses, sizes):
+    """First flat row index of each fault, -1 for none: (unknown kind, negative size, NaN in
+    a used column, inf in a used column), over present rows (OBS_X not NaN); compiled, since
+    the labeller checks every stored row."""
+    out = np.full(4, -1, np.int64)
+    for i in range(rows.shape[0]):
+        if rows[i, OBS_X] != rows[i, OBS_X]:
+            continue
+        k = -1
+        for c in range(codes.shape[0]):
+            if rows[i, OBS_KIND] == codes[c]:
+                k = c
+        if k < 0:
+            if out[0] < 0:
+                out[0] = i
+            continue
+        for col in range(rows.shape[1]):
+            v = rows[i, col]
+            if sizes[k, col] and v < 0.0 and out[1] < 0:
+                out[1] = i
+            if uses[k, col] and v != v and out[2] < 0:
+                out[2] = i
+            if uses[k, col] and (v == np.inf or v == -np.inf) and out[3] < 0:
+                out[3] = i
+    return out
+
+
 def check_rows(obstacles: np.ndarray, name: str = "obstacles") -> None:
     """Refuse stored rows that no kind can use.
 
@@ -99,21 +128,19 @@ def check_rows(obstacles: np.ndarray, name: str = "obstacles") -> None:
         ConfigError: one line naming the first bad row: an unknown kind, a negative size, a
             NaN or an inf in a column its kind uses.
     """
-    ob = np.asarray(obstacles, dtype=np.float64)
-    here = present(ob)  # (B, M)
+    ob = np.ascontiguousarray(obstacles, dtype=np.float64)
+    codes = np.array(list(KINDS), dtype=np.float64)
+    uses = np.zeros((len(KINDS), ob.shape[-1]), dtype=np.bool_)
+    sizes = np.zeros_like(uses)
+    for i, info in enumerate(KINDS.values()):
+        uses[i, list(info.uses)] = True
+        sizes[i, list(info.sizes)] = True
+    first = _first_bad(ob.reshape(-1, ob.shape[-1]), codes, uses, sizes)  # (4,) flat rows
     kind = ob[..., OBS_KIND]
-    known = np.zeros(here.shape, dtype=bool)
-    negative = np.zeros(here.shape, dtype=bool)
-    nan = np.zeros(here.shape, dtype=bool)
-    inf = np.zeros(here.shape, dtype=bool)
-    for code, info in KINDS.items():
-        mine = here & (kind == code)
-        known |= mine
-        cols = ob[..., list(info.uses)]  # (B, M, k)
-        negative |= mine & (ob[..., list(info.sizes)] < 0).any(axis=-1)
-        nan |= mine & np.isnan(cols).any(axis=-1)
-        inf |= mine & np.isinf(cols).any(axis=-1)
-    bad = here & ~known
+    bad, negative, nan, inf = (np.zeros(ob.shape[:-1], bool) for _ in range(4))
+    for flags, at in zip((bad, negative, nan, inf), first.tolist(), strict=True):
+        if at >= 0:
+            flags.reshape(-1)[at] = True
     if bad.any():
         b, m = np.argwhere(bad)[0]
         raise ConfigError(

@@ -211,3 +211,27 @@ def test_older_reader_refuses_kind_3(monkeypatch):
     assert str(err.value) == (
         "obstacles[0, 0] has unknown kind 3 (OBS_KIND; known: 0 circle, 1 box, 2 segment)"
     )
+
+
+def test_static_polygon_pieces_match_dense_near_edges_and_with_straight_vertices():
+    """Rectangles with mid-edge vertices (straight turns), thin slivers and robots close to
+    edges and corners: the static piece chain (flats and clipped arcs) equals the dense path."""
+    rng = np.random.default_rng(8)
+    n = 300
+    hx, hy = rng.uniform(0.02, 1.2, n), rng.uniform(0.002, 1.2, n)
+    yaw = rng.uniform(-np.pi, np.pi, n)
+    local = np.stack(
+        [np.c_[hx, -hy], np.c_[hx, np.zeros(n)], np.c_[hx, hy], np.c_[np.zeros(n), hy],
+         np.c_[-hx, hy], np.c_[-hx, -hy]], axis=1,
+    )  # (n, 6, 2) ccw, two straight vertices  # fmt: skip
+    c, s = np.cos(yaw)[:, None], np.sin(yaw)[:, None]
+    centre = rng.uniform(-1.5, 1.5, (n, 2))
+    polys = np.stack([centre[:, None, 0] + c * local[..., 0] - s * local[..., 1],
+                      centre[:, None, 1] + s * local[..., 0] + c * local[..., 1]], -1)  # fmt: skip
+    robots = np.c_[np.zeros((n, 2)), rng.uniform(-np.pi, np.pi, n)]
+    for cfg in (LabelConfig(), LabelConfig(directions=97, horizon=0.4, robot_radius=0.05)):
+        kw = dict(config=cfg, polygons=polys[:, None])
+        fast = safe_velocity_regions(robots, **kw)
+        dense = safe_velocity_regions_dense(robots, **kw)
+        np.testing.assert_allclose(fast, dense, atol=1e-5)
+        assert ((fast[..., 1] > 0) & (fast[..., 1] < cfg.v_max)).mean() > 0.05

@@ -742,20 +742,112 @@ def _path_meets_capsule(wx, wy, ax, ay, bx, by, r):
 
 
 @njit(cache=True, error_model="numpy")
-def _polygon(rx, ry, cr, sr, verts, vx, vy, r, ux_t, uy_t, v_max, tau, lo, hi, pieces):
+def _front_flat(pxy, i, k, r):
+    """Edge i (vertex i -> i+1) of a ccw polygon: (front, flat seen, mx, my, c).
+
+    ``front``: the origin lies beyond the edge's line (m.a < 0, m the outward unit normal);
+    ``flat seen``: also beyond its outward offset m.X = c = m.a + r, so that the flat is hit.
+    """
+    j = i + 1 if i + 1 < k else 0
+    ex, ey = pxy[j, 0] - pxy[i, 0], pxy[j, 1] - pxy[i, 1]
+    ln = math.sqrt(ex * ex + ey * ey)
+    if ln == 0.0:
+        return False, False, 0.0, 0.0, 0.0
+    mx, my = ey / ln, -ex / ln
+    ma = mx * pxy[i, 0] + my * pxy[i, 1]
+    return ma < 0.0, ma + r < 0.0, mx, my, ma + r
+
+
+@njit(cache=True, error_model="numpy")
+def _ccw_range(e1x, e1y, e2x, e2y, step, d):
+    """Unwrapped direction indices on the arc from unit ray e1 ccw to e2, e2 at most pi ahead.
+
+    The span comes from one atan2 of (cross, dot), so rounding can never turn a tiny or empty
+    arc into a full circle (as two separate atan2 calls can); an e2 behind e1 is empty.
+    """
+    span = math.atan2(e1x * e2y - e1y * e2x, e1x * e2x + e1y * e2y)
+    x0 = (math.atan2(e1y, e1x) + math.pi) / step
+    j0 = int(math.ceil(x0 - _INDEX_SLACK))
+    j1 = int(math.floor(x0 + max(span, 0.0) / step + _INDEX_SLACK))
+    if j1 - j0 + 1 > d:
+        j1 = j0 + d - 1
+    return j0, j1
+
+
+@njit(cache=True, error_model="numpy")
+def _static_polygon(pxy, k, r, ux_t, uy_t, tau, rho, hi):
+    """Tightens hi[j] by the first-hit speed of a static convex polygon grown by r.
+
+    ``pxy`` (>= k, 2) holds the robot-frame ccw vertices; the origin is outside ``S'``. A ray
+    from outside enters ``S'`` through the outward-offset flat of a front edge (the origin
+    beyond the edge's line) or the arc of one of its end vertices; a vertex between two other
+    edges is never entered. Seen from the origin the front chain runs clockwise, flat, arc,
+    flat, ..., so each flat covers the view angles of its end points and each arc those
+    between its neighbouring flats' ends (or its disk's tangent where no flat is seen). Every
+    piece lies in ``S'``, so the minimum over the pieces is the first hit, exactly; the
+    ranges are widened by the index slack, never narrowed.
+    """
+    d = ux_t.shape[0]
+    step = 2.0 * math.pi / d
+    tau2 = tau * tau
+    r2 = r * r
+    for i in range(k):
+        front, seen, mx, my, c = _front_flat(pxy, i, k, r)
+        j = i + 1 if i + 1 < k else 0
+        if seen and -c <= rho:
+            ax, ay, bx, by = pxy[i, 0], pxy[i, 1], pxy[j, 0], pxy[j, 1]
+            p1x, p1y = ax + r * mx, ay + r * my
+            p2x, p2y = bx + r * mx, by + r * my
+            n1 = math.sqrt(p1x * p1x + p1y * p1y)
+            n2 = math.sqrt(p2x * p2x + p2y * p2y)
+            # Seen from outside, a ccw edge runs clockwise: its flat spans P2 -> P1 ccw.
+            j0, j1 = _ccw_range(p2x / n2, p2y / n2, p1x / n1, p1y / n1, step, d)
+            _piece(1, j0, j1, mx, my, c, tau2, ux_t, uy_t, hi)
+    for i in range(k):  # vertex i: edge i-1 ends at it, edge i starts at it
+        h = i - 1 if i > 0 else k - 1
+        f_prev, s_prev, mpx, mpy, _ = _front_flat(pxy, h, k, r)
+        f_next, s_next, mnx, mny, _ = _front_flat(pxy, i, k, r)
+        if not (f_prev or f_next):
+            continue
+        vx, vy = pxy[i, 0], pxy[i, 1]
+        c2 = vx * vx + vy * vy - r2
+        if c2 <= 0.0 or math.sqrt(vx * vx + vy * vy) - r > rho:
+            continue
+        e1x, e1y, e2x, e2y, _ = _disk_tangents(vx, vy, r)  # clockwise tangent first
+        if s_next:  # ccw, the arc starts where edge i's flat starts
+            qx, qy = vx + r * mnx, vy + r * mny
+            nq = math.sqrt(qx * qx + qy * qy)
+            e1x, e1y = qx / nq, qy / nq
+        if s_prev:  # and ends where edge i-1's flat ends
+            qx, qy = vx + r * mpx, vy + r * mpy
+            nq = math.sqrt(qx * qx + qy * qy)
+            e2x, e2y = qx / nq, qy / nq
+        # Empty at a straight vertex between two seen flats: its arc is hidden there.
+        j0, j1 = _ccw_range(e1x, e1y, e2x, e2y, step, d)
+        _piece(0, j0, j1, vx, vy, c2, tau2, ux_t, uy_t, hi)
+
+
+@njit(cache=True, error_model="numpy")
+def _polygon(rx, ry, cr, sr, verts, vx, vy, r, ux_t, uy_t, v_max, tau, lo, hi, pieces, pxy):
     """Folds one world-frame convex polygon into lo/hi. Returns True if it overlaps now.
 
     ``verts`` is (K, 2), counter-clockwise, NaN rows after the last vertex; the polygon moves
-    (without turning) at the world-frame (vx, vy). ``S'`` = polygon ⊕ disk(r) is the polygon
-    plus one capsule (a rounded rectangle with hy = 0) per edge. With the robot outside ``S'``
-    the capsules alone give the VO: a path from outside meets ``S'`` first on its boundary,
-    which lies on the capsules. ``VO(S')`` is the union of the capsules' VOs, one interval per
-    direction; Algorithm 1's rule is the whole polygon's, so when the polygon reaches the
-    standing robot every capsule takes the 0-in-VO rule (``force_zero``).
+    (without turning) at the world-frame (vx, vy); ``pxy`` is (>= K, 2) scratch. ``S'`` =
+    polygon ⊕ disk(r) is the polygon plus one capsule (a rounded rectangle with hy = 0) per
+    edge. A segment from the robot (outside ``S'``) that meets ``S'`` enters it through a
+    front edge's capsule (the origin beyond the edge's line), so those capsules give the VO:
+    the union of their VOs, one interval per direction. Algorithm 1's rule is the whole
+    polygon's, so when the polygon reaches the standing robot every capsule takes the
+    0-in-VO rule (``force_zero``). A static polygon takes :func:`_static_polygon`.
     """
     k = 0
     while k < verts.shape[0] and verts[k, 0] == verts[k, 0]:
         k += 1
+    for i in range(k):  # robot frame
+        dx = verts[i, 0] - rx
+        dy = verts[i, 1] - ry
+        pxy[i, 0] = cr * dx + sr * dy
+        pxy[i, 1] = -sr * dx + cr * dy
     if vx == 0.0 and vy == 0.0:
         wx = 0.0
         wy = 0.0
@@ -767,40 +859,32 @@ def _polygon(rx, ry, cr, sr, verts, vx, vy, r, ux_t, uy_t, v_max, tau, lo, hi, p
     moving = wx != 0.0 or wy != 0.0
     inside = True
     zero_in = False
+    dmin2 = np.inf
     for i in range(k):
         j = i + 1 if i + 1 < k else 0
-        dx = verts[i, 0] - rx
-        dy = verts[i, 1] - ry
-        ax = cr * dx + sr * dy
-        ay = -sr * dx + cr * dy
-        dx = verts[j, 0] - rx
-        dy = verts[j, 1] - ry
-        bx = cr * dx + sr * dy
-        by = -sr * dx + cr * dy
+        ax, ay, bx, by = pxy[i, 0], pxy[i, 1], pxy[j, 0], pxy[j, 1]
         if (bx - ax) * (-ay) - (by - ay) * (-ax) < 0.0:
             inside = False  # the origin is right of a ccw edge
+        dmin2 = min(dmin2, _seg_dist2(ax, ay, bx, by, 0.0, 0.0))
         if moving and not zero_in:
             zero_in = _path_meets_capsule(w0x, w0y, ax, ay, bx, by, r)
-    if inside:
+    if inside or dmin2 <= r * r:
         return True
+    rho = tau * v_max
+    if not moving:
+        if math.sqrt(dmin2) - r <= rho:
+            _static_polygon(pxy, k, r, ux_t, uy_t, tau, rho, hi)
+        return False
     for i in range(k):
         j = i + 1 if i + 1 < k else 0
-        dx = verts[i, 0] - rx
-        dy = verts[i, 1] - ry
-        ax = cr * dx + sr * dy
-        ay = -sr * dx + cr * dy
-        dx = verts[j, 0] - rx
-        dy = verts[j, 1] - ry
-        bx = cr * dx + sr * dy
-        by = -sr * dx + cr * dy
+        ax, ay, bx, by = pxy[i, 0], pxy[i, 1], pxy[j, 0], pxy[j, 1]
         ln = math.sqrt((bx - ax) ** 2 + (by - ay) ** 2)
-        ca = (bx - ax) / ln if ln > 0.0 else 1.0
-        sa = (by - ay) / ln if ln > 0.0 else 0.0
-        if _obstacle(
-            0.5 * (ax + bx), 0.5 * (ay + by), ca, sa, 0.5 * ln, 0.0, r, wx, wy, ux_t, uy_t,
-            v_max, tau, lo, hi, pieces, zero_in,
-        ):  # fmt: skip
-            return True
+        if ln == 0.0 or (by - ay) * ax - (bx - ax) * ay >= 0.0:
+            continue  # a back edge (m.a >= 0, m the outward normal): never entered first
+        _obstacle(
+            0.5 * (ax + bx), 0.5 * (ay + by), (bx - ax) / ln, (by - ay) / ln, 0.5 * ln, 0.0, r,
+            wx, wy, ux_t, uy_t, v_max, tau, lo, hi, pieces, zero_in,
+        )  # fmt: skip
     return False
 
 
@@ -878,6 +962,7 @@ def kernel_arrays(
     lo = np.empty(d)
     hi = np.empty(d)
     pieces = np.zeros((5, 5))
+    pxy = np.empty((max(polygons.shape[2], 1), 2))  # a polygon's robot-frame vertices
     n_c = circles.shape[1]
     n_x = boxes.shape[1]
     n_s = segments.shape[1]
@@ -933,7 +1018,7 @@ def kernel_arrays(
                 continue
             blocked = _polygon(
                 rx, ry, cr, sr, polygons[b, m], poly_vel[b, m, 0], poly_vel[b, m, 1], r_a,
-                ux_t, uy_t, v_max, tau, lo, hi, pieces,
+                ux_t, uy_t, v_max, tau, lo, hi, pieces, pxy,
             )  # fmt: skip
         _finish(b, blocked, lo, hi, out)
 
@@ -953,6 +1038,7 @@ def kernel_records(robots, obstacles, footprints, corners, r_a, ux_t, uy_t, v_ma
     lo = np.empty(d)
     hi = np.empty(d)
     pieces = np.zeros((5, 5))
+    pxy = np.empty((max(footprints.shape[2], 1), 2))  # a polygon's robot-frame vertices
     n_sub = 4 if corners else 1
     for b in range(n_b):
         lo[:] = 0.0
@@ -976,7 +1062,7 @@ def kernel_records(robots, obstacles, footprints, corners, r_a, ux_t, uy_t, v_ma
             if kind == _POLYGON:
                 if _polygon(
                     rx, ry, cr, sr, footprints[b, m], vx, vy, r_a, ux_t, uy_t, v_max, tau,
-                    lo, hi, pieces,
+                    lo, hi, pieces, pxy,
                 ):  # fmt: skip
                     blocked = True
                     break

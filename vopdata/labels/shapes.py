@@ -2,9 +2,11 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 
 from vopdata.errors import ConfigError
 
@@ -71,12 +73,72 @@ def polygon_counts(polygons: np.ndarray) -> np.ndarray:
     return (~np.isnan(polygons[..., 0])).sum(axis=-1)
 
 
+_BAD_MESSAGES = {
+    1: "has a vertex with one NaN coordinate",
+    2: "has NaN vertices before its last one; pad at the end",
+    3: "has {count} vertices; a polygon needs >= 3",
+    4: "has zero area; list its vertices counter-clockwise",
+    5: "is clockwise; list its vertices counter-clockwise",
+    6: "is not convex (it turns clockwise at vertex {vertex}); split it into convex pieces",
+    7: "crosses itself; give a convex outline once round",
+}
+
+
+@njit(cache=True)
+def _check(flat, counts, tol):
+    """First bad polygon of ``flat`` (n, K, 2): (index, code, count, vertex); code 0 if none.
+
+    Codes as in ``_BAD_MESSAGES``. Convexity: no clockwise turn beyond ``tol`` times the
+    squared longest edge; once round: the turns (exterior angles) sum to 2 pi, not 4 pi.
+    """
+    n, k = flat.shape[0], flat.shape[1]
+    for p in range(n):
+        c = 0
+        for i in range(k):
+            nx, ny = flat[p, i, 0] != flat[p, i, 0], flat[p, i, 1] != flat[p, i, 1]
+            if nx != ny:
+                return p, 1, 0, 0
+            if not nx:
+                if c != i:
+                    return p, 2, 0, 0
+                c += 1
+        counts[p] = c
+        if c == 0:
+            continue
+        if c < 3:
+            return p, 3, c, 0
+        area2 = 0.0
+        size2 = 0.0
+        for i in range(c):
+            j = i + 1 if i + 1 < c else 0
+            area2 += flat[p, i, 0] * flat[p, j, 1] - flat[p, j, 0] * flat[p, i, 1]
+            ex, ey = flat[p, j, 0] - flat[p, i, 0], flat[p, j, 1] - flat[p, i, 1]
+            size2 = max(size2, ex * ex + ey * ey)
+        if area2 == 0.0:
+            return p, 4, c, 0
+        if area2 < 0.0:
+            return p, 5, c, 0
+        winding = 0.0
+        for i in range(c):
+            j = i + 1 if i + 1 < c else 0
+            m = j + 1 if j + 1 < c else 0
+            ex, ey = flat[p, j, 0] - flat[p, i, 0], flat[p, j, 1] - flat[p, i, 1]
+            fx, fy = flat[p, m, 0] - flat[p, j, 0], flat[p, m, 1] - flat[p, j, 1]
+            turn = ex * fy - ey * fx
+            if turn < -tol * size2:
+                return p, 6, c, j
+            winding += math.atan2(turn, ex * fx + ey * fy)
+        if winding > 3.0 * math.pi:
+            return p, 7, c, 0
+    return -1, 0, 0, 0
+
+
 def check_polygons(polygons: np.ndarray, name: str = "polygons") -> np.ndarray:
     """Validates NaN-padded polygons (..., P, K, 2); returns their (..., P) vertex counts.
 
     A polygon's vertices are a leading run of finite rows, the rest all NaN; an all-NaN
     polygon is absent. A present one needs k >= 3 vertices, counter-clockwise order and a
-    convex outline.
+    convex outline (compiled: the record path checks every stored footprint).
 
     Raises:
         ConfigError: one line naming the first bad polygon and what is wrong with it.
@@ -84,53 +146,12 @@ def check_polygons(polygons: np.ndarray, name: str = "polygons") -> np.ndarray:
     arr = np.asarray(polygons, dtype=np.float64)
     if np.isinf(arr).any():
         raise ConfigError(f"{name} hold inf values")
-    nan = np.isnan(arr)
-    if (nan.any(axis=-1) & ~nan.all(axis=-1)).any():
-        at = tuple(int(i) for i in np.argwhere(nan.any(axis=-1) & ~nan.all(axis=-1))[0][:-1])
-        raise ConfigError(f"{name}{list(at)} has a vertex with one NaN coordinate")
-    count = polygon_counts(arr)  # (..., P)
-    k = arr.shape[-2]
-    idx = np.arange(k)
-    if (nan[..., 0] != (idx >= count[..., None])).any():
-        at = tuple(
-            int(i) for i in np.argwhere((nan[..., 0] != (idx >= count[..., None])).any(-1))[0]
-        )
-        raise ConfigError(f"{name}{list(at)} has NaN vertices before its last one; pad at the end")
-    few = (count > 0) & (count < 3)
-    if few.any():
-        at = tuple(int(i) for i in np.argwhere(few)[0])
-        raise ConfigError(f"{name}{list(at)} has {int(count[at])} vertices; a polygon needs >= 3")
-    if not count.any():
-        return count
-    # Edge i runs from vertex i to vertex (i + 1) mod count; padded vertices give zero turns.
-    nxt = np.where(idx + 1 < count[..., None], idx + 1, 0)  # (..., P, K)
-    v = np.nan_to_num(arr)
-    e = np.take_along_axis(v, nxt[..., None].repeat(2, -1), axis=-2) - v  # (..., P, K, 2)
-    e = np.where((idx < count[..., None])[..., None], e, 0.0)
-    e_next = np.take_along_axis(e, nxt[..., None].repeat(2, -1), axis=-2)
-    turn = e[..., 0] * e_next[..., 1] - e[..., 1] * e_next[..., 0]  # (..., P, K)
-    area2 = (v[..., 0] * np.take_along_axis(v[..., 1], nxt, -1)
-             - np.take_along_axis(v[..., 0], nxt, -1) * v[..., 1]).sum(-1)  # (..., P)  # fmt: skip
-    size2 = (e**2).sum(-1).max(-1)  # (..., P) squared longest edge
-    cw = (count > 0) & (area2 <= 0.0)
-    if cw.any():
-        at = tuple(int(i) for i in np.argwhere(cw)[0])
-        what = "has zero area" if area2[at] == 0.0 else "is clockwise"
-        raise ConfigError(f"{name}{list(at)} {what}; list its vertices counter-clockwise")
-    dot = e[..., 0] * e_next[..., 0] + e[..., 1] * e_next[..., 1]
-    # All left turns that wind round more than once (a pentagram) are not convex either.
-    turned = np.where(idx < count[..., None], np.arctan2(turn, dot), 0.0)  # (..., P, K)
-    winding = turned.sum(-1)  # (..., P) 2*pi for a convex outline
-    bent = (turn < -_CONVEX_TOL * size2[..., None]).any(-1) & (count > 0)
-    loops = (count > 0) & ~bent & (winding > 3.0 * np.pi)
-    if loops.any():
-        at = tuple(int(i) for i in np.argwhere(loops)[0])
-        raise ConfigError(f"{name}{list(at)} crosses itself; give a convex outline once round")
-    if bent.any():
-        at = tuple(int(i) for i in np.argwhere(bent)[0])
-        j = int(np.argmax(turn[at] < -_CONVEX_TOL * size2[at])) + 1
-        raise ConfigError(
-            f"{name}{list(at)} is not convex (it turns clockwise at vertex {j % int(count[at])}); "
-            "split it into convex pieces"
-        )
-    return count
+    lead = arr.shape[:-2]
+    flat = np.ascontiguousarray(arr.reshape((-1,) + arr.shape[-2:]))
+    counts = np.zeros(flat.shape[0], dtype=np.int64)
+    bad, code, count, vertex = _check(flat, counts, _CONVEX_TOL)
+    if code:
+        at = [int(i) for i in np.unravel_index(bad, lead)] if lead else []
+        msg = _BAD_MESSAGES[code].format(count=count, vertex=vertex)
+        raise ConfigError(f"{name}{at} {msg}")
+    return counts.reshape(lead)
