@@ -5,9 +5,9 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, given, settings
+from hypothesis import given
 from hypothesis import strategies as st
-from test_labels_oracle import STEP, _assert_agrees
+from test_labels_oracle import STEP, _assert_agrees, _settings
 from vo_oracle import oracle_region
 
 from vopdata import kinds
@@ -29,14 +29,6 @@ from vopdata.schema import (
     OBS_Y,
     OBSTACLE_FIELDS,
     ObstacleKind,
-)
-
-_settings = settings(
-    max_examples=16,
-    deadline=None,
-    derandomize=True,
-    database=None,
-    suppress_health_check=[HealthCheck.too_slow],
 )
 
 
