@@ -378,6 +378,12 @@ class SimEnvs:
         """(E, M, OBSTACLE_FIELDS) world-frame obstacle rows of the current instant."""
         return self._rows
 
+    @property
+    def current_footprints(self) -> np.ndarray | None:
+        """(E, M, K, 2) world-frame vertices of the current instant's POLYGON rows (mesh
+        pieces), aligned with :attr:`current_obstacles`; None without mesh obstacles."""
+        return self.obstacles.footprints()
+
     def goal_distance(self) -> np.ndarray:
         """(E,) distance from the robot to its goal at the current instant, m."""
         r = self._robot

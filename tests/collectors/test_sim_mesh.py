@@ -168,3 +168,19 @@ def test_office_mesh_collection_resumes_after_a_kill_byte_identically(tmp_path):
     a = load_samples(out, cache=False)
     assert a.footprints is not None and len(a.labels) == 1
     assert np.isfinite(next(iter(a.labels.values()))).all()
+
+
+def test_ground_truth_wrapper_labels_mesh_scenes():
+    pytest.importorskip("gymnasium")
+    from vopdata.envs import NavEnv, VOPNetWrapper
+
+    sc = load_scenario("office_mesh")
+    cfg = LabelConfig(directions=72)
+    env = VOPNetWrapper(NavEnv(sc), None, ground_truth=True, label_config=cfg)
+    obs, _ = env.reset(seed=2)
+    sim = env.unwrapped.sim
+    for _ in range(3):
+        lab = labels_from_records(sim.current_robot, sim.current_obstacles, cfg,
+                                  sim.current_footprints)  # fmt: skip
+        np.testing.assert_array_equal(obs[-2 * 72 :], lab.reshape(-1))
+        obs, *_ = env.step(np.array([1.0, 0.0, 0.0]))

@@ -97,12 +97,14 @@ class Instant:
         ranges: (E, N) float32 logged ranges, m, +inf = no return.
         robot: (E, ROBOT_FIELDS) world-frame x, y, yaw, vx, vy, wz.
         obstacles: (E, M, OBSTACLE_FIELDS) world-frame obstacle rows.
+        footprints: (E, M, K, 2) vertices of the POLYGON rows (mesh pieces), or None.
     """
 
     vector: np.ndarray
     ranges: np.ndarray
     robot: np.ndarray
     obstacles: np.ndarray
+    footprints: np.ndarray | None = None
 
     @property
     def poses(self) -> np.ndarray:
@@ -162,7 +164,8 @@ class _NavCore:
         """The sim's current instant (copies)."""
         s = self.sim
         return Instant(s.observation.vector.copy(), s.current_ranges.copy(),
-                       s.current_robot.copy(), s.current_obstacles.copy())  # fmt: skip
+                       s.current_robot.copy(), s.current_obstacles.copy(),
+                       s.current_footprints)  # fmt: skip
 
     def _sim_step(self, actions: np.ndarray):
         """Step the sim; returns (codes (E,), rewards (E,) float64, goal distance (E,))."""

@@ -74,7 +74,8 @@ class _VOPCore:
         """(n, d, 2) float32 regions of the masked envs (all when None) at ``inst``."""
         m = slice(None) if mask is None else mask
         if self.ground_truth:
-            return labels_from_records(inst.robot[m], inst.obstacles[m], self.label_config)
+            fp = None if inst.footprints is None else inst.footprints[m]  # mesh pieces
+            return labels_from_records(inst.robot[m], inst.obstacles[m], self.label_config, fp)
         h = self.history
         poses = h.poses[m] if h.poses is not None else None
         return self.predictor.predict(h.scans[m], poses).astype(np.float32, copy=False)
