@@ -21,6 +21,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 
 from vopdata.errors import ConfigError
@@ -74,6 +75,10 @@ KINDS: dict[ObstacleKind, KindInfo] = {
         ObstacleKind.SEGMENT, "segment", _MOTION + (OBS_YAW, OBS_SIZE_X), (OBS_SIZE_X,),
         "a wall of zero thickness: centre, yaw along it, size_x = length",
     ),
+    ObstacleKind.POLYGON: KindInfo(
+        ObstacleKind.POLYGON, "polygon", _MOTION + (OBS_SIZE_X,), (OBS_SIZE_X,),
+        "a convex polygon: vertices on the footprints topic, size_x = bounding diameter",
+    ),
 }  # fmt: skip
 
 
@@ -82,6 +87,34 @@ def present(obstacles: np.ndarray, kind: ObstacleKind | None = None) -> np.ndarr
     ob = np.asarray(obstacles)
     mask = ~np.isnan(ob[..., OBS_X])
     return mask if kind is None else mask & (ob[..., OBS_KIND] == kind)
+
+
+@numba.njit(cache=True)
+def _first_bad(rows, codes, uses, sizes):
+    """First flat row index of each fault, -1 for none: (unknown kind, negative size, NaN in
+    a used column, inf in a used column), over present rows (OBS_X not NaN); compiled, since
+    the labeller checks every stored row."""
+    out = np.full(4, -1, np.int64)
+    for i in range(rows.shape[0]):
+        if rows[i, OBS_X] != rows[i, OBS_X]:
+            continue
+        k = -1
+        for c in range(codes.shape[0]):
+            if rows[i, OBS_KIND] == codes[c]:
+                k = c
+        if k < 0:
+            if out[0] < 0:
+                out[0] = i
+            continue
+        for col in range(rows.shape[1]):
+            v = rows[i, col]
+            if sizes[k, col] and v < 0.0 and out[1] < 0:
+                out[1] = i
+            if uses[k, col] and v != v and out[2] < 0:
+                out[2] = i
+            if uses[k, col] and (v == np.inf or v == -np.inf) and out[3] < 0:
+                out[3] = i
+    return out
 
 
 def check_rows(obstacles: np.ndarray, name: str = "obstacles") -> None:
@@ -95,21 +128,19 @@ def check_rows(obstacles: np.ndarray, name: str = "obstacles") -> None:
         ConfigError: one line naming the first bad row: an unknown kind, a negative size, a
             NaN or an inf in a column its kind uses.
     """
-    ob = np.asarray(obstacles, dtype=np.float64)
-    here = present(ob)  # (B, M)
+    ob = np.ascontiguousarray(obstacles, dtype=np.float64)
+    codes = np.array(list(KINDS), dtype=np.float64)
+    uses = np.zeros((len(KINDS), ob.shape[-1]), dtype=np.bool_)
+    sizes = np.zeros_like(uses)
+    for i, info in enumerate(KINDS.values()):
+        uses[i, list(info.uses)] = True
+        sizes[i, list(info.sizes)] = True
+    first = _first_bad(ob.reshape(-1, ob.shape[-1]), codes, uses, sizes)  # (4,) flat rows
     kind = ob[..., OBS_KIND]
-    known = np.zeros(here.shape, dtype=bool)
-    negative = np.zeros(here.shape, dtype=bool)
-    nan = np.zeros(here.shape, dtype=bool)
-    inf = np.zeros(here.shape, dtype=bool)
-    for code, info in KINDS.items():
-        mine = here & (kind == code)
-        known |= mine
-        cols = ob[..., list(info.uses)]  # (B, M, k)
-        negative |= mine & (ob[..., list(info.sizes)] < 0).any(axis=-1)
-        nan |= mine & np.isnan(cols).any(axis=-1)
-        inf |= mine & np.isinf(cols).any(axis=-1)
-    bad = here & ~known
+    bad, negative, nan, inf = (np.zeros(ob.shape[:-1], bool) for _ in range(4))
+    for flags, at in zip((bad, negative, nan, inf), first.tolist(), strict=True):
+        if at >= 0:
+            flags.reshape(-1)[at] = True
     if bad.any():
         b, m = np.argwhere(bad)[0]
         raise ConfigError(
@@ -131,12 +162,36 @@ def _local(dx: np.ndarray, dy: np.ndarray, yaw: np.ndarray) -> tuple[np.ndarray,
     return c * dx + s * dy, -s * dx + c * dy
 
 
-def clearance(points: np.ndarray, obstacles: np.ndarray) -> np.ndarray:
+def _polygon_distance(p: np.ndarray, verts: np.ndarray) -> np.ndarray:
+    """(n, M) signed distance from points p (n, 1, 2) to ccw convex polygons (n, M, K, 2)."""
+    count = (~np.isnan(verts[..., 0])).sum(-1)  # (n, M)
+    k = verts.shape[-2]
+    idx = np.arange(k)
+    nxt = np.where(idx + 1 < count[..., None], idx + 1, 0)  # (n, M, K)
+    a = verts
+    b = np.take_along_axis(verts, nxt[..., None].repeat(2, -1), axis=-2)
+    e = b - a
+    q = p[:, :, None, :] - a  # (n, M, K, 2) point relative to each vertex
+    ll = (e**2).sum(-1)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        t = np.clip((q * e).sum(-1) / ll, 0.0, 1.0)
+    d = np.hypot(q[..., 0] - t * e[..., 0], q[..., 1] - t * e[..., 1])  # (n, M, K) to each edge
+    edge = idx < count[..., None]
+    dist = np.where(edge, d, np.inf).min(-1)
+    side = e[..., 0] * q[..., 1] - e[..., 1] * q[..., 0]  # >= 0: left of a ccw edge
+    inside = np.where(edge, side >= 0.0, True).all(-1)
+    return np.where(count > 0, np.where(inside, -dist, dist), np.nan)
+
+
+def clearance(points: np.ndarray, obstacles: np.ndarray, footprints=None) -> np.ndarray:
     """Distance from each point to each obstacle's true surface (negative inside).
 
     Args:
         points: (n, 2) world-frame positions (the robot centre).
         obstacles: (n, M, OBSTACLE_FIELDS) world-frame obstacles, NaN rows absent.
+        footprints: (n, M, K, 2) world-frame vertices of the POLYGON rows (NaN-padded), as
+            :attr:`SampleArrays.footprints`; None: a polygon counts as its bounding circle
+            (size_x about x, y), whose distance is a lower bound of the true one.
 
     Returns:
         (n, M) float64 distances in metres; NaN for absent rows and unknown kinds.
@@ -156,25 +211,37 @@ def clearance(points: np.ndarray, obstacles: np.ndarray) -> np.ndarray:
     # Segment: distance to the segment along the wall's own x.
     half = 0.5 * ob[..., OBS_SIZE_X]
     d_seg = np.hypot(lx - np.clip(lx, -half, half), ly)
+    # Polygon: exact with its vertices, else its bounding circle (size_x is its diameter).
+    is_poly = kind == ObstacleKind.POLYGON
+    d_poly = d_circle
+    if footprints is not None and is_poly.any():
+        d_poly = _polygon_distance(p, np.asarray(footprints, dtype=np.float64))
     out = np.select(
-        [kind == ObstacleKind.CIRCLE, kind == ObstacleKind.BOX, kind == ObstacleKind.SEGMENT],
-        [d_circle, d_box, d_seg],
+        [kind == ObstacleKind.CIRCLE, kind == ObstacleKind.BOX, kind == ObstacleKind.SEGMENT,
+         is_poly],
+        [d_circle, d_box, d_seg, d_poly],
         default=np.nan,
-    )
+    )  # fmt: skip
     return np.where(np.isnan(ob[..., OBS_X]), np.nan, out)
 
 
 def bounding_radius(obstacles: np.ndarray) -> np.ndarray:
     """(..., M) radius of the circle about each row's centre that holds it (m); NaN: absent.
 
-    Circles: their radius; boxes: the circumscribed circle; segments: half their length.
+    Circles: their radius; boxes: the circumscribed circle; segments: half their length;
+    polygons: half their stored bounding diameter.
     """
     ob = np.asarray(obstacles, dtype=np.float64)
     kind = ob[..., OBS_KIND]
     sx, sy = ob[..., OBS_SIZE_X], np.nan_to_num(ob[..., OBS_SIZE_Y])
     r = np.select(
-        [kind == ObstacleKind.CIRCLE, kind == ObstacleKind.BOX, kind == ObstacleKind.SEGMENT],
-        [0.5 * sx, 0.5 * np.hypot(sx, sy), 0.5 * sx],
+        [
+            kind == ObstacleKind.CIRCLE,
+            kind == ObstacleKind.BOX,
+            kind == ObstacleKind.SEGMENT,
+            kind == ObstacleKind.POLYGON,
+        ],
+        [0.5 * sx, 0.5 * np.hypot(sx, sy), 0.5 * sx, 0.5 * sx],  # fmt: skip
         default=np.nan,
     )
     return np.where(np.isnan(ob[..., OBS_X]), np.nan, r)

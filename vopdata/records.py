@@ -93,6 +93,9 @@ class StepBatch:
         termination: (E,) :class:`Termination` code, non-zero on an episode's last sample.
         curriculum_level: (E,) curriculum level 0..9.
         depth: (E, rows, cols) float32 z-depth images (:class:`DepthGeometry`), or None.
+        footprints: (E, M, K, 2) world-frame vertices of the POLYGON rows of ``obstacles``
+            (counter-clockwise, NaN-padded; all NaN for other rows), or None: no footprints
+            topic (scenes without polygons).
     """
 
     time_ns: int
@@ -108,6 +111,7 @@ class StepBatch:
     termination: np.ndarray
     curriculum_level: np.ndarray
     depth: np.ndarray | None = None
+    footprints: np.ndarray | None = None
 
 
 @dataclass(frozen=True)
@@ -200,6 +204,9 @@ class SampleArrays:
             ``sample_period_ns`` metadata, else the median step of their log times; None when
             the shards disagree or no episode has two samples.
         damage: the damaged shards whose readable part was used (``skip_damaged=True``).
+        footprints: (N, M, K, 2) float32 world-frame vertices of the POLYGON rows of
+            ``obstacles`` (counter-clockwise, NaN-padded, all NaN for other rows), or None
+            when no shard has a footprints topic.
     """
 
     time_ns: np.ndarray
@@ -228,6 +235,7 @@ class SampleArrays:
     scan_valid: np.ndarray | None = None
     sample_period_ns: int | None = None
     damage: tuple[ShardDamage, ...] = ()
+    footprints: np.ndarray | None = None
 
     def __len__(self) -> int:
         return int(self.time_ns.shape[0])

@@ -29,12 +29,13 @@ ROBOT = "vopdata_msgs/msg/RobotState"
 OBSTACLES = "vopdata_msgs/msg/ObstacleArray"
 INFO = "vopdata_msgs/msg/EpisodeInfo"
 LABEL = "vopdata_msgs/msg/SafeVelocityRegion"
-MESSAGE_TYPES = (SCAN, ROBOT, OBSTACLES, INFO, LABEL, IMAGE)
+FOOTPRINTS = "vopdata_msgs/msg/FootprintArray"  # POLYGON obstacles' vertices (since 1.2.0)
+MESSAGE_TYPES = (SCAN, ROBOT, OBSTACLES, INFO, LABEL, IMAGE, FOOTPRINTS)
 
 # -- topics and metadata ---------------------------------------------------------------------
 
 # ``/env_KKKK/KIND``: group 1 the env, group 2 the kind, group 3 a label set's id.
-TOPIC_RE = re.compile(r"^/env_(\d+)/(scan|robot|obstacles|info|depth|label/(.+))$")
+TOPIC_RE = re.compile(r"^/env_(\d+)/(scan|robot|obstacles|info|depth|footprints|label/(.+))$")
 METADATA_NAME = "vopdata"  # the MCAP metadata record holding the version, scenario, geometry
 
 
@@ -47,7 +48,7 @@ class TopicParts(NamedTuple):
     """A parsed vopdata topic: ``topic(env, kind)`` gives it back."""
 
     env: int
-    kind: str  # "scan", "robot", "obstacles", "info", "depth" or "label/ID"
+    kind: str  # "scan", "robot", "obstacles", "info", "depth", "footprints" or "label/ID"
     label_set: str | None  # the ID of a "label/ID" topic
 
 
@@ -142,6 +143,9 @@ class ObstacleKind(IntEnum):
     CIRCLE = 0  # size_x = size_y = diameter
     BOX = 1  # size_x, size_y = full side lengths along the box's own x/y
     SEGMENT = 2  # a wall of zero thickness: centre, yaw along the wall, size_x = length
+    # A convex polygon (since 1.2.0): its vertices on the footprints topic; x, y a point inside,
+    # size_x = size_y = the diameter of the circle about (x, y) that holds it.
+    POLYGON = 3
 
 
 class Termination(IntEnum):

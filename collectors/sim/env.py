@@ -279,6 +279,8 @@ class SimEnvs:
             termination=term,
             curriculum_level=self.levels.astype(np.int8),
             depth=self._depth,
+            # The mesh pieces' vertices; the obstacles have not moved since rows were observed.
+            footprints=self.obstacles.footprints(),
         )
         self._account(self.levels, collision, self._clear, term)
         done = term != _NONE
@@ -379,6 +381,12 @@ class SimEnvs:
     def current_obstacles(self) -> np.ndarray:
         """(E, M, OBSTACLE_FIELDS) world-frame obstacle rows of the current instant."""
         return self._rows
+
+    @property
+    def current_footprints(self) -> np.ndarray | None:
+        """(E, M, K, 2) world-frame vertices of the current instant's POLYGON rows (mesh
+        pieces), aligned with :attr:`current_obstacles`; None without mesh obstacles."""
+        return self.obstacles.footprints()
 
     def goal_distance(self) -> np.ndarray:
         """(E,) distance from the robot to its goal at the current instant, m."""
