@@ -9,6 +9,9 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
+
+from vopdata.train.stream import STREAM_ABOVE_BYTES, StreamConfig
 
 __all__ = ["add_arguments", "register", "run", "config_from_args"]
 
@@ -71,6 +74,34 @@ def add_arguments(p: argparse.ArgumentParser) -> argparse.ArgumentParser:
     p.add_argument(
         "--restart", action="store_true", help="discard RUN's checkpoints and start over"
     )
+    p.add_argument(
+        "--stream",
+        action=argparse.BooleanOptionalAction,
+        default=None,
+        help="stream the training shards through a shuffle buffer (bounded memory) instead of "
+        "loading them all (default: stream only above --stream-above)",
+    )
+    p.add_argument(
+        "--stream-above",
+        type=float,
+        default=STREAM_ABOVE_BYTES / 1e9,
+        metavar="GB",
+        help="stream by itself when the training shards exceed this size (default: %(default)g)",
+    )
+    p.add_argument(
+        "--shuffle-buffer",
+        type=int,
+        default=StreamConfig.shuffle_buffer,
+        metavar="N",
+        help="samples per loader worker the stream draws batches from (default: %(default)s)",
+    )
+    p.add_argument(
+        "--loader-workers",
+        type=int,
+        default=StreamConfig.workers,
+        metavar="N",
+        help="stream loader processes per training process, 0 = none (default: %(default)s)",
+    )
     p.add_argument("--quiet", action="store_true", help="no progress lines")
     p.add_argument("--json", action="store_true", help="print the result as one JSON object")
     return p
@@ -108,6 +139,30 @@ def config_from_args(args: argparse.Namespace):
     )
 
 
+def choose_loader(args: argparse.Namespace, train_shards, *, verbose: bool) -> StreamConfig | None:
+    """The stream config, or None for the in-memory loader, and one line saying which and why."""
+    from vopdata.errors import ConfigError
+    from vopdata.train.loop import Distributed
+
+    if args.stream_above is None or not args.stream_above > 0:
+        raise ConfigError(f"--stream-above: must be > 0 GB, got {args.stream_above}")
+    size = sum(os.path.getsize(s) for s in train_shards)
+    limit = args.stream_above * 1e9
+    streamed = args.stream if args.stream is not None else size > limit
+    why = (
+        ("--stream" if args.stream else "--no-stream")
+        if args.stream is not None
+        else f"{size / 1e9:.3g} GB of training shards {'>' if streamed else '<='} "
+        f"--stream-above {args.stream_above:g} GB"
+    )
+    stream = None
+    if streamed:
+        stream = StreamConfig(shuffle_buffer=args.shuffle_buffer, workers=args.loader_workers)
+    if verbose and Distributed.from_env().main:
+        print(f"loader: {'stream' if streamed else 'in-memory'} ({why})", flush=True)
+    return stream
+
+
 def run(args: argparse.Namespace) -> int:
     """Resolve the config, split by shard (chains kept whole), train; returns the exit code."""
     from vopdata.train.data import expand_paths, shard_groups, split_shards
@@ -124,7 +179,10 @@ def run(args: argparse.Namespace) -> int:
         seed=config.seed,
         groups=shard_groups(shards),
     )
-    result = train(config, split, args.out, restart=args.restart, verbose=not args.quiet)
+    stream = choose_loader(args, split.train, verbose=not args.quiet)
+    result = train(
+        config, split, args.out, restart=args.restart, verbose=not args.quiet, stream=stream
+    )
     if args.json and Distributed.from_env().main:
         print(
             json.dumps(

@@ -276,6 +276,7 @@ def train(
     restart: bool = False,
     on_step: Callable[[int], None] | None = None,
     verbose: bool = True,
+    stream=None,
 ) -> TrainResult:
     """Train (or resume) a VOP-Net run in ``out``.
 
@@ -288,6 +289,8 @@ def train(
         on_step: called with the completed step count after every step (tests use it to kill
             a run in the middle).
         verbose: print one progress line per log record (rank 0).
+        stream: a :class:`~vopdata.train.stream.StreamConfig` to stream the training shards
+            (bounded memory) instead of loading them all; None: the in-memory path.
 
     Returns:
         A :class:`TrainResult`.
@@ -302,7 +305,7 @@ def train(
     torch.set_num_threads(threads)
     created_group = _init_distributed(dist_info, device)
     try:
-        return _train(config, split, out, dist_info, device, restart, on_step, verbose)
+        return _train(config, split, out, dist_info, device, restart, on_step, verbose, stream)
     finally:
         if created_group:
             import torch.distributed as dist
@@ -310,18 +313,29 @@ def train(
             dist.destroy_process_group()
 
 
-def _train(config, split, out, dist_info, device, restart, on_step, verbose) -> TrainResult:
+def _train(config, split, out, dist_info, device, restart, on_step, verbose, stream) -> TrainResult:
     t_setup = time.perf_counter()
     last_path, best_path, log_path = out / "last.pt", out / "best.pt", out / "log.jsonl"
     ckpt = None
     if last_path.exists() and not restart:
         ckpt = read_checkpoint(last_path)
         _check_resume(ckpt, config, split, last_path)
+        from vopdata.train.stream import check_resume
+
+        check_resume(ckpt, stream, last_path)
     # ---- data: both sides of the split, one label set, unlabelled samples dropped
     from vopdata.io import load_samples
 
-    train_arr = load_samples(list(split.train), history=config.history, label_set=config.label_set)
-    val_arr = load_samples(list(split.val), history=config.history, label_set=config.label_set)
+    # Streaming reads only its first shard here, for the label set and the model's shapes.
+    train_in = list(split.train) if stream is None else list(split.train[:1])
+    if stream is None:
+        val_in = list(split.val)
+    else:
+        from vopdata.train.stream import val_shards
+
+        val_in = val_shards(split.val, config.val_max_samples)
+    train_arr = load_samples(train_in, history=config.history, label_set=config.label_set)
+    val_arr = load_samples(val_in, history=config.history, label_set=config.label_set)
     label_set = choose_label_set(train_arr, config.label_set, "DATA")
     if label_set not in val_arr.labels:
         # The validation shards may be held out of DATA: say which files, not only "--val".
@@ -350,7 +364,7 @@ def _train(config, split, out, dist_info, device, restart, on_step, verbose) -> 
             for p in (last_path, best_path, log_path):
                 p.unlink(missing_ok=True)
     _barrier(dist_info)
-    if device.type == "cuda":
+    if device.type == "cuda" and stream is None:
         # Gather batches on the GPU when the columns fit comfortably; else copy each batch.
         free, _ = torch.cuda.mem_get_info(device)
         if train_data.nbytes() + val_data.nbytes() < 0.4 * free:
@@ -385,6 +399,21 @@ def _train(config, split, out, dist_info, device, restart, on_step, verbose) -> 
         len(train_data), config.batch_size, config.seed, dist_info.rank, dist_info.world
     )
     global_batch = plan.batch_size
+    batches = None
+    if stream is not None:
+        from vopdata.train.stream import ShardStream, StreamBatches, resume_position
+
+        start, offset, note = resume_position(
+            (ckpt or {}).get("stream"), rank=dist_info.rank, world=dist_info.world, config=stream
+        )
+        if note and verbose and dist_info.main:
+            print(f"resume: {note}", flush=True)
+        batches = StreamBatches(
+            ShardStream(split.train, label_set=label_set, history=config.history,
+                        ego_motion=config.ego_motion, batch=global_batch // dist_info.world,
+                        seed=config.seed, rank=dist_info.rank, world=dist_info.world,
+                        config=stream, start=start, offset=offset)
+        )  # fmt: skip
 
     # rerun cannot append to an .rrd: a resumed run writes its own file next to the first.
     rrd = out / ("scalars.rrd" if ckpt is None else f"scalars-from-{step}.rrd")
@@ -398,6 +427,7 @@ def _train(config, split, out, dist_info, device, restart, on_step, verbose) -> 
         "data": split.to_dict(),
         "git_commit": commit,
         "world_size": dist_info.world,
+        "stream_config": None if stream is None else stream.to_dict(),
     }
 
     def say(msg: str) -> None:
@@ -413,7 +443,7 @@ def _train(config, split, out, dist_info, device, restart, on_step, verbose) -> 
             "metrics": metrics,
             "best": best,
             "step": step,
-            "epoch": plan.epoch_of(max(0, step - 1)),
+            "epoch": plan.epoch_of(max(0, step - 1)) if batches is None else batches.epoch,
             "samples_seen": samples_seen,
             "elapsed_s": elapsed,
             "rng": rng[0],
@@ -447,20 +477,27 @@ def _train(config, split, out, dist_info, device, restart, on_step, verbose) -> 
 
     def save_last() -> None:
         rng = gather_rng_states(dist_info)  # a collective: every rank takes part
+        body = checkpoint_body(rng)
+        if batches is not None:  # where each rank's stream stands (also a collective)
+            from vopdata.train.stream import gather_positions
+
+            body["stream"] = gather_positions(batches, dist_info.world, stream)
         if dist_info.main:
-            save_checkpoint(last_path, checkpoint_body(rng))
+            save_checkpoint(last_path, body)
         _barrier(dist_info)
 
     header = {
-        "train_samples": len(train_data),
+        # A stream learns its sample count only as it reads; the shards' total is logged instead.
+        "train_samples": len(train_data) if batches is None else None,
         "val_samples": len(val_data),
-        "dropped_train": train_data.dropped,
+        "dropped_train": train_data.dropped if batches is None else None,
         "dropped_val": val_data.dropped,
         "label_set": label_set,
         "world_size": dist_info.world,
         "device": str(device),
         "global_batch": global_batch,
-        "steps_per_epoch": plan.steps_per_epoch,
+        "steps_per_epoch": plan.steps_per_epoch if batches is None else None,
+        "loader": "in-memory" if batches is None else "stream",
         "setup_s": time.perf_counter() - t_setup,
     }
     if ckpt is None:
@@ -469,9 +506,15 @@ def _train(config, split, out, dist_info, device, restart, on_step, verbose) -> 
         )
     else:
         log.write("resume", step=step, **header)
+    what = (
+        f"{len(train_data)} train samples ({len(split.train)} shards, {train_data.dropped} "
+        "unlabelled dropped)"
+        if batches is None
+        else f"{len(split.train)} train shards streamed ({stream.workers} loader worker(s), "
+        f"shuffle buffer {stream.shuffle_buffer})"
+    )
     say(
-        f"{'resume at step ' + str(step) if ckpt else 'start'}: {len(train_data)} train samples "
-        f"({len(split.train)} shards, {train_data.dropped} unlabelled dropped), {len(val_data)} val "
+        f"{'resume at step ' + str(step) if ckpt else 'start'}: {what}, {len(val_data)} val "
         f"({len(split.val)} shards, {val_data.dropped} dropped), label set {label_set}, "
         f"{dist_info.world} process(es) on {device}"
     )
@@ -492,8 +535,11 @@ def _train(config, split, out, dist_info, device, restart, on_step, verbose) -> 
         lr = learning_rate(config, step, elapsed)
         for group in optimizer.param_groups:
             group["lr"] = lr
-        idx = plan.rows(step).to(train_data.history.device)
-        scans, target, odom = train_data.gather(idx)
+        if batches is None:
+            idx = plan.rows(step).to(train_data.history.device)
+            scans, target, odom = train_data.gather(idx)
+        else:
+            scans, target, odom = batches.next()
         scans = scans.to(device, non_blocking=True)
         target = target.to(device, non_blocking=True)
         if odom is not None:
@@ -525,7 +571,7 @@ def _train(config, split, out, dist_info, device, restart, on_step, verbose) -> 
             n = max(1, sums["n"])
             rec = {
                 "step": step,
-                "epoch": plan.epoch_of(step - 1),
+                "epoch": plan.epoch_of(step - 1) if batches is None else batches.epoch,
                 "samples_seen": samples_seen,
                 "loss": float(sums["loss"]) / n,
                 "iou": float(sums["iou"]) / n,
@@ -554,6 +600,8 @@ def _train(config, split, out, dist_info, device, restart, on_step, verbose) -> 
     if stopped != "complete":
         run_validation()
         save_last()
+    if batches is not None:
+        batches.close()
     log.write(
         "end", step=step, stopped=stopped, samples_seen=samples_seen, elapsed_s=elapsed, best=best
     )

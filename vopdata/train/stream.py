@@ -1,0 +1,460 @@
+"""Streaming training data: shards read one at a time, mixed through a bounded shuffle buffer.
+
+The in-memory path (:mod:`vopdata.train.data`) loads every training shard into one
+``SampleArrays``; this one never holds more than the shuffle buffer plus the shard being read,
+so a process's memory does not grow with the dataset. It is a plain
+:class:`torch.utils.data.IterableDataset` (no extra library: the order, the shard assignment and
+the resumable position all need to be pure functions of our own inputs, which a generic
+streaming library would hide behind its own state).
+
+Order. Epoch ``e`` permutes the shard list with ``(seed, e)``; the ``S = world * workers``
+loader slots (slot ``rank * workers + worker``) take every S-th shard of that permutation, so
+every shard is read exactly once per epoch, by one worker of one rank. A worker reads its
+shards in turn, builds each shard's histories exactly as :func:`vopdata.io.load_samples` does
+(inside the shard: an episode that continues into the next shard of its chain starts a new,
+clamped history there, the same as on the in-memory path), keeps the labelled samples, and
+draws batches of ``batch_size // world`` at random from its buffer once it holds
+``shuffle_buffer`` samples more than a batch. At the end of its shards it empties the buffer in
+batches and drops the tail that does not fill one. Every draw uses a generator seeded by
+``(seed, epoch, world, workers, slot)``, so the order is a pure function of (seed, epoch, world
+size, worker count).
+
+Position. Each batch carries the state of its worker right after it: epoch, the next shard of
+the worker's list, the generator's state and the buffer as (list position, row) ids. The
+trainer keeps the latest state per worker and stores it in ``last.pt``; a resumed stream
+rebuilds each buffer by re-reading only the shards whose rows are still in it, then continues
+where it stopped.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import torch
+
+from vopdata.errors import ConfigError, VopdataError
+
+__all__ = [
+    "StreamConfig",
+    "ShardStream",
+    "StreamBatches",
+    "worker_shards",
+    "shard_samples",
+    "STREAM_ABOVE_BYTES",
+]
+
+# Above this many bytes of training shards `vopdata train` streams by itself. Decoded samples
+# take about 2.3x their on-disk size, plus the decoded-array cache: 8 GB of shards is ~20 GB.
+STREAM_ABOVE_BYTES = 8_000_000_000
+
+
+@dataclass(frozen=True)
+class StreamConfig:
+    """How the streaming loader reads (all of it decides the batch order, so resumes check it).
+
+    Attributes:
+        shuffle_buffer: samples each loader worker holds to draw batches from (>= 0).
+        workers: DataLoader worker processes per rank (0: read in the training process).
+        prefetch: batches each worker prepares ahead (DataLoader ``prefetch_factor``).
+    """
+
+    shuffle_buffer: int = 8192
+    workers: int = 2
+    prefetch: int = 2
+
+    def __post_init__(self) -> None:
+        def need(ok: bool, name: str, what: str) -> None:
+            if not ok:
+                raise ConfigError(f"stream config: {name}={getattr(self, name)!r} {what}")
+
+        def is_int(v) -> bool:
+            return isinstance(v, int) and not isinstance(v, bool)
+
+        need(is_int(self.shuffle_buffer) and self.shuffle_buffer >= 0, "shuffle_buffer", ">= 0")
+        need(is_int(self.workers) and 0 <= self.workers <= 64, "workers", "must be 0..64")
+        need(is_int(self.prefetch) and self.prefetch >= 1, "prefetch", "must be >= 1")
+
+    @property
+    def slots_per_rank(self) -> int:
+        return max(1, self.workers)
+
+    def to_dict(self) -> dict[str, int]:
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, values: Mapping[str, Any], source: str = "stream config") -> StreamConfig:
+        names = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(values) - names)
+        if unknown:
+            raise ConfigError(f"{source}: unknown key {unknown[0]!r}; known: {sorted(names)}")
+        return cls(**dict(values))
+
+
+def worker_shards(n_shards: int, *, seed: int, epoch: int, slot: int, slots: int) -> np.ndarray:
+    """Indices (into the sorted shard list) that loader slot ``slot`` of ``slots`` reads in ``epoch``."""
+    perm = np.random.default_rng([seed, epoch, 0x57AE]).permutation(n_shards)
+    return perm[slot::slots]
+
+
+def shard_samples(
+    path: str, *, label_set: str, history: int, ego_motion: bool
+) -> dict[str, np.ndarray]:
+    """One shard's labelled samples with their histories gathered, as the in-memory path builds them.
+
+    Returns:
+        ``scans`` (S, T, N) float32, ``target`` (S, d, 2) float32 and, with ``ego_motion``,
+        ``odom`` (S, T, 3) float32; S = 0 when no sample of the shard carries a label.
+    """
+    from vopdata.io import load_samples
+    from vopdata.train.data import make_train_arrays
+
+    arr = load_samples([path], history=history, label_set=label_set)
+    if np.isnan(arr.labels[label_set]).any(axis=(1, 2)).all():
+        beams, d = arr.scans.shape[1], arr.label_meta[label_set].directions
+        out = {"scans": np.zeros((0, history, beams), np.float32),
+               "target": np.zeros((0, d, 2), np.float32)}  # fmt: skip
+        if ego_motion:
+            out["odom"] = np.zeros((0, history, 3), np.float32)
+        return out
+    data = make_train_arrays(arr, label_set, ego_motion=ego_motion, what=str(path))
+    scans, target, odom = data.gather(torch.arange(len(data)))  # (S, T, N), (S, d, 2)
+    out = {"scans": scans.numpy(), "target": target.numpy()}
+    if odom is not None:
+        out["odom"] = odom.numpy()  # (S, T, 3)
+    return out
+
+
+class _Buffer:
+    """The shuffle buffer: sample columns plus the (list position, row) id of every sample."""
+
+    def __init__(self) -> None:
+        self.cols: dict[str, np.ndarray] = {}
+        self.ids = np.zeros((0, 2), np.int64)
+        self.n = 0
+
+    def add(self, part: Mapping[str, np.ndarray], ids: np.ndarray) -> None:
+        m = len(ids)
+        if m == 0:
+            return
+        if not self.cols or self.n + m > len(self.ids):
+            cap = max(2 * len(self.ids), self.n + m)
+            self.cols = {k: _grow(self.cols.get(k), v, cap, self.n) for k, v in part.items()}
+            self.ids = _grow(self.ids, ids, cap, self.n)
+        for k, v in part.items():
+            self.cols[k][self.n : self.n + m] = v
+        self.ids[self.n : self.n + m] = ids
+        self.n += m
+
+    def take(self, idx: np.ndarray) -> dict[str, np.ndarray]:
+        """Remove the samples at ``idx`` (distinct positions) and return them, in ``idx`` order."""
+        out = {k: v[idx] for k, v in self.cols.items()}
+        keep = self.n - len(idx)
+        holes = idx[idx < keep]
+        tail = np.arange(keep, self.n)
+        movers = tail[~np.isin(tail, idx)]  # as many as holes: the tail's survivors fill them
+        for v in (*self.cols.values(), self.ids):
+            v[holes] = v[movers]
+        self.n = keep
+        return out
+
+    def clear(self) -> None:
+        self.n = 0
+
+
+def _grow(old: np.ndarray | None, like: np.ndarray, cap: int, n: int) -> np.ndarray:
+    new = np.empty((cap, *like.shape[1:]), like.dtype)
+    if old is not None and n:
+        new[:n] = old[:n]
+    return new
+
+
+def _rng(seed: int, epoch: int, world: int, workers: int, slot: int) -> np.random.Generator:
+    return np.random.default_rng([seed, epoch, world, workers, slot, 0xB0FF])
+
+
+class ShardStream(torch.utils.data.IterableDataset):
+    """Batches of one DDP rank, streamed from shard files (see the module docstring).
+
+    Args:
+        shards: the training shards, sorted (every rank passes the same list).
+        label_set: the label set to train on.
+        history: T, frames per sample.
+        ego_motion: also yield each frame's world pose.
+        batch: samples per batch of this rank (the global batch divided by the world size).
+        seed: the run's seed.
+        rank, world: this process's place in the job.
+        config: the :class:`StreamConfig`.
+        start: logical worker -> the state its last consumed batch carried (a resume).
+        offset: batches already consumed by this rank; worker ``w`` plays logical worker
+            ``(w + offset) % workers`` so that the DataLoader's round robin picks up where it
+            stopped.
+        epochs: stop after this many epochs (None: run on forever; the trainer counts steps).
+    """
+
+    def __init__(
+        self,
+        shards: Sequence[str],
+        *,
+        label_set: str,
+        history: int,
+        ego_motion: bool,
+        batch: int,
+        seed: int,
+        rank: int = 0,
+        world: int = 1,
+        config: StreamConfig = StreamConfig(),
+        start: Mapping[int, Mapping[str, Any]] | None = None,
+        offset: int = 0,
+        epochs: int | None = None,
+    ) -> None:
+        super().__init__()
+        self.shards = [str(s) for s in shards]
+        self.label_set, self.history, self.ego_motion = label_set, history, ego_motion
+        self.batch, self.seed, self.rank, self.world = batch, seed, rank, world
+        self.config = config
+        self.start = dict(start or {})
+        self.offset = offset
+        self.epochs = epochs
+        slots = world * config.slots_per_rank
+        if len(self.shards) < slots:
+            raise ConfigError(
+                f"--loader-workers: {len(self.shards)} training shards cannot feed {world} "
+                f"process(es) x {config.slots_per_rank} loader worker(s) (each needs a shard "
+                "per epoch); lower --loader-workers or use the in-memory path (--no-stream)"
+            )
+
+    def __iter__(self):
+        info = torch.utils.data.get_worker_info()
+        w = self.config.slots_per_rank
+        physical = 0 if info is None else info.id
+        logical = (physical + self.offset) % w
+        try:
+            yield from self._worker(logical, self.start.get(logical))
+        except VopdataError as exc:
+            # Through a DataLoader worker an exception arrives as a traceback; pass the one line.
+            yield {"error": f"{type(exc).__name__}\t{exc}", "worker": logical}
+
+    def _load(self, index: int) -> dict[str, np.ndarray]:
+        return shard_samples(
+            self.shards[index],
+            label_set=self.label_set,
+            history=self.history,
+            ego_motion=self.ego_motion,
+        )
+
+    def _worker(self, logical: int, state: Mapping[str, Any] | None):
+        w = self.config.slots_per_rank
+        slot, slots = self.rank * w + logical, self.world * w
+        b, size = self.batch, self.config.shuffle_buffer
+        buf = _Buffer()
+        if state is None:
+            epoch, nxt, emitted = 0, 0, 0
+            rng = _rng(self.seed, epoch, self.world, w, slot)
+        else:
+            epoch, nxt, emitted = int(state["epoch"]), int(state["next"]), int(state["emitted"])
+            rng = np.random.default_rng()
+            rng.bit_generator.state = json.loads(state["rng"])
+            mine = worker_shards(len(self.shards), seed=self.seed, epoch=epoch, slot=slot,
+                                 slots=slots)  # fmt: skip
+            ids = np.asarray(state["ids"], np.int64).reshape(-1, 2)
+            parts = {k: self._load(int(mine[k])) for k in np.unique(ids[:, 0]).tolist()}
+            for k, row in ids.tolist():  # the buffer back in its saved order
+                buf.add({c: v[row : row + 1] for c, v in parts[k].items()}, np.array([[k, row]]))
+            del parts
+        read: list[int] = []
+        while self.epochs is None or epoch < self.epochs:
+            mine = worker_shards(len(self.shards), seed=self.seed, epoch=epoch, slot=slot,
+                                 slots=slots)  # fmt: skip
+            while True:
+                final = nxt >= len(mine)
+                while buf.n >= b and (final or buf.n - b >= size):
+                    out = buf.take(rng.choice(buf.n, b, replace=False))
+                    emitted += 1
+                    out["worker"] = logical
+                    out["epoch"] = epoch
+                    out["read"] = np.asarray(read, np.int64)
+                    out["state"] = {
+                        "epoch": epoch,
+                        "next": nxt,
+                        "emitted": emitted,
+                        "rng": json.dumps(rng.bit_generator.state),
+                        "ids": buf.ids[: buf.n].copy(),
+                    }
+                    read = []
+                    yield out
+                if final:
+                    break
+                part = self._load(int(mine[nxt]))
+                read.append(int(mine[nxt]))
+                buf.add(part, np.stack([np.full(len(part["target"]), nxt),
+                                        np.arange(len(part["target"]))], axis=1))  # fmt: skip
+                nxt += 1
+            if emitted == 0:
+                from vopdata.errors import DatasetError
+
+                raise DatasetError(
+                    f"{self.shards[int(mine[0])]} and the other shards of loader slot {slot}: "
+                    f"fewer than one batch ({b}) of labelled samples in epoch {epoch}; lower "
+                    "--batch-size or --loader-workers"
+                )
+            buf.clear()
+            epoch, nxt, emitted = epoch + 1, 0, 0
+            rng = _rng(self.seed, epoch, self.world, w, slot)
+
+
+def _reraise(message: str) -> None:
+    import vopdata.errors as errors
+
+    name, _, text = message.partition("\t")
+    cls = getattr(errors, name, errors.VopdataError)
+    raise cls(text)
+
+
+class StreamBatches:
+    """The trainer's side of the stream: a DataLoader over a :class:`ShardStream`, plus its position.
+
+    Args:
+        stream: the rank's :class:`ShardStream` (its ``start``/``offset`` set for a resume).
+    """
+
+    def __init__(self, stream: ShardStream) -> None:
+        cfg = stream.config
+        self.stream = stream
+        self.workers = cfg.workers
+        self.consumed = stream.offset
+        self.states: dict[int, Any] = dict(stream.start)
+        self.epoch = min((int(s["epoch"]) for s in self.states.values()), default=0)
+        loader = torch.utils.data.DataLoader(
+            stream,
+            batch_size=None,
+            num_workers=cfg.workers,
+            prefetch_factor=cfg.prefetch if cfg.workers else None,
+            persistent_workers=cfg.workers > 0,
+        )
+        self._it = iter(loader)
+
+    def next(self) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]:
+        """The next batch: scans (b, T, N), target (b, d, 2), odom (b, T, 3) or None."""
+        item = next(self._it)
+        if "error" in item:
+            _reraise(item["error"])
+        self.consumed += 1
+        self.states[int(item["worker"])] = item["state"]
+        self.epoch = int(item["epoch"])
+        return item["scans"], item["target"], item.get("odom")
+
+    def position(self) -> dict[str, Any]:
+        """This rank's position: batches consumed and each worker's latest state."""
+        return {"consumed": self.consumed, "workers": dict(self.states)}
+
+    def close(self) -> None:
+        # Ends the worker processes now rather than at garbage collection.
+        it, self._it = self._it, None
+        if it is not None and hasattr(it, "_shutdown_workers"):
+            it._shutdown_workers()
+
+
+def resume_position(
+    saved: Mapping[str, Any] | None, *, rank: int, world: int, config: StreamConfig
+) -> tuple[dict[int, Any], int, str | None]:
+    """(start states, offset, note) for this rank from a checkpoint's ``stream`` entry.
+
+    A checkpoint written with another world size or loader-worker count cannot continue the
+    same order; the stream then starts over at its epoch's beginning, and ``note`` says so.
+    """
+    if not saved:
+        return {}, 0, None
+    ranks = saved.get("ranks") or []
+    if (
+        saved.get("world") != world
+        or saved.get("config") != config.to_dict()
+        or len(ranks) != world
+    ):
+        return (
+            {},
+            0,
+            (
+                "the checkpoint's stream position was saved with another world size or loader "
+                "config; the stream restarts from epoch 0's order"
+            ),
+        )
+    mine = ranks[rank]
+    return {int(k): v for k, v in mine["workers"].items()}, int(mine["consumed"]), None
+
+
+def gather_positions(batches: StreamBatches, world: int, config: StreamConfig) -> dict[str, Any]:
+    """Every rank's stream position, for ``last.pt`` (a collective under DDP)."""
+    mine = batches.position()
+    ranks: list[Any] = [mine]
+    if world > 1:
+        import torch.distributed as dist
+
+        ranks = [None] * world
+        dist.all_gather_object(ranks, mine)
+    return {"world": world, "config": config.to_dict(), "ranks": ranks}
+
+
+def check_resume(ckpt: Mapping[str, Any], stream: StreamConfig | None, path) -> None:
+    """Refuse to resume a checkpoint trained with another loader (the batch order would differ)."""
+    old = ckpt.get("stream_config")
+    new = None if stream is None else stream.to_dict()
+    if old != new:
+
+        def name(d):
+            return "the in-memory loader" if d is None else f"the stream loader {d}"
+
+        raise ConfigError(
+            f"{path}: cannot resume: trained with {name(old)} but {name(new)} now; use the "
+            "same loader settings (--stream/--no-stream, --shuffle-buffer, --loader-workers), "
+            "another --out, or --restart"
+        )
+
+
+def val_shards(val: Sequence[str], max_samples: int | None) -> list[str]:
+    """The validation shards a streamed run holds in memory, so that memory stays bounded.
+
+    All of them when ``max_samples`` is None; else evenly spread ones (first the middle, then
+    the quarters, ...) until their samples (counted from the MCAP summaries) reach
+    ``max_samples``.
+    """
+    from pathlib import Path
+
+    from vopdata.io.mcapraw import read_summary
+    from vopdata.schema import parse_topic
+
+    val = list(val)
+    if max_samples is None:
+        return val
+    picked, total = [], 0
+    for i in _spread(len(val)):
+        picked.append(val[i])
+        summary = read_summary(Path(val[i]))
+        if summary is None:  # not finalised: its count is unknown, keep reading
+            continue
+        topics, counts = summary
+        total += sum(
+            counts.get(c, 0)
+            for c, t in topics.items()
+            if (p := parse_topic(t)) and p.kind == "scan"
+        )
+        if total >= max_samples:
+            break
+    return sorted(picked)
+
+
+def _spread(n: int) -> list[int]:
+    """0..n-1 in an order whose every prefix is spread evenly over the range."""
+    out, seen, k = [], set(), 1
+    while len(out) < n:
+        for j in range(k):
+            i = min(n - 1, (2 * j + 1) * n // (2 * k))
+            if i not in seen:
+                seen.add(i)
+                out.append(i)
+        k *= 2
+    return out
