@@ -32,10 +32,17 @@ def sha256_file(path: str | os.PathLike) -> str:
 def list_shards(path: str | os.PathLike) -> list[Path]:
     """The complete shards at ``path``: a shard file itself, or a folder's ``*.mcap``, sorted.
 
+    A remote URL (``s3://``, ``gs://``, ...) gives its shards' URLs as strings, nothing fetched
+    (see :mod:`vopdata.io.remote`); ``file://`` URLs are local paths.
+
     Raises:
         DatasetError: the path does not exist or holds no shards.
     """
-    p = Path(path)
+    from vopdata.io import remote
+
+    if remote.is_remote(path):
+        return remote.shard_urls(str(path))
+    p = Path(remote.localize(path))
     if p.is_file():
         return [p]
     if not p.is_dir():
@@ -104,11 +111,21 @@ def read_manifest(folder: str | os.PathLike) -> dict | None:
     Raises:
         DatasetError: the manifest exists but is not valid JSON.
     """
-    f = Path(folder) / MANIFEST
+    from vopdata.io import remote
+
+    if remote.is_remote(folder):
+        url = f"{str(folder).rstrip('/')}/{MANIFEST}"
+        text = remote.read_text(url)
+        return None if text is None else _parse_manifest(url, text)
+    f = Path(remote.localize(folder)) / MANIFEST
     if not f.is_file():
         return None
+    return _parse_manifest(f, f.read_text())
+
+
+def _parse_manifest(f, text: str) -> dict:
     try:
-        return json.loads(f.read_text())
+        return json.loads(text)
     except json.JSONDecodeError as exc:
         raise DatasetError(
             f"{f}: not valid JSON ({exc.msg} at line {exc.lineno}); delete it and run "

@@ -13,11 +13,16 @@ from vopdata.schema import Version, parse_topic
 
 def dataset_info(path: str) -> dict:
     """Summary of a shard or dataset folder, with or without a manifest."""
-    from vopdata.io import list_shards, load_shard, read_manifest
+    from vopdata.io import list_shards, load_shard, read_manifest, remote
 
-    root = Path(path)
+    # A URL's shards are fetched one at a time through the capped cache (vopdata.io.remote).
+    url = remote.is_remote(path)
+    root = path if url else Path(remote.localize(path))
     files = list_shards(root)
-    manifest = read_manifest(root) if root.is_dir() else None
+    folder = not str(path).endswith(".mcap") if url else root.is_dir()
+    manifest = read_manifest(root) if folder else None
+    size = 0
+    entries = []
     samples = envs = episodes = 0
     topics: set[str] = set()
     label_sets: set[str] = set()
@@ -25,6 +30,9 @@ def dataset_info(path: str) -> dict:
     versions: set[str] = set()
     damaged = []
     for f in files:
+        f = remote.fetch(f) if url else f
+        size += f.stat().st_size
+        entries += cache_entries(f)
         cols = load_shard(f)  # decoded once; a cached shard is only hashed
         versions.add(cols.schema_version)
         topics.update(f"/env_*/{p.kind}" if (p := parse_topic(t)) else t for t in cols.topics)
@@ -40,8 +48,6 @@ def dataset_info(path: str) -> dict:
             scenario_mix[names[int(i)]] += int(c)
         if cols.damage:
             damaged.append(f"{f.name}: {cols.damage}")
-    size = sum(f.stat().st_size for f in files)
-    entries = [e for f in files for e in cache_entries(f)]
     return {
         "path": str(root),
         "schema_version": str(max(map(Version.parse, versions))) if versions else None,

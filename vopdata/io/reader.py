@@ -322,8 +322,13 @@ def cache_entries(path: str | os.PathLike) -> list[Path]:
 
 
 def load_shard(path: str | os.PathLike, *, cache: bool = True) -> ShardColumns:
-    """Decode a shard, through the cache when possible (rebuilt when the shard's sha256 changes)."""
-    path = Path(path)
+    """Decode a shard, through the cache when possible (rebuilt when the shard's sha256 changes).
+
+    A remote URL is first fetched into the capped local cache (:func:`vopdata.io.remote.fetch`).
+    """
+    from vopdata.io import remote
+
+    path = remote.fetch(str(path)) if remote.is_remote(path) else Path(remote.localize(path))
     if not cache or not cache_enabled():
         return decode_shard(path)
     digest = sha256_file(path)

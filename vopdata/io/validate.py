@@ -94,13 +94,17 @@ def validate_shard(path: Path) -> list[str]:
 
 def validate(path: str) -> list[str]:
     """Problems of a shard or dataset folder (empty when valid)."""
-    from vopdata.io import list_shards, read_manifest
+    from vopdata.io import list_shards, read_manifest, remote
     from vopdata.io.dataset import sha256_file
 
-    root = Path(path)
+    url = remote.is_remote(path)
+    root = path if url else Path(remote.localize(path))
     try:
         files = list_shards(root)
-        manifest = read_manifest(root) if root.is_dir() else None
+        folder = not str(path).endswith(".mcap") if url else root.is_dir()
+        manifest = read_manifest(root) if folder else None
+        if url:  # fetched one at a time through the capped cache; named as on the server
+            files = [_Fetched(u) for u in files]
     except VopdataError as exc:
         return [str(exc)]
     out: list[str] = []
@@ -111,10 +115,33 @@ def validate(path: str) -> list[str]:
             if entry is None:
                 out.append(f"{f.name}: not in manifest.json; run `vopdata label` or re-collect "
                            "to rebuild it")  # fmt: skip
-            elif sha256_file(f) != entry.get("sha256"):
+            elif sha256_file(_local(f)) != entry.get("sha256"):
                 out.append(f"{f.name}: sha256 differs from manifest.json (modified or damaged)")
         for missing in listed:
             out.append(f"{missing}: listed in manifest.json but missing from the folder")
     for f in files:
-        out.extend(validate_shard(f))
+        try:
+            out.extend(validate_shard(_local(f)))
+        except VopdataError as exc:  # a fetch that failed after its retries
+            out.append(str(exc))
     return out
+
+
+class _Fetched:
+    """A remote shard: its name on the server, its local copy fetched on first use."""
+
+    def __init__(self, url: str) -> None:
+        from vopdata.io.remote import url_name
+
+        self.url, self.name = url, url_name(url)
+        self.path: Path | None = None
+
+
+def _local(f) -> Path:
+    if isinstance(f, _Fetched):
+        from vopdata.io.remote import fetch
+
+        if f.path is None or not f.path.is_file():  # fetched once, unless the cap evicted it
+            f.path = fetch(f.url)
+        return f.path
+    return f

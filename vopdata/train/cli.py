@@ -146,7 +146,11 @@ def choose_loader(args: argparse.Namespace, train_shards, *, verbose: bool) -> S
 
     if args.stream_above is None or not args.stream_above > 0:
         raise ConfigError(f"--stream-above: must be > 0 GB, got {args.stream_above}")
-    size = sum(os.path.getsize(s) for s in train_shards)
+    from vopdata.io import remote
+
+    urls = [s for s in train_shards if remote.is_remote(s)]
+    size = sum(os.path.getsize(s) for s in train_shards if not remote.is_remote(s))
+    size += sum(remote.sizes(urls)) if urls else 0
     limit = args.stream_above * 1e9
     streamed = args.stream if args.stream is not None else size > limit
     why = (

@@ -62,10 +62,11 @@ def expand_paths(paths: Iterable[str | Path], what: str = "DATA") -> list[str]:
 
     out: set[str] = set()
     for p in paths:
-        found = list_shards(Path(p))
+        found = list_shards(p)
         if not found:
             raise DatasetError(f"{what} {p}: holds no complete shard (*.mcap)")
-        out.update(str(Path(s).resolve()) for s in found)
+        # Remote shards stay URLs (fetched when read); local ones become absolute paths.
+        out.update(s if isinstance(s, str) else str(Path(s).resolve()) for s in found)
     if not out:
         raise DatasetError(f"{what}: no shard given")
     return sorted(out)
@@ -81,24 +82,24 @@ def shard_groups(shards: Sequence[str]) -> list[str]:
     """
     from vopdata.io import read_manifest
 
-    chain_of_folder: dict[Path, int] = {}
+    chain_of_folder: dict[str, int] = {}
     keys = []
     for s in shards:
-        p = Path(s)
-        if p.parent not in chain_of_folder:
+        parent, _, name = str(s).rpartition("/")  # a local path or a URL alike
+        if parent not in chain_of_folder:
             try:
-                manifest = read_manifest(p.parent) or {}
+                manifest = read_manifest(parent) or {}
             except DatasetError:
                 manifest = {}
             cfg = (manifest.get("generator") or {}).get("config") or {}
             chain = cfg.get("chain_shards", 1)
-            chain_of_folder[p.parent] = chain if isinstance(chain, int) and chain > 1 else 1
-        chain = chain_of_folder[p.parent]
-        m = re.fullmatch(r"shard-(\d+)\.mcap", p.name)
+            chain_of_folder[parent] = chain if isinstance(chain, int) and chain > 1 else 1
+        chain = chain_of_folder[parent]
+        m = re.fullmatch(r"shard-(\d+)\.mcap", name)
         if chain > 1 and m:
-            keys.append(f"{p.parent}#chain{int(m.group(1)) // chain}")
+            keys.append(f"{parent}#chain{int(m.group(1)) // chain}")
         else:
-            keys.append(str(p))
+            keys.append(str(s))
     return keys
 
 

@@ -425,6 +425,7 @@ def val_shards(val: Sequence[str], max_samples: int | None) -> list[str]:
     from pathlib import Path
 
     from vopdata.io.mcapraw import read_summary
+    from vopdata.io.remote import fetch, is_remote
     from vopdata.schema import parse_topic
 
     val = list(val)
@@ -433,7 +434,7 @@ def val_shards(val: Sequence[str], max_samples: int | None) -> list[str]:
     picked, total = [], 0
     for i in _spread(len(val)):
         picked.append(val[i])
-        summary = read_summary(Path(val[i]))
+        summary = read_summary(fetch(val[i]) if is_remote(val[i]) else Path(val[i]))
         if summary is None:  # not finalised: its count is unknown, keep reading
             continue
         topics, counts = summary
