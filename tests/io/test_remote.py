@@ -116,7 +116,8 @@ def test_train_streams_from_s3_and_eval_reads_it(s3, capsys, tmp_path):
     assert json.loads(out)["samples"] > 0
 
 
-def test_a_read_failing_mid_shard_is_retried_then_one_line(tmp_path, monkeypatch, capsys):
+def _one_shard_server(tmp_path, monkeypatch):
+    """(a moto server holding one shard at s3://BUCKET/x/a.mcap, its port, the local shard)."""
     import boto3
 
     local = write_dataset(tmp_path / "ds", shards=1, steps=60, envs=4)
@@ -126,11 +127,15 @@ def test_a_read_failing_mid_shard_is_retried_then_one_line(tmp_path, monkeypatch
     host, port = server.get_host_and_port()
     _env(monkeypatch, f"http://{host}:{port}", tmp_path)
     _fresh_s3fs()
-    boto3.client("s3", endpoint_url=f"http://{host}:{port}").create_bucket(Bucket=BUCKET)
-    boto3.client("s3", endpoint_url=f"http://{host}:{port}").upload_file(
-        str(shard), BUCKET, "x/a.mcap"
-    )
+    client = boto3.client("s3", endpoint_url=f"http://{host}:{port}")
+    client.create_bucket(Bucket=BUCKET)
+    client.upload_file(str(shard), BUCKET, "x/a.mcap")
     monkeypatch.setattr(remote, "BLOCK", 16 << 10)  # several reads per shard
+    return server, port, shard
+
+
+def test_a_read_failing_mid_shard_is_retried_then_one_line(tmp_path, monkeypatch, capsys):
+    server, _, _ = _one_shard_server(tmp_path, monkeypatch)
     url = f"s3://{BUCKET}/x/a.mcap"
     seen = []
 
@@ -158,21 +163,8 @@ def test_a_read_failing_mid_shard_is_retried_then_one_line(tmp_path, monkeypatch
 def test_a_retry_after_the_server_returns_fetches_the_whole_shard(tmp_path, monkeypatch, capsys):
     import threading
 
-    import boto3
-
-    local = write_dataset(tmp_path / "ds", shards=1, steps=60, envs=4)
-    shard = next(local.glob("*.mcap"))
-    server = moto_server.ThreadedMotoServer(ip_address="127.0.0.1", port=0)
-    server.start()
-    host, port = server.get_host_and_port()
-    _env(monkeypatch, f"http://{host}:{port}", tmp_path)
+    server, port, shard = _one_shard_server(tmp_path, monkeypatch)
     monkeypatch.setenv("VOPDATA_REMOTE_BACKOFF_S", "0.5")
-    _fresh_s3fs()
-    boto3.client("s3", endpoint_url=f"http://{host}:{port}").create_bucket(Bucket=BUCKET)
-    boto3.client("s3", endpoint_url=f"http://{host}:{port}").upload_file(
-        str(shard), BUCKET, "x/a.mcap"
-    )
-    monkeypatch.setattr(remote, "BLOCK", 16 << 10)
     servers = [server]
 
     def restart():  # moto keeps its buckets in-process: a new server on the port serves them

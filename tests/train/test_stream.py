@@ -159,8 +159,19 @@ def test_streamed_metrics_match_the_in_memory_run(tmp_path):
 def test_too_few_shards_for_the_workers_is_one_line(chained):
     with pytest.raises(ConfigError, match="--loader-workers: 6 training shards cannot feed"):
         _stream(expand_paths([chained]), world=2, config=StreamConfig(workers=4))
-    with pytest.raises(ConfigError, match="stream config: shuffle_buffer=-1"):
+    with pytest.raises(
+        ConfigError, match="stream config: shuffle_buffer=-1 \\(--shuffle-buffer\\) >= 0"
+    ):
         StreamConfig(shuffle_buffer=-1)
+
+
+def test_a_dataloader_with_another_worker_count_is_refused(chained):
+    # Read in-process while configured for 2 workers, it would read only one slot's shards.
+    items = list(_stream(expand_paths([chained]), config=StreamConfig(workers=2)))
+    assert len(items) == 1 and items[0]["error"] == (
+        "ConfigError\tstream: read by 0 DataLoader worker(s) but configured for 2; pass "
+        "num_workers=config.workers (StreamBatches does)"
+    )
 
 
 def test_a_worker_without_a_full_batch_is_one_line(chained):

@@ -412,7 +412,8 @@ def _train(config, split, out, dist_info, device, restart, on_step, verbose, str
             ShardStream(split.train, label_set=label_set, history=config.history,
                         ego_motion=config.ego_motion, batch=global_batch // dist_info.world,
                         seed=config.seed, rank=dist_info.rank, world=dist_info.world,
-                        config=stream, start=start, offset=offset)
+                        config=stream, start=start, offset=offset),
+            pin_memory=device.type == "cuda",
         )  # fmt: skip
 
     # rerun cannot append to an .rrd: a resumed run writes its own file next to the first.

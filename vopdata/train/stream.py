@@ -68,9 +68,12 @@ class StreamConfig:
     prefetch: int = 2
 
     def __post_init__(self) -> None:
+        flags = {"shuffle_buffer": "--shuffle-buffer", "workers": "--loader-workers"}
+
         def need(ok: bool, name: str, what: str) -> None:
             if not ok:
-                raise ConfigError(f"stream config: {name}={getattr(self, name)!r} {what}")
+                flag = f" ({flags[name]})" if name in flags else ""
+                raise ConfigError(f"stream config: {name}={getattr(self, name)!r}{flag} {what}")
 
         def is_int(v) -> bool:
             return isinstance(v, int) and not isinstance(v, bool)
@@ -234,6 +237,13 @@ class ShardStream(torch.utils.data.IterableDataset):
         physical = 0 if info is None else info.id
         logical = (physical + self.offset) % w
         try:
+            if (1 if info is None else info.num_workers) != w:
+                # Another worker count would skip some shards' slots and read others twice.
+                raise ConfigError(
+                    f"stream: read by {0 if info is None else info.num_workers} DataLoader "
+                    f"worker(s) but configured for {self.config.workers}; pass "
+                    "num_workers=config.workers (StreamBatches does)"
+                )
             yield from self._worker(logical, self.start.get(logical))
         except VopdataError as exc:
             # Through a DataLoader worker an exception arrives as a traceback; pass the one line.
@@ -320,9 +330,10 @@ class StreamBatches:
 
     Args:
         stream: the rank's :class:`ShardStream` (its ``start``/``offset`` set for a resume).
+        pin_memory: hand batches over in pinned memory (for a CUDA device).
     """
 
-    def __init__(self, stream: ShardStream) -> None:
+    def __init__(self, stream: ShardStream, *, pin_memory: bool = False) -> None:
         cfg = stream.config
         self.stream = stream
         self.workers = cfg.workers
@@ -335,6 +346,7 @@ class StreamBatches:
             num_workers=cfg.workers,
             prefetch_factor=cfg.prefetch if cfg.workers else None,
             persistent_workers=cfg.workers > 0,
+            pin_memory=pin_memory,
         )
         self._it = iter(loader)
 
