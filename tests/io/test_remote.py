@@ -96,6 +96,15 @@ def test_info_and_validate_read_s3_through_a_capped_cache(s3, capsys, monkeypatc
     )
 
 
+def test_file_urls_are_local_paths(s3, capsys):
+    _, local = s3
+    rc, out, _ = _cli(capsys, "info", f"file://{local}", "--json")
+    got = json.loads(out)
+    rc_local, want, _ = _cli(capsys, "info", str(local), "--json")
+    assert rc == rc_local == 0 and got["samples"] == json.loads(want)["samples"] > 0
+    assert got["cache_dirs"] == [str(local / ".vopdata-cache")]  # read in place, not fetched
+
+
 def test_train_streams_from_s3_and_eval_reads_it(s3, capsys, tmp_path):
     url, _ = s3
     cfg = tmp_path / "c.json"

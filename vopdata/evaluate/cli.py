@@ -26,7 +26,9 @@ def register(subparsers) -> argparse.ArgumentParser:
         metavar="CKPT",
         help="checkpoint .pt, TorchScript export, .pt2 program, or baseline:static / baseline:cluster",
     )
-    p.add_argument("data", metavar="DATA", nargs="+", help="shard files or dataset folders")
+    p.add_argument(
+        "data", metavar="DATA", nargs="+", help="shard files or dataset folders (paths or URLs)"
+    )
     p.add_argument("--json", action="store_true", help="print one JSON object instead of a table")
     p.add_argument(
         "--label-set",

@@ -16,7 +16,7 @@ def register(sub) -> None:
 
 def _register_info(sub) -> None:
     p = sub.add_parser("info", help="summarise a shard or dataset folder")
-    p.add_argument("path", help="dataset folder or shard")
+    p.add_argument("path", help="dataset folder or shard (a path or an s3://, gs://, file:// URL)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.add_argument("--clear-cache", action="store_true",
                    help="delete the shards' decoded-array cache instead (it is rebuilt on the "
@@ -69,7 +69,7 @@ def _size(n: int) -> str:
 
 def _register_validate(sub) -> None:
     p = sub.add_parser("validate", help="check shards: version, checksums, time, NaNs, labels")
-    p.add_argument("path", help="dataset folder or shard")
+    p.add_argument("path", help="dataset folder or shard (a path or an s3://, gs://, file:// URL)")
     p.set_defaults(func=run_validate)
 
 

@@ -18,7 +18,12 @@ __all__ = ["add_arguments", "register", "run", "config_from_args"]
 
 def add_arguments(p: argparse.ArgumentParser) -> argparse.ArgumentParser:
     """Add the trainer's arguments to ``p`` (shared by ``vopdata train`` and train_vopnet.py)."""
-    p.add_argument("data", metavar="DATA", nargs="+", help="training shards or dataset folders")
+    p.add_argument(
+        "data",
+        metavar="DATA",
+        nargs="+",
+        help="training shards or dataset folders (paths or s3://, gs://, file:// URLs)",
+    )
     p.add_argument(
         "--out", required=True, metavar="RUN", help="run folder (last.pt, best.pt, log.jsonl)"
     )
