@@ -9,7 +9,8 @@ written through the real :class:`~vopdata.io.ShardWriter`):
   process (0 workers) and through 1 and 2 DataLoader worker processes, per worker; decoded-array cache off (every shard
   decoded from MCAP) and warm (decoded shards memory-mapped from the cache);
 * **peak RSS** of a fresh process that streams one whole epoch of 10, 100 and 1,000 shards
-  (0 workers, so the process is the loader), against one that loads them in memory;
+  (0 workers, so the process is the loader), against one that loads them in memory, and the
+  same for one shard of the paper's size (1,024 envs x 48 steps);
 * **workers needed**: the default ``vopnet()`` train step measured on this CPU, scaled by
   ``--gpu-factor`` (a stated GPU/CPU speed ratio, so the result is an *estimate*), divided by
   the stream's per-worker rate;
@@ -328,6 +329,14 @@ def main() -> None:
         m = peak_rss("memory", shards[:n], out)
         print(f"| {n:,} | {n * per:,} | {s['rss'] / 1e6:,.0f} MB ({s['samples']:,} streamed in "
               f"{s['s']:.1f} s) | {m['rss'] / 1e6:,.0f} MB |")  # fmt: skip
+
+    # One shard of the paper's size: what a worker holds at once while it feeds that shard in.
+    big = write_shards(out / "paper", 1, 1024, 48)
+    s = peak_rss("stream", big, out)
+    m = peak_rss("memory", big, out)
+    print(f"| 1 paper-size shard (1,024 envs x 48 steps, {big[0].stat().st_size / 1e6:.0f} MB) | "
+          f"{1024 * 48:,} | {s['rss'] / 1e6:,.0f} MB ({s['samples']:,} streamed in {s['s']:.1f} s) "
+          f"| {m['rss'] / 1e6:,.0f} MB |")  # fmt: skip
 
     cpu = model_rate(args.threads)
     worker = rows[0][3][1]  # one worker process, cache off: the cold-read rate

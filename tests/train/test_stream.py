@@ -48,9 +48,11 @@ def _stream(shards, **kw) -> ShardStream:
     return ShardStream(shards, **args)
 
 
-def test_streamed_samples_are_exactly_the_in_memory_ones(chained):
+@pytest.mark.parametrize("piece", [4096, 7])  # whole shards at once, or 7-sample slices
+def test_streamed_samples_are_exactly_the_in_memory_ones(chained, piece, monkeypatch):
     # Histories are built inside each shard as load_samples does, episodes crossing a shard
     # boundary of a chain included: one epoch streams the same multiset of samples.
+    monkeypatch.setattr(ShardStream, "slice_samples", piece)
     shards = expand_paths([chained])
     data = make_train_arrays(load_samples(shards, history=5), LABEL_SET, ego_motion=False)
     want = sorted(_rows(*data.gather(torch.arange(len(data)))[:2]))
@@ -92,8 +94,10 @@ def _take(batches: StreamBatches, n: int) -> list[bytes]:
     return [b"".join(_rows(*batches.next()[:2])) for _ in range(n)]
 
 
-def test_a_resumed_stream_continues_from_its_saved_position(chained):
+@pytest.mark.parametrize("piece", [4096, 13])  # 13: the saved position is inside a shard
+def test_a_resumed_stream_continues_from_its_saved_position(chained, piece, monkeypatch):
     # Two DataLoader worker processes; stop after 5 batches (worker 0 has given 3, worker 1 2).
+    monkeypatch.setattr(ShardStream, "slice_samples", piece)
     shards = expand_paths([chained])
     cfg = StreamConfig(shuffle_buffer=40, workers=2)
     kw = dict(label_set=LABEL_SET, history=5, ego_motion=False, batch=8, seed=3, config=cfg)
@@ -107,6 +111,8 @@ def test_a_resumed_stream_continues_from_its_saved_position(chained):
     saved = json.loads(json.dumps(saved, default=lambda t: t.tolist()))  # as stored, roughly
     start, offset, note = resume_position(saved, rank=0, world=1, config=cfg)
     assert offset == 5 and note is None
+    if piece == 13:
+        assert any(int(st["row"]) > 0 for st in start.values())  # stopped inside a shard
     again = StreamBatches(ShardStream(shards, start=start, offset=offset, **kw))
     assert _take(again, 9) == want[5:]  # past the epoch's end (6 shards / 2 workers) too
     again.close()

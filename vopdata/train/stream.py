@@ -19,8 +19,9 @@ batches and drops the tail that does not fill one. Every draw uses a generator s
 ``(seed, epoch, world, workers, slot)``, so the order is a pure function of (seed, epoch, world
 size, worker count).
 
-Position. Each batch carries the state of its worker right after it: epoch, the next shard of
-the worker's list, the generator's state and the buffer as (list position, row) ids. The
+Position. Each batch carries the state of its worker right after it: epoch, the shard of the
+worker's list being fed into the buffer and its next row, the generator's state and the buffer
+as (list position, row) ids. The
 trainer keeps the latest state per worker and stores it in ``last.pt``; a resumed stream
 rebuilds each buffer by re-reading only the shards whose rows are still in it, then continues
 where it stopped.
@@ -44,7 +45,8 @@ __all__ = [
     "ShardStream",
     "StreamBatches",
     "worker_shards",
-    "shard_samples",
+    "shard_arrays",
+    "gather_samples",
     "STREAM_ABOVE_BYTES",
 ]
 
@@ -104,29 +106,30 @@ def worker_shards(n_shards: int, *, seed: int, epoch: int, slot: int, slots: int
     return perm[slot::slots]
 
 
-def shard_samples(
-    path: str, *, label_set: str, history: int, ego_motion: bool
-) -> dict[str, np.ndarray]:
-    """One shard's labelled samples with their histories gathered, as the in-memory path builds them.
+def shard_arrays(path: str, *, label_set: str, history: int, ego_motion: bool):
+    """One shard's labelled samples as the in-memory path builds them (a :class:`TrainArrays`).
 
-    Returns:
-        ``scans`` (S, T, N) float32, ``target`` (S, d, 2) float32 and, with ``ego_motion``,
-        ``odom`` (S, T, 3) float32; S = 0 when no sample of the shard carries a label.
+    Returns None when no sample of the shard carries a label. The histories are row indices;
+    :func:`gather_samples` turns a slice of them into batch columns.
     """
     from vopdata.io import load_samples
     from vopdata.train.data import make_train_arrays
 
     arr = load_samples([path], history=history, label_set=label_set)
     if np.isnan(arr.labels[label_set]).any(axis=(1, 2)).all():
-        beams, d = arr.scans.shape[1], arr.label_meta[label_set].directions
-        out = {"scans": np.zeros((0, history, beams), np.float32),
-               "target": np.zeros((0, d, 2), np.float32)}  # fmt: skip
-        if ego_motion:
-            out["odom"] = np.zeros((0, history, 3), np.float32)
-        return out
-    data = make_train_arrays(arr, label_set, ego_motion=ego_motion, what=str(path))
-    scans, target, odom = data.gather(torch.arange(len(data)))  # (S, T, N), (S, d, 2)
-    out = {"scans": scans.numpy(), "target": target.numpy()}
+        return None
+    return make_train_arrays(arr, label_set, ego_motion=ego_motion, what=str(path))
+
+
+def gather_samples(data, rows: np.ndarray) -> dict[str, np.ndarray]:
+    """Samples ``rows`` of a :func:`shard_arrays` result with their histories gathered.
+
+    Returns:
+        ``scans`` (S, T, N) float32, ``target`` (S, d, 2) float32 and, with the ego-motion
+        option, ``odom`` (S, T, 3) float32.
+    """
+    scans, target, odom = data.gather(torch.from_numpy(np.asarray(rows, np.int64)))
+    out = {"scans": scans.numpy(), "target": target.numpy()}  # (S, T, N), (S, d, 2)
     if odom is not None:
         out["odom"] = odom.numpy()  # (S, T, 3)
     return out
@@ -183,6 +186,10 @@ def _rng(seed: int, epoch: int, world: int, workers: int, slot: int) -> np.rando
 class ShardStream(torch.utils.data.IterableDataset):
     """Batches of one DDP rank, streamed from shard files (see the module docstring).
 
+    A shard enters the shuffle buffer ``slice_samples`` samples at a time (between slices the
+    buffer gives out what it can), so a worker holds one decoded shard, the buffer and one
+    slice of gathered histories, never a whole shard's gathered histories.
+
     Args:
         shards: the training shards, sorted (every rank passes the same list).
         label_set: the label set to train on.
@@ -198,6 +205,8 @@ class ShardStream(torch.utils.data.IterableDataset):
             stopped.
         epochs: stop after this many epochs (None: run on forever; the trainer counts steps).
     """
+
+    slice_samples = 4096
 
     def __init__(
         self,
@@ -249,8 +258,8 @@ class ShardStream(torch.utils.data.IterableDataset):
             # Through a DataLoader worker an exception arrives as a traceback; pass the one line.
             yield {"error": f"{type(exc).__name__}\t{exc}", "worker": logical}
 
-    def _load(self, index: int) -> dict[str, np.ndarray]:
-        return shard_samples(
+    def _load(self, index: int):
+        return shard_arrays(
             self.shards[index],
             label_set=self.label_set,
             history=self.history,
@@ -260,23 +269,32 @@ class ShardStream(torch.utils.data.IterableDataset):
     def _worker(self, logical: int, state: Mapping[str, Any] | None):
         w = self.config.slots_per_rank
         slot, slots = self.rank * w + logical, self.world * w
-        b, size = self.batch, self.config.shuffle_buffer
+        b, size, piece = self.batch, self.config.shuffle_buffer, self.slice_samples
         buf = _Buffer()
+        # ``nxt`` is the shard being fed into the buffer (or the next one) and ``pos`` its next
+        # row: a shard goes in ``slice_samples`` rows at a time, so its gathered histories
+        # never exist all at once.
         if state is None:
-            epoch, nxt, emitted = 0, 0, 0
+            epoch, nxt, pos, emitted = 0, 0, 0, 0
             rng = _rng(self.seed, epoch, self.world, w, slot)
         else:
             epoch, nxt, emitted = int(state["epoch"]), int(state["next"]), int(state["emitted"])
+            pos = int(state["row"])
             rng = np.random.default_rng()
             rng.bit_generator.state = json.loads(state["rng"])
             mine = worker_shards(len(self.shards), seed=self.seed, epoch=epoch, slot=slot,
                                  slots=slots)  # fmt: skip
             ids = np.asarray(state["ids"], np.int64).reshape(-1, 2)
-            parts = {k: self._load(int(mine[k])) for k in np.unique(ids[:, 0]).tolist()}
-            for k, row in ids.tolist():  # the buffer back in its saved order
-                buf.add({c: v[row : row + 1] for c, v in parts[k].items()}, np.array([[k, row]]))
-            del parts
+            if len(ids):  # the buffer back in its saved order, re-reading only its shards
+                cols: dict[str, np.ndarray] = {}
+                for k in np.unique(ids[:, 0]).tolist():
+                    at = np.flatnonzero(ids[:, 0] == k)
+                    got = gather_samples(self._load(int(mine[k])), ids[at, 1])
+                    for c, v in got.items():
+                        cols.setdefault(c, np.empty((len(ids), *v.shape[1:]), v.dtype))[at] = v
+                buf.add(cols, ids)
         read: list[int] = []
+        current = None  # the shard at ``nxt`` while it is being fed in
         while self.epochs is None or epoch < self.epochs:
             mine = worker_shards(len(self.shards), seed=self.seed, epoch=epoch, slot=slot,
                                  slots=slots)  # fmt: skip
@@ -291,6 +309,7 @@ class ShardStream(torch.utils.data.IterableDataset):
                     out["state"] = {
                         "epoch": epoch,
                         "next": nxt,
+                        "row": pos,
                         "emitted": emitted,
                         "rng": json.dumps(rng.bit_generator.state),
                         "ids": buf.ids[: buf.n].copy(),
@@ -299,11 +318,18 @@ class ShardStream(torch.utils.data.IterableDataset):
                     yield out
                 if final:
                     break
-                part = self._load(int(mine[nxt]))
-                read.append(int(mine[nxt]))
-                buf.add(part, np.stack([np.full(len(part["target"]), nxt),
-                                        np.arange(len(part["target"]))], axis=1))  # fmt: skip
-                nxt += 1
+                if current is None:
+                    current = self._load(int(mine[nxt]))
+                    read.append(int(mine[nxt]))
+                n_rows = 0 if current is None else len(current)
+                stop = min(n_rows, pos + piece)
+                if stop > pos:
+                    rows = np.arange(pos, stop)
+                    buf.add(gather_samples(current, rows),
+                            np.stack([np.full(len(rows), nxt), rows], axis=1))  # fmt: skip
+                pos = stop
+                if pos >= n_rows:
+                    current, nxt, pos = None, nxt + 1, 0
             if emitted == 0:
                 from vopdata.errors import DatasetError
 
@@ -313,7 +339,7 @@ class ShardStream(torch.utils.data.IterableDataset):
                     "--batch-size or --loader-workers"
                 )
             buf.clear()
-            epoch, nxt, emitted = epoch + 1, 0, 0
+            epoch, nxt, pos, emitted = epoch + 1, 0, 0, 0
             rng = _rng(self.seed, epoch, self.world, w, slot)
 
 
