@@ -200,5 +200,10 @@ def test_cli_says_which_loader_and_streams_above_the_threshold(chained, tmp_path
     assert "loader: stream (0.000" in out and "> --stream-above 1e-05 GB)" in out
     start = read_log(tmp_path / "big" / "log.jsonl")[0]
     assert start["loader"] == "stream" and start["train_samples"] is None
+    # The global batch is the config's even where one shard holds fewer samples (here 100).
+    big = tiny_config(max_steps=2, eval_every=2, batch_size=128).to_dict()
+    cfg.write_text(json.dumps({"train": big}))
+    assert main(["train", *base, "--out", str(tmp_path / "b2"), "--stream"]) == 0
+    assert read_log(tmp_path / "b2" / "log.jsonl")[0]["global_batch"] == 128
     assert main(["train", *base, "--out", str(tmp_path / "f"), "--stream-above", "0"]) == 2
     assert "--stream-above: must be > 0 GB" in capsys.readouterr().err

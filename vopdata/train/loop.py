@@ -398,7 +398,8 @@ def _train(config, split, out, dist_info, device, restart, on_step, verbose, str
     plan = BatchPlan(
         len(train_data), config.batch_size, config.seed, dist_info.rank, dist_info.world
     )
-    global_batch = plan.batch_size
+    # (The plan's batch shrinks to a small dataset; a stream's data size is not known here.)
+    global_batch = plan.batch_size if stream is None else config.batch_size
     batches = None
     if stream is not None:
         from vopdata.train.stream import ShardStream, StreamBatches, resume_position
@@ -488,7 +489,7 @@ def _train(config, split, out, dist_info, device, restart, on_step, verbose, str
         _barrier(dist_info)
 
     header = {
-        # A stream learns its sample count only as it reads; the shards' total is logged instead.
+        # A stream learns its sample count only as it reads: null there.
         "train_samples": len(train_data) if batches is None else None,
         "val_samples": len(val_data),
         "dropped_train": train_data.dropped if batches is None else None,
