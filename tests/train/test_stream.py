@@ -166,7 +166,7 @@ def test_too_few_shards_for_the_workers_is_one_line(chained):
     with pytest.raises(ConfigError, match="--loader-workers: 6 training shards cannot feed"):
         _stream(expand_paths([chained]), world=2, config=StreamConfig(workers=4))
     with pytest.raises(
-        ConfigError, match="stream config: shuffle_buffer=-1 \\(--shuffle-buffer\\) >= 0"
+        ConfigError, match="stream config: shuffle_buffer=-1 \\(--shuffle-buffer\\) must be >= 0"
     ):
         StreamConfig(shuffle_buffer=-1)
 

@@ -80,7 +80,11 @@ class StreamConfig:
         def is_int(v) -> bool:
             return isinstance(v, int) and not isinstance(v, bool)
 
-        need(is_int(self.shuffle_buffer) and self.shuffle_buffer >= 0, "shuffle_buffer", ">= 0")
+        need(
+            is_int(self.shuffle_buffer) and self.shuffle_buffer >= 0,
+            "shuffle_buffer",
+            "must be >= 0",
+        )
         need(is_int(self.workers) and 0 <= self.workers <= 64, "workers", "must be 0..64")
         need(is_int(self.prefetch) and self.prefetch >= 1, "prefetch", "must be >= 1")
 
