@@ -376,12 +376,16 @@ def load_shard(
 ) -> ShardColumns:
     """Decode a shard, through the cache when possible (rebuilt when the shard's sha256 changes).
 
+    A remote URL is first fetched into the capped local cache (:func:`vopdata.io.remote.fetch`).
+
     Args:
-        path: the shard.
+        path: the shard (a path or URL).
         cache: use and fill the decoded-shard cache.
         digest: the shard's sha256 when the caller has already computed it.
     """
-    path = Path(path)
+    from vopdata.io import remote
+
+    path = remote.fetch(str(path)) if remote.is_remote(path) else Path(remote.localize(path))
     if not cache or not cache_enabled():
         return decode_shard(path)
     digest = digest or sha256_file(path)
@@ -453,10 +457,17 @@ def _load_checked(
     A damaged manifest is refused; with ``skip_damaged`` the shards are read without it (their
     own chunk checks still apply, the sha256 comparison does not).
     """
-    manifests: dict[Path, dict] = {}
+    from vopdata.io import remote
+
+    manifests: dict = {}
     parts, damage = [], []
     for f in files:
-        folder = f.parent
+        src = str(f)  # as given: a path, or a URL whose local copy f becomes
+        if remote.is_remote(f):  # compared with its folder's manifest like a local shard
+            folder, name, f = remote.url_parent(f), remote.url_name(f), remote.fetch(f)
+        else:
+            f = Path(remote.localize(f))
+            folder, name = f.parent, f.name
         if folder not in manifests:
             try:
                 manifests[folder] = read_manifest(folder) or {}
@@ -465,7 +476,7 @@ def _load_checked(
                     raise DamagedDataError(f"{exc}; or pass --skip-damaged to read the shards "
                                            "without it") from None  # fmt: skip
                 manifests[folder] = {}
-        entry = next((s for s in manifests[folder].get("shards", []) if s.get("path") == f.name),
+        entry = next((s for s in manifests[folder].get("shards", []) if s.get("path") == name),
                      None)  # fmt: skip
         expected = entry.get("samples") if entry else None
         digest = sha256_file(f) if entry or (cache and cache_enabled()) else None
@@ -473,14 +484,14 @@ def _load_checked(
             cols = load_shard(f, cache=cache, digest=digest)
         except DamagedShardError as exc:
             parts.append(None)
-            damage.append(ShardDamage(str(f), exc.damage, 0, expected))
+            damage.append(ShardDamage(src, exc.damage, 0, expected))
             continue
         parts.append(cols)
         n = int(cols.arrays["scans"].shape[0])
         if cols.damage:
-            damage.append(ShardDamage(str(f), cols.damage, n, expected))
+            damage.append(ShardDamage(src, cols.damage, n, expected))
         elif entry and entry.get("sha256") and digest != entry["sha256"]:
-            damage.append(ShardDamage(str(f), f"sha256 differs from {MANIFEST}", n, expected))
+            damage.append(ShardDamage(src, f"sha256 differs from {MANIFEST}", n, expected))
     return parts, damage
 
 

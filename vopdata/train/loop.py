@@ -327,6 +327,7 @@ def train(
     on_step: Callable[[int], None] | None = None,
     verbose: bool = True,
     skip_damaged: bool = False,
+    stream=None,
 ) -> TrainResult:
     """Train (or resume) a VOP-Net run in ``out``.
 
@@ -340,6 +341,8 @@ def train(
             a run in the middle).
         verbose: print one progress line per log record (rank 0).
         skip_damaged: train on the readable part of damaged shards instead of refusing them.
+        stream: a :class:`~vopdata.train.stream.StreamConfig` to stream the training shards
+            (bounded memory) instead of loading them all; None: the in-memory path.
 
     Returns:
         A :class:`TrainResult`.
@@ -357,7 +360,7 @@ def train(
     created_group = _init_distributed(dist_info, device)
     try:
         return _train(config, split, out, dist_info, device, restart, on_step, verbose,
-                      skip_damaged)  # fmt: skip
+                      skip_damaged, stream)  # fmt: skip
     finally:
         if created_group:
             import torch.distributed as dist
@@ -366,7 +369,7 @@ def train(
 
 
 def _train(
-    config, split, out, dist_info, device, restart, on_step, verbose, skip_damaged
+    config, split, out, dist_info, device, restart, on_step, verbose, skip_damaged, stream
 ) -> TrainResult:
     t_setup = time.perf_counter()
     last_path, best_path, log_path = out / "last.pt", out / "best.pt", out / "log.jsonl"
@@ -374,9 +377,21 @@ def _train(
     if last_path.exists() and not restart:
         ckpt = read_checkpoint(last_path)
         _check_resume(ckpt, config, split, last_path)
+        from vopdata.train.stream import check_resume
+
+        check_resume(ckpt, stream, last_path)
     # ---- data: both sides of the split, one label set, unlabelled samples dropped
     from vopdata.io import load_samples
     from vopdata.io.reader import damage_message, damage_summary
+
+    # Streaming reads only its first shard here, for the label set and the model's shapes.
+    train_in = list(split.train) if stream is None else list(split.train[:1])
+    if stream is None:
+        val_in = list(split.val)
+    else:
+        from vopdata.train.stream import val_shards
+
+        val_in = val_shards(split.val, config.val_max_samples)
 
     def load(files):
         # Both sides are read before refusing, so that one line names every damaged shard.
@@ -388,7 +403,7 @@ def _train(
             return None, exc.damage
         return arr, arr.damage
 
-    (train_arr, d_train), (val_arr, d_val) = load(list(split.train)), load(list(split.val))
+    (train_arr, d_train), (val_arr, d_val) = load(train_in), load(val_in)
     damage = (*d_train, *d_val)
     if damage and not skip_damaged:
         raise DamagedDataError(damage_message(damage), damage)
@@ -426,7 +441,7 @@ def _train(
             for p in (last_path, best_path, log_path):
                 p.unlink(missing_ok=True)
     _barrier(dist_info)
-    if device.type == "cuda":
+    if device.type == "cuda" and stream is None:
         # Gather batches on the GPU when the columns fit comfortably; else copy each batch.
         free, _ = torch.cuda.mem_get_info(device)
         if train_data.nbytes() + val_data.nbytes() < 0.4 * free:
@@ -461,7 +476,24 @@ def _train(
     plan = BatchPlan(
         len(train_data), config.batch_size, config.seed, dist_info.rank, dist_info.world
     )
-    global_batch = plan.batch_size
+    # (The plan's batch shrinks to a small dataset; a stream's data size is not known here.)
+    global_batch = plan.batch_size if stream is None else config.batch_size
+    batches = None
+    if stream is not None:
+        from vopdata.train.stream import ShardStream, StreamBatches, resume_position
+
+        start, offset, note = resume_position(
+            (ckpt or {}).get("stream"), rank=dist_info.rank, world=dist_info.world, config=stream
+        )
+        if note and verbose and dist_info.main:
+            print(f"resume: {note}", flush=True)
+        batches = StreamBatches(
+            ShardStream(split.train, label_set=label_set, history=config.history,
+                        ego_motion=config.ego_motion, batch=global_batch // dist_info.world,
+                        seed=config.seed, rank=dist_info.rank, world=dist_info.world,
+                        config=stream, start=start, offset=offset),
+            pin_memory=device.type == "cuda",
+        )  # fmt: skip
 
     # rerun cannot append to an .rrd: a resumed run writes its own file next to the first.
     rrd = out / ("scalars.rrd" if ckpt is None else f"scalars-from-{step}.rrd")
@@ -476,6 +508,7 @@ def _train(
         "sample_period_ns": sample_period_ns,
         "git_commit": commit,
         "world_size": dist_info.world,
+        "stream_config": None if stream is None else stream.to_dict(),
     }
 
     def say(msg: str) -> None:
@@ -491,7 +524,7 @@ def _train(
             "metrics": metrics,
             "best": best,
             "step": step,
-            "epoch": plan.epoch_of(max(0, step - 1)),
+            "epoch": plan.epoch_of(max(0, step - 1)) if batches is None else batches.epoch,
             "samples_seen": samples_seen,
             "elapsed_s": elapsed,
             "rng": rng[0],
@@ -525,20 +558,27 @@ def _train(
 
     def save_last() -> None:
         rng = gather_rng_states(dist_info)  # a collective: every rank takes part
+        body = checkpoint_body(rng)
+        if batches is not None:  # where each rank's stream stands (also a collective)
+            from vopdata.train.stream import gather_positions
+
+            body["stream"] = gather_positions(batches, dist_info.world, stream)
         if dist_info.main:
-            save_checkpoint(last_path, checkpoint_body(rng))
+            save_checkpoint(last_path, body)
         _barrier(dist_info)
 
     header = {
-        "train_samples": len(train_data),
+        # A stream learns its sample count only as it reads: null there.
+        "train_samples": len(train_data) if batches is None else None,
         "val_samples": len(val_data),
-        "dropped_train": train_data.dropped,
+        "dropped_train": train_data.dropped if batches is None else None,
         "dropped_val": val_data.dropped,
         "label_set": label_set,
         "world_size": dist_info.world,
         "device": str(device),
         "global_batch": global_batch,
-        "steps_per_epoch": plan.steps_per_epoch,
+        "steps_per_epoch": plan.steps_per_epoch if batches is None else None,
+        "loader": "in-memory" if batches is None else "stream",
         "setup_s": time.perf_counter() - t_setup,
     }
     if ckpt is None:
@@ -553,9 +593,15 @@ def _train(
         say(f"--restart: starting {out} over at step 0")
     else:
         say(f"no checkpoint in {out}: starting at step 0")
+    what = (
+        f"{len(train_data)} train samples ({len(split.train)} shards, {train_data.dropped} "
+        "unlabelled dropped)"
+        if batches is None
+        else f"{len(split.train)} train shards streamed ({stream.workers} loader worker(s), "
+        f"shuffle buffer {stream.shuffle_buffer})"
+    )
     say(
-        f"{'resume' if ckpt else 'start'}: {len(train_data)} train samples "
-        f"({len(split.train)} shards, {train_data.dropped} unlabelled dropped), {len(val_data)} val "
+        f"{'resume' if ckpt else 'start'}: {what}, {len(val_data)} val "
         f"({len(split.val)} shards, {val_data.dropped} dropped), label set {label_set}, "
         f"{dist_info.world} process(es) on {device}"
     )
@@ -584,8 +630,11 @@ def _train(
             lr = learning_rate(config, step, elapsed)
             for group in optimizer.param_groups:
                 group["lr"] = lr
-            idx = plan.rows(step).to(train_data.history.device)
-            scans, target, odom = train_data.gather(idx)
+            if batches is None:
+                idx = plan.rows(step).to(train_data.history.device)
+                scans, target, odom = train_data.gather(idx)
+            else:
+                scans, target, odom = batches.next()
             scans = scans.to(device, non_blocking=True)
             target = target.to(device, non_blocking=True)
             if odom is not None:
@@ -617,7 +666,7 @@ def _train(
                 n = max(1, sums["n"])
                 rec = {
                     "step": step,
-                    "epoch": plan.epoch_of(step - 1),
+                    "epoch": plan.epoch_of(step - 1) if batches is None else batches.epoch,
                     "samples_seen": samples_seen,
                     "loss": float(sums["loss"]) / n,
                     "iou": float(sums["iou"]) / n,
@@ -649,6 +698,8 @@ def _train(
     elif stopped != "complete":
         run_validation()
         save_last()
+    if batches is not None:
+        batches.close()
     log.write(
         "end", step=step, stopped=stopped, samples_seen=samples_seen, elapsed_s=elapsed, best=best
     )
