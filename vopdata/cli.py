@@ -51,7 +51,32 @@ def build_parser() -> argparse.ArgumentParser:
             raise
         module.register(sub)
     parser.set_defaults(available_commands=frozenset(sub.choices))
+    _finish_help(parser)
     return parser
+
+
+class _HelpFormatter(argparse.RawDescriptionHelpFormatter):
+    """Keeps the verbs' own line breaks and shows each flag's default where it has one."""
+
+    def _get_help_string(self, action: argparse.Action) -> str:
+        text = action.help or ""
+        default = action.default
+        shown = "%(default)" in text or "default" in text.lower()
+        if shown or default in (None, False, argparse.SUPPRESS) or action.option_strings == []:
+            return text
+        return f"{text} (default: %(default)s)"
+
+
+def _finish_help(parser: argparse.ArgumentParser) -> None:
+    """Every parser shows defaults the same way, and every verb has a description."""
+    parser.formatter_class = _HelpFormatter
+    for action in parser._actions:
+        if isinstance(action, argparse._SubParsersAction):
+            helps = {a.dest: a.help for a in action._choices_actions}
+            for name, child in action.choices.items():
+                if not child.description:
+                    child.description = helps.get(name)
+                _finish_help(child)
 
 
 def main(argv: list[str] | None = None) -> int:

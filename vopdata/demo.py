@@ -24,10 +24,15 @@ def register(sub) -> None:
     p = sub.add_parser("demo", help="run collect -> label -> train -> eval -> export -> viz")
     p.add_argument("--out", default="demo-out", help="output folder (default: ./demo-out)")
     p.add_argument("--workers", type=int, default=2, help="collector worker processes")
-    p.add_argument("--train-minutes", type=float, default=DEMO["train_minutes"])
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--train-minutes", type=float, default=DEMO["train_minutes"],
+                   help="training time budget in minutes")  # fmt: skip
+    p.add_argument("--seed", type=int, default=0, help="seed of the collection and training")
     p.add_argument("--envs", type=int, default=None, help="envs per shard (recipe default 32)")
     p.add_argument("--steps", type=int, default=None, help="steps per shard (recipe default 150)")
+    # The trainer's resume messages offer --restart; here it reaches the train stage.
+    p.add_argument("--restart", action="store_true",
+                   help="train from step 0 instead of resuming OUT/run (collection and labels "
+                   "are kept: they resume or are reused)")  # fmt: skip
     p.set_defaults(func=run)
 
 
@@ -65,7 +70,8 @@ def run(args: argparse.Namespace) -> int:
     # The trainer holds out a seeded share of DATA's shards for validation and best.pt.
     stage("train", ["train", str(data), "--out", str(runs), "--seed", str(args.seed),
                     "--time-budget", str(args.train_minutes), "--batch-size",
-                    str(DEMO["batch_size"]), "--quiet"])  # fmt: skip
+                    str(DEMO["batch_size"]), "--quiet",
+                    *(["--restart"] if args.restart else [])])  # fmt: skip
     ckpt = runs / "best.pt"
     outputs += [("checkpoints", runs), ("training log", runs / "log.jsonl")]
     stage("eval", ["eval", str(ckpt), str(test), "--baselines"])

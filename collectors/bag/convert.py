@@ -1051,7 +1051,8 @@ def convert_bags(cfg: BagConfig) -> ConvertResult:
     ranges = {(p["scan_layout"]["range_min"], p["scan_layout"]["range_max"]) for p in plans}
     if len(ranges) > 1:
         raise DatasetError(
-            f"{', '.join(cfg.paths)}: scans of different range limits {sorted(ranges)}; convert "
+            f"{', '.join(cfg.paths)}: scans of different range limits "
+            f"({'; '.join(f'{lo:g} to {hi:g} m' for lo, hi in sorted(ranges))}); convert "
             "each bag into its own --out folder (a dataset has one scan geometry)"
         )
     out = Path(cfg.out)

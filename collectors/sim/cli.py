@@ -20,7 +20,12 @@ def register(sub) -> None:
     s.add_argument("--shards", type=int, default=None, help="number of shards K (recipe default)")
     s.add_argument("--envs", type=int, default=None, help="parallel envs E per shard")
     s.add_argument("--steps", type=int, default=None, help="recorded steps H per shard")
-    s.add_argument("--seed", type=int, default=0)
+    s.add_argument(
+        "--seed",
+        type=int,
+        default=0,
+        help="seed of the whole collection (same seed and config: same bytes)",
+    )
     s.add_argument("--workers", type=int, default=1, help="local worker processes")
     s.add_argument("--lidar-noise", type=float, default=None, metavar="SIGMA",
                    help="LiDAR range noise sigma in m; 0 turns all LiDAR noise off")  # fmt: skip

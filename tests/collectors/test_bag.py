@@ -426,7 +426,7 @@ def test_two_bags_two_shards_and_range_refusal(tmp_path, capsys):
     bad = tmp_path / "bad"
     err = _one_line_error(capsys, [str(a.path), str(c), "--out", str(bad)])
     assert str(a.path) in err and str(c) in err and "different range limits" in err
-    assert "10.0" in err and "8.0" in err
+    assert "0.05 to 10 m" in err and "0.05 to 8 m" in err  # values, not a list repr
     assert not list(bad.glob("*.mcap")) and not (bad / "manifest.json").exists()
     with pytest.raises(DatasetError, match="different range limits"):
         convert_bags(BagConfig(paths=(str(c), str(a.path)), out=str(bad)))

@@ -14,8 +14,13 @@ def register(sub) -> None:
     p.add_argument("--directions", type=int, default=360, help="directions d (default 360)")
     p.add_argument("--v-max", type=float, default=4.5, help="max speed in m/s (default 4.5)")
     p.add_argument("--horizon", type=float, default=1.0, help="horizon tau in s (default 1.0)")
-    p.add_argument("--robot-radius", type=float, default=0.35, help="robot radius in m (0.35)")
-    p.add_argument("--box-model", choices=("exact", "corners"), default="exact")
+    p.add_argument("--robot-radius", type=float, default=0.35, help="robot radius in m")
+    p.add_argument(
+        "--box-model",
+        choices=("exact", "corners"),
+        default="exact",
+        help="boxes as their exact Minkowski sum with the robot, or as 4 corner circles",
+    )
     p.add_argument("--workers", type=int, default=1, help="local worker processes")
     p.add_argument("--ray", nargs="?", const="auto", default=None, metavar="ADDRESS",
                    help="run shards as Ray tasks on an existing cluster (default: auto)")  # fmt: skip
