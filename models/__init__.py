@@ -1,4 +1,5 @@
-"""Models of vopdata (imported as ``vopdata.models``): VOP-Net and its checkpoint loader.
+"""Models of vopdata (imported as ``vopdata.models``): VOP-Net, its variants (:data:`MODELS`)
+and the checkpoint loader.
 
 :mod:`vopdata.models.runtime` (devices, AMP, batched prediction, one loader for checkpoints and
 exports) is imported on its own, since it needs :mod:`vopdata.export`.
@@ -11,6 +12,8 @@ from .checkpoint import (
     load_model_from_checkpoint,
     read_checkpoint,
 )
+from .registry import DEFAULT_MODEL, MODELS, build_named, model_name_of, model_spec, rebuild
+from .static_prior import StaticPriorConfig, StaticPriorVOPNet, static_prior, vopnet_static
 from .vopnet import (
     DEFAULT_ARCH,
     ConvBNAct,
@@ -27,15 +30,25 @@ __all__ = [
     "CHECKPOINT_FORMAT",
     "CHECKPOINT_VERSION",
     "DEFAULT_ARCH",
+    "DEFAULT_MODEL",
+    "MODELS",
     "REQUIRED_CHECKPOINT_KEYS",
+    "StaticPriorConfig",
+    "StaticPriorVOPNet",
+    "build_named",
     "ConvBNAct",
     "InvertedResidual",
     "OrthogonalAttention",
     "VOPNet",
     "VOPNetConfig",
     "load_model_from_checkpoint",
+    "model_name_of",
+    "model_spec",
     "preprocess_scans",
     "read_checkpoint",
+    "rebuild",
+    "static_prior",
     "vopnet",
+    "vopnet_static",
     "warp_scans_to_current",
 ]

@@ -18,7 +18,7 @@ import torch
 
 from vopdata.errors import CheckpointError, ConfigError
 
-from .vopnet import VOPNet, VOPNetConfig
+from .vopnet import VOPNet
 
 __all__ = [
     "CHECKPOINT_FORMAT",
@@ -108,11 +108,13 @@ def load_model_from_checkpoint(
     """
     path = Path(path)
     ckpt = read_checkpoint(path, map_location)
+    from .registry import rebuild
+
     try:
-        config = VOPNetConfig.from_dict(dict(ckpt["model_config"]))
+        # A checkpoint without model_name predates it: the paper's vopnet.
+        model = rebuild(ckpt.get("model_name"), dict(ckpt["model_config"]))
     except (ConfigError, TypeError, ValueError) as exc:
         raise CheckpointError(f"{path}: bad model_config: {exc}") from exc
-    model = VOPNet(config)
     state = ckpt["model_state"]
     if not isinstance(state, dict):
         raise CheckpointError(f"{path}: model_state is {type(state).__name__}, not a state dict")

@@ -462,6 +462,21 @@ class VOPNet(nn.Module):
         Returns:
             (B, d, 2) float32 (v_lo, v_hi) with 0 <= v_lo <= v_hi <= v_max.
         """
+        logits = self.logits(scans, odom)  # (B, d, 2)
+        v_hi = self.v_max * torch.sigmoid(logits[..., 1])  # (B, d) in [0, v_max]
+        v_lo = v_hi * torch.sigmoid(logits[..., 0])  # (B, d) in [0, v_hi]
+        return torch.stack([v_lo, v_hi], dim=-1).to(torch.float32)  # (B, d, 2)
+
+    def logits(self, scans: torch.Tensor, odom: torch.Tensor | None = None) -> torch.Tensor:
+        """The decoder's raw (a, b) per direction, before the bounded output (shared by variants).
+
+        Args:
+            scans: (B, T, N) ranges in metres, oldest frame first.
+            odom: (B, T, 3) world-frame poses, required iff the model has ``ego_motion``.
+
+        Returns:
+            (B, d, 2) logits in the weights' dtype.
+        """
         if scans.dim() != 3 or scans.shape[1] != self.history or scans.shape[2] != self.beams:
             raise ValueError(
                 f"scans: expected shape (B, {self.history}, {self.beams}), got {list(scans.shape)}"
@@ -490,10 +505,7 @@ class VOPNet(nn.Module):
         x = self.attention(x)  # (B, C, T, N')
         x = self.reduce(x.mean(dim=2))  # (B, head_channels, N') after temporal pooling
         logits = self.decoder(torch.flatten(x, 1))  # (B, 2d)
-        logits = logits.reshape(logits.shape[0], self.directions, 2)  # (B, d, 2)
-        v_hi = self.v_max * torch.sigmoid(logits[..., 1])  # (B, d) in [0, v_max]
-        v_lo = v_hi * torch.sigmoid(logits[..., 0])  # (B, d) in [0, v_hi]
-        return torch.stack([v_lo, v_hi], dim=-1).to(torch.float32)  # (B, d, 2)
+        return logits.reshape(logits.shape[0], self.directions, 2)  # (B, d, 2)
 
 
 def vopnet(

@@ -105,6 +105,8 @@ def build_metadata(model: nn.Module, checkpoint: dict[str, Any] | None = None) -
         ``range_normalisation``, ``ego_motion``, the I/O contract, ``model_config``,
         ``label_config``, ``schema_version`` and provenance.
     """
+    from vopdata.models import model_name_of
+
     cfg = model.config
     ckpt = checkpoint or {}
     inputs: dict[str, Any] = {
@@ -146,6 +148,7 @@ def build_metadata(model: nn.Module, checkpoint: dict[str, Any] | None = None) -
             "direction_angle": "-pi + k * 2*pi / directions (robot frame, counter-clockwise)",
         },
         "model_config": cfg.to_dict(),
+        "model_name": model_name_of(model),
         "label_config": ckpt.get("label_config"),
         "schema_version": ckpt.get("schema_version"),
         "metrics": ckpt.get("metrics"),

@@ -55,6 +55,16 @@ def add_arguments(p: argparse.ArgumentParser) -> argparse.ArgumentParser:
     p.add_argument(
         "--history", type=int, default=None, metavar="T", help="frames per sample (1 = baseline 1)"
     )
+    from vopdata.models import MODELS
+
+    p.add_argument(
+        "--model",
+        default=None,
+        choices=tuple(MODELS),
+        metavar="NAME",
+        help="network to train (TrainConfig.model_name: vopnet): "
+        + "; ".join(f"{name}: {spec.summary}" for name, spec in MODELS.items()),
+    )
     p.add_argument("--steps", type=int, default=None, help="optimiser steps (max_steps)")
     p.add_argument("--batch-size", type=int, default=None, help="global batch size")
     p.add_argument("--lr", type=float, default=None, help="peak learning rate")
@@ -110,6 +120,7 @@ def config_from_args(args: argparse.Namespace):
         args.config,
         label_set=args.label_set,
         history=args.history,
+        model_name=args.model,
         max_steps=args.steps,
         batch_size=args.batch_size,
         lr=args.lr,

@@ -35,6 +35,8 @@ class TrainConfig:
         history: T, frames per sample (current + T-1 previous). 1 gives baseline 1.
         label_set: label-set id to train on; None picks the only one present.
         ego_motion: feed odometry so the model warps previous scans into the current frame.
+        model_name: which network to build, a name of ``vopdata.models.MODELS`` (``vopnet``,
+            the paper's, or ``vopnet-static``, the static-world prior plus a learned correction).
         model: extra keyword arguments of ``vopdata.models.vopnet`` (e.g. ``{"width": 0.5}``, a channel multiplier);
             beams, history, directions, v_max and range_max always come from the data.
         val_fraction: share of the shards held out for validation when no ``--val`` is given.
@@ -66,6 +68,7 @@ class TrainConfig:
     label_set: str | None = None
     ego_motion: bool = False
     model: Mapping[str, Any] = field(default_factory=dict)
+    model_name: str = "vopnet"
     val_fraction: float = 0.1
     fraction: float = 1.0
     batch_size: int = 256
@@ -104,9 +107,11 @@ class TrainConfig:
         need(isinstance(self.model, dict), "model", "must be a mapping of vopnet kwargs")
         from dataclasses import fields as _fields
 
-        from vopdata.models import VOPNetConfig
+        from vopdata.models import MODELS
 
-        known = {f.name for f in _fields(VOPNetConfig)}
+        need(self.model_name in MODELS, "model_name", f"is not one of {', '.join(MODELS)}")
+        spec = MODELS[self.model_name]
+        known = {f.name for f in _fields(spec.config_cls)} - set(spec.label_fields)
         unknown = sorted(set(self.model) - known) if isinstance(self.model, dict) else []
         need(not unknown, "model", f"unknown vopnet arguments {', '.join(unknown)}; known: "
              f"{', '.join(sorted(known))}")  # fmt: skip

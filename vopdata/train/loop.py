@@ -231,10 +231,13 @@ def learning_rate(config: TrainConfig, step: int, elapsed_s: float = 0.0) -> flo
 
 
 def build_model(config: TrainConfig, arrays: TrainArrays, geometry) -> torch.nn.Module:
-    """The VOP-Net for this data: beams/range from the scans, d/v_max from the label set."""
-    from vopdata.models import vopnet
+    """The ``config.model_name`` network for this data: beams/range from the scans, d/v_max
+    (and, for the static prior, r_A and tau) from the label set."""
+    from vopdata.models import build_named
 
-    return vopnet(
+    return build_named(
+        config.model_name,
+        label_meta=arrays.meta,
         beams=int(arrays.scans.shape[1]),
         history=config.history,
         directions=int(arrays.meta.directions),
@@ -265,6 +268,7 @@ def _schema_version() -> str:
 
 def _check_resume(ckpt: dict, config: TrainConfig, split: ShardSplit, path: Path) -> None:
     old = dict(ckpt["train_config"])
+    old.setdefault("model_name", "vopnet")  # a checkpoint from before --model trained vopnet
     new = config.to_dict()
     for key in sorted(set(old) | set(new)):
         if key in RESUME_IGNORED_FIELDS:
@@ -468,6 +472,7 @@ def _train(
     commit = git_commit()
     common = {
         "model_config": model.config.to_dict(),
+        "model_name": config.model_name,
         "train_config": config.to_dict(),
         "schema_version": _schema_version(),
         "label_config": asdict(meta),

@@ -1,0 +1,237 @@
+"""VOP-Net with the static-world prior inside: the geometry-aware variant ``vopnet-static``.
+
+Baseline 3 (:func:`vopdata.evaluate.baselines.static_world_regions`) turns the newest scan into
+a safe region for free: every return is a static point obstacle, and along direction ``u`` the
+robot disk (radius r_A) first touches return ``p`` after ``s(p, u) = p.u - sqrt(r_A^2 -
+(p x u)^2)``, so ``v_hi(u) = min(v_max, min_p s(p, u) / tau)`` and ``v_lo = 0``. This module
+computes that region in torch, from the same scans the network sees, and lets the paper's
+network (:class:`~vopdata.models.VOPNet`, unchanged) predict a bounded correction on top::
+
+    prior_hi = static_prior(scans[:, -1])                      # (B, d), baseline 3 exactly
+    v_hi     = clamp(prior_hi + correction * tanh(b), 0, v_max)
+    v_lo     = v_hi * sigmoid(a)
+
+The decoder's last layer starts at zero weights, with the ``a`` bias at
+:data:`LOW_BIAS` (sigmoid = 3e-4), so an untrained model outputs baseline 3's region (v_hi
+exactly, v_lo within 3e-4 of v_hi) and training learns motion on top of it. The ordering
+``0 <= v_lo <= v_hi <= v_max`` holds exactly, as in the paper's head.
+
+The prior runs in float64 over chunks of beams (a (B, chunk, d) table at a time, so a batch
+of 256 at N = d = 360 needs ~35 MB per temporary), with the baseline's trigonometric tables
+as non-persistent buffers: it matches the numba baseline to float rounding and exports to
+TorchScript and ``.pt2`` with no numba.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, fields
+from typing import Any
+
+import numpy as np
+import torch
+from torch import nn
+
+from vopdata.errors import ConfigError
+
+from .vopnet import DEFAULT_ARCH, VOPNet, VOPNetConfig
+
+__all__ = ["LOW_BIAS", "StaticPriorConfig", "StaticPriorVOPNet", "static_prior", "vopnet_static"]
+
+LOW_BIAS = -8.0  # initial bias of the v_lo logit: sigmoid(-8) = 3.4e-4, v_lo starts at ~0
+PRIOR_CHUNK = 45  # beams per chunk of the prior's (B, chunk, d) table
+
+
+@dataclass(frozen=True)
+class StaticPriorConfig(VOPNetConfig):
+    """A :class:`VOPNetConfig` plus the label geometry the static prior needs.
+
+    Attributes:
+        robot_radius: r_A of the label set, metres.
+        horizon: tau of the label set, seconds.
+        correction: bound of the learned change to the prior's v_hi, m/s (None: v_max).
+    """
+
+    robot_radius: float = 0.3
+    horizon: float = 2.0
+    correction: float | None = None
+
+    def validate(self) -> None:
+        super().validate()
+        for name in ("robot_radius", "horizon"):
+            value = getattr(self, name)
+            if not isinstance(value, (int, float)) or not math.isfinite(value) or value <= 0:
+                raise ConfigError(f"{name}: must be a finite number > 0, got {value!r}")
+        c = self.correction
+        if c is not None and (not isinstance(c, (int, float)) or not math.isfinite(c) or c <= 0):
+            raise ConfigError(f"correction: must be a finite number > 0 m/s or null, got {c!r}")
+
+
+def _trig_tables(beams: int, directions: int) -> tuple[torch.Tensor, ...]:
+    """cos/sin of beam and direction angles, computed as the numba baseline computes them."""
+    from vopdata.schema import beam_angles
+
+    ang = beam_angles(beams)  # (N,) robot frame, float64, beam 0 at -pi
+    inc = 2.0 * math.pi / directions
+    phi = np.array([-math.pi + k * inc for k in range(directions)])  # (d,) as the kernel does
+    return tuple(
+        torch.from_numpy(np.ascontiguousarray(v, np.float64))
+        for v in (np.cos(ang), np.sin(ang), np.cos(phi), np.sin(phi))
+    )
+
+
+def static_prior(
+    scan: torch.Tensor,
+    cos_b: torch.Tensor,
+    sin_b: torch.Tensor,
+    cos_u: torch.Tensor,
+    sin_u: torch.Tensor,
+    range_max: float,
+    v_max: float,
+    horizon: float,
+    robot_radius: float,
+    chunk: int = PRIOR_CHUNK,
+) -> torch.Tensor:
+    """Baseline 3's v_hi per direction, in torch (float64 inside).
+
+    Args:
+        scan: (B, N) current ranges in metres; inf/NaN/<= 0/>= range_max mean no return.
+        cos_b, sin_b: (N,) float64 beam directions; cos_u, sin_u: (d,) output directions.
+        range_max: LiDAR range, metres. v_max: m/s. horizon: tau, s. robot_radius: r_A, m.
+        chunk: beams per (B, chunk, d) table (memory only; the result does not depend on it).
+
+    Returns:
+        (B, d) float32 v_hi in [0, v_max]; every direction is 0 when a return lies within r_A.
+    """
+    rho = scan.to(torch.float64)  # (B, N) metres
+    hit = (rho > 0.0) & (rho < range_max)  # (B, N); False for NaN and inf too
+    reach = v_max * horizon
+    r2 = robot_radius * robot_radius
+    h = torch.full((scan.shape[0], cos_u.shape[0]), reach, dtype=torch.float64, device=scan.device)
+    n = scan.shape[1]
+    for s0 in range(0, n, chunk):
+        s1 = min(n, s0 + chunk)
+        r = torch.where(hit[:, s0:s1], rho[:, s0:s1], torch.zeros_like(rho[:, s0:s1]))
+        px = (r * cos_b[s0:s1]).unsqueeze(-1)  # (B, c, 1) robot frame, metres
+        py = (r * sin_b[s0:s1]).unsqueeze(-1)
+        along = px * cos_u + py * sin_u  # (B, c, d) p.u
+        across = px * sin_u - py * cos_u  # (B, c, d) p x u
+        c2 = r2 - across * across  # (B, c, d)
+        touch = (along > 0.0) & (c2 > 0.0) & hit[:, s0:s1].unsqueeze(-1)  # (B, c, d)
+        s = along - torch.sqrt(torch.clamp(c2, min=0.0))  # (B, c, d) metres to first contact
+        s = torch.where(touch, s, torch.full_like(s, reach))
+        h = torch.minimum(h, s.amin(dim=1))  # (B, d)
+    overlap = (hit & (rho <= robot_radius)).any(dim=1, keepdim=True)  # (B, 1)
+    v = torch.clamp(h / horizon, max=v_max)  # (B, d) m/s
+    v = torch.where(overlap | (v <= 0.0), torch.zeros_like(v), v)  # (B, d)
+    return v.to(torch.float32)
+
+
+class StaticPriorVOPNet(VOPNet):
+    """VOP-Net predicting a bounded correction to the static-world prior (module docstring).
+
+    Args:
+        config: the :class:`StaticPriorConfig`.
+    """
+
+    def __init__(self, config: StaticPriorConfig) -> None:
+        super().__init__(config)
+        self.robot_radius = float(config.robot_radius)
+        self.horizon = float(config.horizon)
+        self.correction = float(config.v_max if config.correction is None else config.correction)
+        cos_b, sin_b, cos_u, sin_u = _trig_tables(config.beams, config.directions)
+        # Constants of the layout, not weights: rebuilt from the config, never checkpointed.
+        self.register_buffer("cos_b", cos_b, persistent=False)
+        self.register_buffer("sin_b", sin_b, persistent=False)
+        self.register_buffer("cos_u", cos_u, persistent=False)
+        self.register_buffer("sin_u", sin_u, persistent=False)
+        last = self.decoder[-1]
+        nn.init.zeros_(last.weight)
+        with torch.no_grad():
+            last.bias.view(config.directions, 2)[:, 0] = LOW_BIAS
+            last.bias.view(config.directions, 2)[:, 1] = 0.0
+
+    def _apply(self, fn, recurse=True):
+        # The float64 tables must stay float64 under .half()/.float(); only devices may change.
+        tables = {k: getattr(self, k) for k in ("cos_b", "sin_b", "cos_u", "sin_u")}
+        out = super()._apply(fn, recurse)
+        for k, v in tables.items():
+            moved = fn(v)
+            self._buffers[k] = v.to(moved.device)
+        return out
+
+    def prior(self, scans: torch.Tensor) -> torch.Tensor:
+        """(B, T, N) scans -> (B, d) float32 static-world v_hi of the newest frame."""
+        return static_prior(
+            scans[:, -1],
+            self.cos_b,
+            self.sin_b,
+            self.cos_u,
+            self.sin_u,
+            self.range_max,
+            self.v_max,
+            self.horizon,
+            self.robot_radius,
+        )
+
+    def forward(self, scans: torch.Tensor, odom: torch.Tensor | None = None) -> torch.Tensor:
+        """Predicts safe-speed intervals: the static prior plus a learned, bounded correction.
+
+        Args:
+            scans: (B, T, N) ranges in metres, oldest frame first.
+            odom: (B, T, 3) world-frame poses, required iff the model has ``ego_motion``.
+
+        Returns:
+            (B, d, 2) float32 (v_lo, v_hi) with 0 <= v_lo <= v_hi <= v_max.
+        """
+        logits = self.logits(scans, odom).to(torch.float32)  # (B, d, 2), shapes checked there
+        base = self.prior(scans)  # (B, d) m/s, baseline 3
+        v_hi = torch.clamp(base + self.correction * torch.tanh(logits[..., 1]), 0.0, self.v_max)
+        v_lo = v_hi * torch.sigmoid(logits[..., 0])  # (B, d) in [0, v_hi]
+        return torch.stack([v_lo, v_hi], dim=-1)  # (B, d, 2)
+
+
+def vopnet_static(
+    *,
+    beams: int = 360,
+    history: int = 5,
+    directions: int = 360,
+    v_max: float = 4.5,
+    range_max: float = 10.0,
+    ego_motion: bool = False,
+    robot_radius: float = 0.3,
+    horizon: float = 2.0,
+    arch=DEFAULT_ARCH,
+    **kwargs: Any,
+) -> StaticPriorVOPNet:
+    """Builds the static-prior VOP-Net. Keyword-only; extras are :class:`StaticPriorConfig` fields.
+
+    Args:
+        beams, history, directions, v_max, range_max, ego_motion, arch: as :func:`vopnet`.
+        robot_radius: r_A of the label set the model predicts, metres.
+        horizon: tau of that label set, seconds.
+        **kwargs: other :class:`StaticPriorConfig` fields (``correction``, ``width``, ...).
+
+    Returns:
+        A :class:`StaticPriorVOPNet` in training mode.
+
+    Raises:
+        ConfigError: an argument is out of range; the message names it.
+    """
+    names = {f.name for f in fields(StaticPriorConfig)}
+    unknown = sorted(set(kwargs) - names)
+    if unknown:
+        raise ConfigError(f"vopnet_static: unknown argument(s) {', '.join(unknown)}")
+    config = StaticPriorConfig(
+        beams=beams,
+        history=history,
+        directions=directions,
+        v_max=v_max,
+        range_max=range_max,
+        ego_motion=ego_motion,
+        robot_radius=robot_radius,
+        horizon=horizon,
+        arch=tuple(tuple(row) for row in arch),
+        **kwargs,
+    )
+    return StaticPriorVOPNet(config)
