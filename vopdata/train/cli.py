@@ -65,6 +65,13 @@ def add_arguments(p: argparse.ArgumentParser) -> argparse.ArgumentParser:
         help="network to train (TrainConfig.model_name: vopnet): "
         + "; ".join(f"{name}: {spec.summary}" for name, spec in MODELS.items()),
     )
+    p.add_argument(
+        "--augment",
+        default=None,
+        metavar="NAMES",
+        help="exact symmetry augmentation of training batches, comma-separated: rotate "
+        "(whole grid steps shared by beams and directions), mirror (TrainConfig.augment: none)",
+    )
     p.add_argument("--steps", type=int, default=None, help="optimiser steps (max_steps)")
     p.add_argument("--batch-size", type=int, default=None, help="global batch size")
     p.add_argument("--lr", type=float, default=None, help="peak learning rate")
@@ -121,6 +128,7 @@ def config_from_args(args: argparse.Namespace):
         label_set=args.label_set,
         history=args.history,
         model_name=args.model,
+        augment=args.augment,
         max_steps=args.steps,
         batch_size=args.batch_size,
         lr=args.lr,

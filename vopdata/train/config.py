@@ -39,6 +39,8 @@ class TrainConfig:
             the paper's, or ``vopnet-static``, the static-world prior plus a learned correction).
         model: extra keyword arguments of ``vopdata.models.vopnet`` (e.g. ``{"width": 0.5}``, a channel multiplier);
             beams, history, directions, v_max and range_max always come from the data.
+        augment: exact symmetry augmentations of every training batch, names of
+            :data:`vopdata.train.augment.AUGMENTS` (``rotate``, ``mirror``); empty: none.
         val_fraction: share of the shards held out for validation when no ``--val`` is given.
         fraction: share of the training shards trained on (seeded), the paper's 50%d study.
         batch_size: global batch size; each of W DDP processes takes batch_size / W.
@@ -69,6 +71,7 @@ class TrainConfig:
     ego_motion: bool = False
     model: Mapping[str, Any] = field(default_factory=dict)
     model_name: str = "vopnet"
+    augment: tuple[str, ...] = ()
     val_fraction: float = 0.1
     fraction: float = 1.0
     batch_size: int = 256
@@ -93,6 +96,9 @@ class TrainConfig:
     def __post_init__(self) -> None:
         # Store the model kwargs as a plain dict so the config round-trips through JSON.
         object.__setattr__(self, "model", dict(self.model))
+        from vopdata.train.augment import parse_augment
+
+        object.__setattr__(self, "augment", parse_augment(self.augment))
         self.validate()
 
     def validate(self) -> None:
@@ -153,6 +159,7 @@ class TrainConfig:
         """A JSON-able dict (stored in checkpoints and the log)."""
         d = dataclasses.asdict(self)
         d["model"] = dict(self.model)
+        d["augment"] = list(self.augment)
         return d
 
     @classmethod

@@ -41,6 +41,7 @@ import torch
 from vopdata.errors import CheckpointError, ConfigError, DamagedDataError, DatasetError
 from vopdata.models import read_checkpoint
 from vopdata.models.runtime import amp_context, predict, resolve_device
+from vopdata.train.augment import Augmentation
 from vopdata.train.checkpoint import (
     git_commit,
     rng_state,
@@ -269,6 +270,7 @@ def _schema_version() -> str:
 def _check_resume(ckpt: dict, config: TrainConfig, split: ShardSplit, path: Path) -> None:
     old = dict(ckpt["train_config"])
     old.setdefault("model_name", "vopnet")  # a checkpoint from before --model trained vopnet
+    old.setdefault("augment", [])  # ... and from before --augment, without augmentation
     new = config.to_dict()
     for key in sorted(set(old) | set(new)):
         if key in RESUME_IGNORED_FIELDS:
@@ -421,6 +423,7 @@ def _train(
     train_data = make_train_arrays(train_arr, label_set, ego_motion=config.ego_motion, what="DATA")
     val_data = make_train_arrays(val_arr, label_set, ego_motion=config.ego_motion, what="--val")
     meta = train_data.meta
+    augment = Augmentation.for_layout(config.augment, geometry.beams, meta.directions)
     del train_arr, val_arr
     # The run folder appears only once the inputs are checked: a refused run leaves nothing.
     if dist_info.main:
@@ -589,6 +592,9 @@ def _train(
                 group["lr"] = lr
             idx = plan.rows(step).to(train_data.history.device)
             scans, target, odom = train_data.gather(idx)
+            if augment is not None:
+                turn, flip = augment.draw(len(idx), config.seed, step, dist_info.rank)
+                scans, target, odom = augment.apply(scans, target, odom, turn, flip)
             scans = scans.to(device, non_blocking=True)
             target = target.to(device, non_blocking=True)
             if odom is not None:
