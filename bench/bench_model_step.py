@@ -7,6 +7,13 @@ shared 2-core machine two OpenMP threads can be slower than one). The trainer co
 data loader's samples/s against the default row. ``--size`` also prints the parameter count
 and FLOPs per sample (FlopCounterMode, batch 1).
 
+``--compare`` times the eager step against the optimised one (``torch.compile`` of the model,
+inductor on CPU; what ``vopdata train --compile`` uses) in the same run, for the paper's model
+and ``vopnet-static``, and checks that both give the same numbers to float tolerance (outputs
+and weights after the timed steps, from the same initial weights and batches). On one core::
+
+    taskset -c 0 python bench/bench_model_step.py --compare --threads 1
+
     python bench/bench_model_step.py [--batch 256] [--threads 2,1] [--steps 10] [--repeats 3] [--size]
 """
 
@@ -19,7 +26,8 @@ import time
 import torch
 from torch.utils.flop_counter import FlopCounterMode
 
-from vopdata.models import vopnet
+from vopdata.models import build_named, vopnet
+from vopdata.records import LabelMeta
 from vopdata.train.loss import vop_loss
 
 
@@ -62,6 +70,57 @@ def samples_per_s(batch: int, steps: int, repeats: int, **kwargs) -> list[float]
     return rates
 
 
+def compare_compiled(name: str, batch: int, steps: int, repeats: int) -> dict[str, float]:
+    """Eager against ``torch.compile`` train steps of model ``name`` (same weights, batches).
+
+    The numbers are compared on the first step, from the same initial weights: the outputs
+    and every gradient. (Weights after many AdamW steps are no test: Adam scales a gradient's
+    rounding noise up to a full ``lr`` step where the gradient is near zero.)
+
+    Returns:
+        eager and compiled median samples/s, the warm-up (compile) seconds, and the largest
+        absolute differences of the first step's outputs (m/s) and gradients.
+    """
+    meta = LabelMeta(config_id="bench", directions=360, v_max=4.5, horizon=2.0, robot_radius=0.3)
+    gen = torch.Generator().manual_seed(0)
+    scans = torch.rand(batch, 5, 360, generator=gen) * 10.0  # (B, T, N)
+    hi = torch.rand(batch, 360, generator=gen) * 4.5
+    target = torch.stack([hi * torch.rand(hi.shape, generator=gen), hi], dim=-1)  # (B, d, 2)
+    out: dict[str, float] = {}
+    first: dict[str, tuple[torch.Tensor, list[torch.Tensor]]] = {}
+    for mode in ("eager", "compiled"):
+        torch.manual_seed(0)
+        model = build_named(name, label_meta=meta).train()
+        opt = torch.optim.AdamW(model.parameters(), lr=1e-3, weight_decay=1e-4)
+        net = torch.compile(model) if mode == "compiled" else model
+
+        def step(net=net, opt=opt) -> torch.Tensor:
+            opt.zero_grad(set_to_none=True)
+            pred = net(scans)
+            vop_loss(pred, target).backward()
+            return pred.detach()
+
+        t0 = time.perf_counter()
+        pred = step()  # the first compiled calls build the forward and backward kernels
+        out[f"{mode}_warmup_s"] = time.perf_counter() - t0
+        first[mode] = (pred, [p.grad.detach().clone() for p in model.parameters()])
+        opt.step()
+        step()
+        opt.step()
+        rates = []
+        for _ in range(repeats):
+            t0 = time.perf_counter()
+            for _ in range(steps):
+                step()
+                opt.step()
+            rates.append(batch * steps / (time.perf_counter() - t0))
+        out[mode] = statistics.median(rates)
+    (pe, ge), (pc, gc) = first["eager"], first["compiled"]
+    out["max_abs_output_diff"] = float((pe - pc).abs().max())
+    out["max_abs_grad_diff"] = max(float((a - b).abs().max()) for a, b in zip(ge, gc, strict=True))
+    return out
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--batch", type=int, default=256)
@@ -69,8 +128,30 @@ def main() -> None:
     parser.add_argument("--steps", type=int, default=10)
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--size", action="store_true", help="also print params and FLOPs")
+    parser.add_argument(
+        "--compare",
+        action="store_true",
+        help="only time eager against torch.compile steps (and check their numbers agree)",
+    )
     args = parser.parse_args()
     threads = [int(t) for t in args.threads.split(",")]
+    if args.compare:
+        print(
+            f"train step (fwd+bwd+AdamW), batch {args.batch}, N = d = 360, T = 5, torch "
+            f"{torch.__version__}, {args.steps} steps x {args.repeats} repeats, median samples/s"
+        )
+        for n_threads in threads:
+            torch.set_num_threads(n_threads)
+            for name in ("vopnet", "vopnet-static"):
+                r = compare_compiled(name, args.batch, args.steps, args.repeats)
+                print(
+                    f"{name:<14} threads {n_threads}  eager {r['eager']:6.0f}  compiled "
+                    f"{r['compiled']:6.0f}  ratio {r['compiled'] / r['eager']:.2f}  (compile "
+                    f"{r['compiled_warmup_s']:.0f} s; first step: max |d output| "
+                    f"{r['max_abs_output_diff']:.1e} m/s, max |d grad| {r['max_abs_grad_diff']:.1e})",
+                    flush=True,
+                )
+        return
 
     variants = {
         "default T=5 (baseline)": {},

@@ -72,6 +72,13 @@ def add_arguments(p: argparse.ArgumentParser) -> argparse.ArgumentParser:
         help="exact symmetry augmentation of training batches, comma-separated: rotate "
         "(whole grid steps shared by beams and directions), mirror (TrainConfig.augment: none)",
     )
+    p.add_argument(
+        "--compile",
+        action=argparse.BooleanOptionalAction,
+        default=None,
+        help="train through torch.compile: a one-off compile, then faster CPU steps "
+        "(TrainConfig.compile: off)",
+    )
     p.add_argument("--steps", type=int, default=None, help="optimiser steps (max_steps)")
     p.add_argument("--batch-size", type=int, default=None, help="global batch size")
     p.add_argument("--lr", type=float, default=None, help="peak learning rate")
@@ -129,6 +136,7 @@ def config_from_args(args: argparse.Namespace):
         history=args.history,
         model_name=args.model,
         augment=args.augment,
+        compile=args.compile,
         max_steps=args.steps,
         batch_size=args.batch_size,
         lr=args.lr,

@@ -41,6 +41,8 @@ class TrainConfig:
             beams, history, directions, v_max and range_max always come from the data.
         augment: exact symmetry augmentations of every training batch, names of
             :data:`vopdata.train.augment.AUGMENTS` (``rotate``, ``mirror``); empty: none.
+        compile: run the training step through ``torch.compile`` (inductor; same numbers to
+            float tolerance, faster on CPU: see ``bench/bench_model_step.py --compare``).
         val_fraction: share of the shards held out for validation when no ``--val`` is given.
         fraction: share of the training shards trained on (seeded), the paper's 50%d study.
         batch_size: global batch size; each of W DDP processes takes batch_size / W.
@@ -72,6 +74,7 @@ class TrainConfig:
     model: Mapping[str, Any] = field(default_factory=dict)
     model_name: str = "vopnet"
     augment: tuple[str, ...] = ()
+    compile: bool = False
     val_fraction: float = 0.1
     fraction: float = 1.0
     batch_size: int = 256
@@ -123,6 +126,7 @@ class TrainConfig:
              f"{', '.join(sorted(known))}")  # fmt: skip
         for key in ("beams", "history", "directions", "v_max", "range_max", "ego_motion"):
             need(key not in self.model, "model", f"must not set {key!r}: it comes from the data")
+        need(isinstance(self.compile, bool), "compile", "must be true or false")
         need(0.0 < self.val_fraction < 1.0, "val_fraction", "must be in (0, 1)")
         need(0.0 < self.fraction <= 1.0, "fraction", "must be in (0, 1]")
         need(_pos_int(self.batch_size), "batch_size", "must be a positive int")

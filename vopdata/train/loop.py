@@ -271,6 +271,7 @@ def _check_resume(ckpt: dict, config: TrainConfig, split: ShardSplit, path: Path
     old = dict(ckpt["train_config"])
     old.setdefault("model_name", "vopnet")  # a checkpoint from before --model trained vopnet
     old.setdefault("augment", [])  # ... and from before --augment, without augmentation
+    old.setdefault("compile", False)
     new = config.to_dict()
     for key in sorted(set(old) | set(new)):
         if key in RESUME_IGNORED_FIELDS:
@@ -463,6 +464,8 @@ def _train(
 
         _dense_grads(model)
         net = DDP(model, device_ids=[device.index] if device.type == "cuda" else None)
+    if config.compile:
+        net = torch.compile(net)  # the step only; validation and checkpoints use ``model``
     autocast = amp_context(config.amp, device)
     plan = BatchPlan(
         len(train_data), config.batch_size, config.seed, dist_info.rank, dist_info.world
