@@ -34,7 +34,7 @@ from torch import nn
 
 from vopdata.errors import ConfigError
 
-from .vopnet import DEFAULT_ARCH, VOPNet, VOPNetConfig
+from .vopnet import VOPNet, VOPNetConfig
 
 __all__ = ["LOW_BIAS", "StaticPriorConfig", "StaticPriorVOPNet", "static_prior", "vopnet_static"]
 
@@ -191,47 +191,21 @@ class StaticPriorVOPNet(VOPNet):
         return torch.stack([v_lo, v_hi], dim=-1)  # (B, d, 2)
 
 
-def vopnet_static(
-    *,
-    beams: int = 360,
-    history: int = 5,
-    directions: int = 360,
-    v_max: float = 4.5,
-    range_max: float = 10.0,
-    ego_motion: bool = False,
-    robot_radius: float = 0.3,
-    horizon: float = 2.0,
-    arch=DEFAULT_ARCH,
-    **kwargs: Any,
-) -> StaticPriorVOPNet:
-    """Builds the static-prior VOP-Net. Keyword-only; extras are :class:`StaticPriorConfig` fields.
+def vopnet_static(**kwargs: Any) -> StaticPriorVOPNet:
+    """Builds the static-prior VOP-Net. Keyword-only: :class:`StaticPriorConfig` fields.
 
     Args:
-        beams, history, directions, v_max, range_max, ego_motion, arch: as :func:`vopnet`.
-        robot_radius: r_A of the label set the model predicts, metres.
-        horizon: tau of that label set, seconds.
-        **kwargs: other :class:`StaticPriorConfig` fields (``correction``, ``width``, ...).
+        **kwargs: :func:`vopnet`'s arguments (``beams``, ``history``, ``directions``, ``v_max``,
+            ``range_max``, ``ego_motion``, ``width``, ``arch``, ...) plus ``robot_radius`` (r_A
+            of the label set, metres), ``horizon`` (its tau, seconds) and ``correction``.
 
     Returns:
         A :class:`StaticPriorVOPNet` in training mode.
 
     Raises:
-        ConfigError: an argument is out of range; the message names it.
+        ConfigError: an unknown or out-of-range argument; the message names it.
     """
-    names = {f.name for f in fields(StaticPriorConfig)}
-    unknown = sorted(set(kwargs) - names)
+    unknown = sorted(set(kwargs) - {f.name for f in fields(StaticPriorConfig)})
     if unknown:
         raise ConfigError(f"vopnet_static: unknown argument(s) {', '.join(unknown)}")
-    config = StaticPriorConfig(
-        beams=beams,
-        history=history,
-        directions=directions,
-        v_max=v_max,
-        range_max=range_max,
-        ego_motion=ego_motion,
-        robot_radius=robot_radius,
-        horizon=horizon,
-        arch=tuple(tuple(row) for row in arch),
-        **kwargs,
-    )
-    return StaticPriorVOPNet(config)
+    return StaticPriorVOPNet(StaticPriorConfig(**kwargs))
