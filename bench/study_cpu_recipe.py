@@ -339,15 +339,19 @@ def main(argv: list[str] | None = None) -> int:
     md += ["## Test breakdown by dominant (nearest) obstacle", "",
            breakdown(shown, "by_dominant", ["moving", "static"]), ""]  # fmt: skip
 
+    write_report(out, md, stages, total_s)
+    return 0
+
+
+def write_report(out: Path, md: list[str], stages: Stages, total_s: float) -> None:
+    """Append the wall times per stage to ``md``, print it and write ``OUT/study.md``."""
     rows = [[n, f"{dt:.0f}", how] for n, dt, how in stages.rows]
     rows.append(["total (this invocation)", f"{total_s:.0f}", ""])
     md += ["## Wall time per stage (s)", "", table(["stage", "wall s", ""], rows), ""]
-
     text = "\n".join(md)
     print("\n" + text)
     (out / "study.md").write_text(text + "\n")
     print(f"written {out / 'study.md'}")
-    return 0
 
 
 if __name__ == "__main__":
