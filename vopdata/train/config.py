@@ -35,8 +35,14 @@ class TrainConfig:
         history: T, frames per sample (current + T-1 previous). 1 gives baseline 1.
         label_set: label-set id to train on; None picks the only one present.
         ego_motion: feed odometry so the model warps previous scans into the current frame.
+        model_name: which network to build, a name of ``vopdata.models.MODELS`` (``vopnet``,
+            the paper's, or ``vopnet-static``, the static-world prior plus a learned correction).
         model: extra keyword arguments of ``vopdata.models.vopnet`` (e.g. ``{"width": 0.5}``, a channel multiplier);
             beams, history, directions, v_max and range_max always come from the data.
+        augment: exact symmetry augmentations of every training batch, names of
+            :data:`vopdata.train.augment.AUGMENTS` (``rotate``, ``mirror``); empty: none.
+        compile: run the training step through ``torch.compile`` (inductor; same numbers to
+            float tolerance, faster on CPU: see ``bench/bench_model_step.py --compare``).
         val_fraction: share of the shards held out for validation when no ``--val`` is given.
         fraction: share of the training shards trained on (seeded), the paper's 50%d study.
         batch_size: global batch size; each of W DDP processes takes batch_size / W.
@@ -66,6 +72,9 @@ class TrainConfig:
     label_set: str | None = None
     ego_motion: bool = False
     model: Mapping[str, Any] = field(default_factory=dict)
+    model_name: str = "vopnet"
+    augment: tuple[str, ...] = ()
+    compile: bool = False
     val_fraction: float = 0.1
     fraction: float = 1.0
     batch_size: int = 256
@@ -90,6 +99,9 @@ class TrainConfig:
     def __post_init__(self) -> None:
         # Store the model kwargs as a plain dict so the config round-trips through JSON.
         object.__setattr__(self, "model", dict(self.model))
+        from vopdata.train.augment import parse_augment
+
+        object.__setattr__(self, "augment", parse_augment(self.augment))
         self.validate()
 
     def validate(self) -> None:
@@ -104,14 +116,17 @@ class TrainConfig:
         need(isinstance(self.model, dict), "model", "must be a mapping of vopnet kwargs")
         from dataclasses import fields as _fields
 
-        from vopdata.models import VOPNetConfig
+        from vopdata.models import MODELS
 
-        known = {f.name for f in _fields(VOPNetConfig)}
+        need(self.model_name in MODELS, "model_name", f"is not one of {', '.join(MODELS)}")
+        spec = MODELS[self.model_name]
+        known = {f.name for f in _fields(spec.config_cls)} - set(spec.label_fields)
         unknown = sorted(set(self.model) - known) if isinstance(self.model, dict) else []
         need(not unknown, "model", f"unknown vopnet arguments {', '.join(unknown)}; known: "
              f"{', '.join(sorted(known))}")  # fmt: skip
         for key in ("beams", "history", "directions", "v_max", "range_max", "ego_motion"):
             need(key not in self.model, "model", f"must not set {key!r}: it comes from the data")
+        need(isinstance(self.compile, bool), "compile", "must be true or false")
         need(0.0 < self.val_fraction < 1.0, "val_fraction", "must be in (0, 1)")
         need(0.0 < self.fraction <= 1.0, "fraction", "must be in (0, 1]")
         need(_pos_int(self.batch_size), "batch_size", "must be a positive int")
@@ -148,6 +163,7 @@ class TrainConfig:
         """A JSON-able dict (stored in checkpoints and the log)."""
         d = dataclasses.asdict(self)
         d["model"] = dict(self.model)
+        d["augment"] = list(self.augment)
         return d
 
     @classmethod

@@ -41,6 +41,7 @@ import torch
 from vopdata.errors import CheckpointError, ConfigError, DamagedDataError, DatasetError
 from vopdata.models import read_checkpoint
 from vopdata.models.runtime import amp_context, predict, resolve_device
+from vopdata.train.augment import Augmentation
 from vopdata.train.checkpoint import (
     git_commit,
     rng_state,
@@ -231,10 +232,13 @@ def learning_rate(config: TrainConfig, step: int, elapsed_s: float = 0.0) -> flo
 
 
 def build_model(config: TrainConfig, arrays: TrainArrays, geometry) -> torch.nn.Module:
-    """The VOP-Net for this data: beams/range from the scans, d/v_max from the label set."""
-    from vopdata.models import vopnet
+    """The ``config.model_name`` network for this data: beams/range from the scans, d/v_max
+    (and, for the static prior, r_A and tau) from the label set."""
+    from vopdata.models import build_named
 
-    return vopnet(
+    return build_named(
+        config.model_name,
+        label_meta=arrays.meta,
         beams=int(arrays.scans.shape[1]),
         history=config.history,
         directions=int(arrays.meta.directions),
@@ -265,6 +269,9 @@ def _schema_version() -> str:
 
 def _check_resume(ckpt: dict, config: TrainConfig, split: ShardSplit, path: Path) -> None:
     old = dict(ckpt["train_config"])
+    old.setdefault("model_name", "vopnet")  # a checkpoint from before --model trained vopnet
+    old.setdefault("augment", [])  # ... and from before --augment, without augmentation
+    old.setdefault("compile", False)
     new = config.to_dict()
     for key in sorted(set(old) | set(new)):
         if key in RESUME_IGNORED_FIELDS:
@@ -433,6 +440,7 @@ def _train(
     train_data = make_train_arrays(train_arr, label_set, ego_motion=config.ego_motion, what="DATA")
     val_data = make_train_arrays(val_arr, label_set, ego_motion=config.ego_motion, what="--val")
     meta = train_data.meta
+    augment = Augmentation.for_layout(config.augment, geometry.beams, meta.directions)
     del train_arr, val_arr
     # The run folder appears only once the inputs are checked: a refused run leaves nothing.
     if dist_info.main:
@@ -472,6 +480,8 @@ def _train(
 
         _dense_grads(model)
         net = DDP(model, device_ids=[device.index] if device.type == "cuda" else None)
+    if config.compile:
+        net = torch.compile(net)  # the step only; validation and checkpoints use ``model``
     autocast = amp_context(config.amp, device)
     plan = BatchPlan(
         len(train_data), config.batch_size, config.seed, dist_info.rank, dist_info.world
@@ -501,6 +511,7 @@ def _train(
     commit = git_commit()
     common = {
         "model_config": model.config.to_dict(),
+        "model_name": config.model_name,
         "train_config": config.to_dict(),
         "schema_version": _schema_version(),
         "label_config": asdict(meta),
@@ -635,6 +646,9 @@ def _train(
                 scans, target, odom = train_data.gather(idx)
             else:
                 scans, target, odom = batches.next()
+            if augment is not None:
+                turn, flip = augment.draw(scans.shape[0], config.seed, step, dist_info.rank)
+                scans, target, odom = augment.apply(scans, target, odom, turn, flip)
             scans = scans.to(device, non_blocking=True)
             target = target.to(device, non_blocking=True)
             if odom is not None:
