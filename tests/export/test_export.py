@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import logging
 import subprocess
 import sys
 import textwrap
@@ -11,6 +10,7 @@ from pathlib import Path
 
 import pytest
 import torch
+from warncapture import captured
 
 from vopdata.cli import main as cli_main
 from vopdata.errors import CheckpointError, ConfigError
@@ -96,20 +96,8 @@ def golden_export(tmp_path_factory) -> tuple[torch.nn.Module, list[Path]]:
     tmp = tmp_path_factory.mktemp("export")
     model = _golden_model()
     ckpt = _checkpoint(model, tmp / "best.pt")
-    records: list[logging.LogRecord] = []
-    handler = logging.Handler(logging.WARNING)
-    handler.emit = records.append
-    # torch and torch.export log through their own handlers and do not propagate to the root.
-    loggers = [logging.getLogger(name) for name in ("", "torch", "torch.export")]
-    for logger in loggers:
-        logger.addHandler(handler)
-    try:
-        with warnings.catch_warnings(record=True) as caught:
-            warnings.simplefilter("always")
-            paths = export_checkpoint(ckpt, tmp / "vopnet.ts", format="export")
-    finally:
-        for logger in loggers:
-            logger.removeHandler(handler)
+    with captured() as (caught, records):
+        paths = export_checkpoint(ckpt, tmp / "vopnet.ts", format="export")
     noisy = [str(w.message) for w in caught if issubclass(w.category, DeprecationWarning)]
     assert not noisy, f"export is not warning-clean: {noisy}"
     assert not records, f"export logged warnings: {[r.getMessage() for r in records]}"

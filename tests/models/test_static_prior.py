@@ -4,7 +4,6 @@ it exports with the prior inside, and `vopdata train --model` builds and records
 from __future__ import annotations
 
 import json
-import logging
 import warnings
 from pathlib import Path
 
@@ -12,6 +11,7 @@ import numpy as np
 import pytest
 import torch
 from train.vopsynth import TINY_MODEL, tiny_config, write_dataset
+from warncapture import captured
 
 from vopdata.errors import ConfigError
 from vopdata.evaluate.baselines import static_world_labels, static_world_regions
@@ -132,28 +132,9 @@ def test_train_export_and_load_predictor(dataset, tmp_path, capsys) -> None:
     assert main([*argv, "--model", "vopnet"]) == 2
     assert "model_name" in capsys.readouterr().err
 
-    records: list[logging.LogRecord] = []
-    handler = logging.Handler(logging.WARNING)
-    handler.emit = records.append
-    loggers = [logging.getLogger(name) for name in ("", "torch", "torch.export")]
-    for logger in loggers:
-        logger.addHandler(handler)
-    try:
-        with warnings.catch_warnings(record=True) as caught:
-            warnings.simplefilter("always")
-            code = main(
-                [
-                    "export",
-                    str(run / "last.pt"),
-                    "--out",
-                    str(tmp_path / "m.ts"),
-                    "--format",
-                    "export",
-                ]  # fmt: skip
-            )
-    finally:
-        for logger in loggers:
-            logger.removeHandler(handler)
+    with captured() as (caught, records):
+        out = str(tmp_path / "m.ts")
+        code = main(["export", str(run / "last.pt"), "--out", out, "--format", "export"])
     assert code == 0
     assert not [str(w.message) for w in caught if issubclass(w.category, DeprecationWarning)]
     assert not records
