@@ -227,3 +227,23 @@ def test_static_polygon_pieces_match_dense_near_edges_and_with_straight_vertices
         dense = safe_velocity_regions_dense(robots, **kw)
         np.testing.assert_allclose(fast, dense, atol=1e-5)
         assert ((fast[..., 1] > 0) & (fast[..., 1] < cfg.v_max)).mean() > 0.05
+
+
+def test_triangles_and_quads_never_go_round_twice():
+    """Why shapes._check skips the winding sum below 5 vertices: every outline of 3 or 4
+    vertices that passes the turn test (all turns left, positive area) winds exactly once."""
+    rng = np.random.default_rng(0)
+    seen = 0
+    for _ in range(20000):
+        k = int(rng.integers(3, 5))
+        v = rng.normal(size=(k, 2))
+        e = np.roll(v, -1, axis=0) - v  # (k, 2) edges
+        f = np.roll(e, -1, axis=0)
+        turn = e[:, 0] * f[:, 1] - e[:, 1] * f[:, 0]
+        area2 = float(np.sum(v[:, 0] * np.roll(v[:, 1], -1) - np.roll(v[:, 0], -1) * v[:, 1]))
+        if area2 <= 0 or (turn < -1e-9 * float((e**2).sum(axis=1).max())).any():
+            continue
+        seen += 1
+        winding = float(np.arctan2(turn, (e * f).sum(axis=1)).sum())
+        assert winding == pytest.approx(2 * np.pi)
+    assert seen > 1000

@@ -118,6 +118,9 @@ def _check(flat, counts, tol):
             return p, 4, c, 0
         if area2 < 0.0:
             return p, 5, c, 0
+        # Every exterior angle of an all-left-turning outline is below pi, so going round
+        # twice (4 pi) needs c >= 5: for triangles and quads the atan2 sum is skipped.
+        star = c >= 5
         winding = 0.0
         for i in range(c):
             j = i + 1 if i + 1 < c else 0
@@ -127,7 +130,8 @@ def _check(flat, counts, tol):
             turn = ex * fy - ey * fx
             if turn < -tol * size2:
                 return p, 6, c, j
-            winding += math.atan2(turn, ex * fx + ey * fy)
+            if star:
+                winding += math.atan2(turn, ex * fx + ey * fy)
         if winding > 3.0 * math.pi:
             return p, 7, c, 0
     return -1, 0, 0, 0
