@@ -34,6 +34,7 @@ from vopdata.schema import (
     OBS_X,
     OBS_Y,
     OBS_YAW,
+    OBSTACLE_FIELDS,
     ObstacleKind,
 )
 
@@ -89,6 +90,20 @@ def present(obstacles: np.ndarray, kind: ObstacleKind | None = None) -> np.ndarr
     return mask if kind is None else mask & (ob[..., OBS_KIND] == kind)
 
 
+def _row_tables() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(kind codes, columns each kind uses, columns that are sizes), for :func:`_first_bad`."""
+    codes = np.array(list(KINDS), dtype=np.float64)
+    uses = np.zeros((len(KINDS), OBSTACLE_FIELDS), dtype=np.bool_)
+    sizes = np.zeros_like(uses)
+    for i, info in enumerate(KINDS.values()):
+        uses[i, list(info.uses)] = True
+        sizes[i, list(info.sizes)] = True
+    return codes, uses, sizes
+
+
+_ROW_TABLES = _row_tables()
+
+
 @numba.njit(cache=True)
 def _first_bad(rows, codes, uses, sizes):
     """First flat row index of each fault, -1 for none: (unknown kind, negative size, NaN in
@@ -129,30 +144,20 @@ def check_rows(obstacles: np.ndarray, name: str = "obstacles") -> None:
             NaN or an inf in a column its kind uses.
     """
     ob = np.ascontiguousarray(obstacles, dtype=np.float64)
-    codes = np.array(list(KINDS), dtype=np.float64)
-    uses = np.zeros((len(KINDS), ob.shape[-1]), dtype=np.bool_)
-    sizes = np.zeros_like(uses)
-    for i, info in enumerate(KINDS.values()):
-        uses[i, list(info.uses)] = True
-        sizes[i, list(info.sizes)] = True
-    first = _first_bad(ob.reshape(-1, ob.shape[-1]), codes, uses, sizes)  # (4,) flat rows
-    kind = ob[..., OBS_KIND]
-    bad, negative, nan, inf = (np.zeros(ob.shape[:-1], bool) for _ in range(4))
-    for flags, at in zip((bad, negative, nan, inf), first.tolist(), strict=True):
-        if at >= 0:
-            flags.reshape(-1)[at] = True
-    if bad.any():
-        b, m = np.argwhere(bad)[0]
+    codes, uses, sizes = _ROW_TABLES
+    bad, negative, nan, inf = _first_bad(ob.reshape(-1, ob.shape[-1]), codes, uses, sizes)
+    if bad >= 0:
+        b, m = np.unravel_index(bad, ob.shape[:-1])
         raise ConfigError(
-            f"{name}[{b}, {m}] has unknown kind {float(kind[b, m]):g} (OBS_KIND; known: "
+            f"{name}[{b}, {m}] has unknown kind {float(ob[b, m, OBS_KIND]):g} (OBS_KIND; known: "
             f"{', '.join(f'{int(k)} {i.name}' for k, i in KINDS.items())})"
         )
-    if negative.any():
+    if negative >= 0:
         raise ConfigError(f"{name} sizes (OBS_SIZE_X, OBS_SIZE_Y) must be >= 0")
-    if nan.any():
-        b, m = np.argwhere(nan)[0]
+    if nan >= 0:
+        b, m = np.unravel_index(nan, ob.shape[:-1])
         raise ConfigError(f"{name}[{b}, {m}] is present (OBS_X set) but has NaN fields")
-    if inf.any():
+    if inf >= 0:
         raise ConfigError(f"{name} hold inf values")
 
 

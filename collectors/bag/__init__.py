@@ -4,7 +4,8 @@ It reads ROS 1 ``.bag`` files, ROS 2 bag folders (sqlite3 or mcap storage) and b
 files through ``rosbags.highlevel.AnyReader``, resamples each
 ``sensor_msgs/msg/LaserScan`` (any field of view) onto the dataset's beam layout, interpolates the robot state
 (``nav_msgs/msg/Odometry`` or ``geometry_msgs/msg/PoseStamped``) to the scan stamps, and writes
-one shard per bag with :class:`vopdata.io.ShardWriter` (no obstacle ground truth). See
+one shard per bag with :class:`vopdata.io.ShardWriter` (obstacles only where the bag has
+people tracks, see :mod:`vopdata.collectors.bag.tracks`). See
 :mod:`vopdata.collectors.bag.convert` for the conversion rules.
 """
 

@@ -2,8 +2,8 @@
 
 A ``sensor_msgs/msg/PointCloud2`` is decoded by its own field table (offsets, datatypes,
 ``point_step``, ``row_step``, endianness; with ``is_dense`` false its non-finite points are
-dropped and counted). Its points (the cloud's frame, taken as the robot frame: no tf lookup)
-are levelled: rotated by the robot's roll and pitch at the cloud's stamp (from the IMU or the
+dropped and counted). Its points (the cloud's frame, moved into the base frame by /tf and
+/tf_static where they relate the two) are levelled: rotated by the robot's roll and pitch at the cloud's stamp (from the IMU or the
 odometry orientation, ROS quaternions x, y, z, w), so that z is vertical; the points within
 ``+-h`` of the horizontal plane at sensor height (|z| <= h) are binned by azimuth onto the
 dataset's beams (``-pi + j * 2*pi / beams``) and the nearest per beam is its range. A beam no
@@ -18,7 +18,7 @@ import numpy as np
 from vopdata.errors import DatasetError
 
 __all__ = [
-    "Attitude", "CloudDecoder", "interpolate_attitude", "level_rotations", "slice_columns",
+    "Attitude", "CloudDecoder", "level_rotations", "slice_columns",
     "slice_to_scan",
 ]  # fmt: skip
 
@@ -144,11 +144,6 @@ class CloudDecoder:
     def columns(self, msg) -> tuple[tuple[np.ndarray, ...] | None, str | None]:
         """The x, y, z columns (P,) of a cloud (strided views where the byte order is native),
         or None and why the cloud is unusable: ``"empty cloud"`` or ``"truncated data"``."""
-        if not hasattr(msg, "fields"):  # a Livox CustomMsg: a list of points
-            if not len(msg.points):
-                return None, "empty cloud"
-            xyz = np.array([(p.x, p.y, p.z) for p in msg.points], np.float64)  # (P, 3)
-            return (xyz[:, 0], xyz[:, 1], xyz[:, 2]), None
         n = int(msg.width) * int(msg.height)
         if n == 0:
             return None, "empty cloud"
@@ -202,11 +197,6 @@ class Attitude:
             return np.tile([0.0, 0.0, 0.0, 1.0], (len(t), 1))
         out = np.stack([np.interp(t, self.ts, self.q[k]) for k in range(4)], axis=1)
         return out / np.linalg.norm(out, axis=1, keepdims=True)
-
-
-def interpolate_attitude(att_time_ns, quat_xyzw, time_ns) -> np.ndarray:
-    """(S, 4) unit quaternions (x, y, z, w) at ``time_ns`` (see :class:`Attitude`)."""
-    return Attitude(att_time_ns, quat_xyzw).at(time_ns)
 
 
 def level_rotations(quat_xyzw: np.ndarray) -> np.ndarray:

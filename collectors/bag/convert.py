@@ -10,7 +10,8 @@ Rules (the contract of ``vopdata collect bag``):
   bag has several). Without odometry and pose, the robot is assumed static at the world origin
   only with ``assume_static``.
 * **Scans** are resampled onto ``beams`` beams at ``-pi + j * 2*pi / beams``
-  (robot frame, the laser frame is taken as the robot frame: no tf lookup) by nearest beam; when
+  (robot frame: the laser frame is moved into the base frame by /tf and /tf_static where they
+  relate the two, see :mod:`vopdata.collectors.bag.tf`) by nearest beam; when
   several source beams fall into one target beam the nearest range wins. NaN, +-inf, ranges below
   ``range_min`` or above ``range_max`` become +inf (no return). A scan narrower than 360 degrees
   leaves the beams outside its sector (each source beam covers half an increment either side)

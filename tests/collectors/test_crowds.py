@@ -16,7 +16,7 @@ from vopdata.collectors.sim.env import SimEnvs
 from vopdata.collectors.sim.scenario import load_scenario, scenario_from_dict
 from vopdata.errors import ConfigError, ScenarioError
 from vopdata.io import load_samples
-from vopdata.schema import OBS_X
+from vopdata.schema import OBS_VX, OBS_VY, OBS_X, OBS_Y
 
 SHARED = Path(__file__).resolve().parents[2].parent / "shared" / "data" / "ethucy"
 
@@ -184,7 +184,8 @@ def test_replayed_walkers_follow_the_file_and_enter_mid_episode(tmp_path):
         second = motion.slot_track[0] == int(np.flatnonzero(rep.ped_id == 2)[0])
         seen[c] = bool((ob.present[0] & second).any())
         rows = b.obstacles[0]
-        assert np.isfinite(rows[~np.isnan(rows[:, OBS_X])][:, OBS_X]).all()
+        logged = rows[~np.isnan(rows[:, OBS_X])]  # a logged row holds a full state
+        assert not np.isnan(logged[:, [OBS_X, OBS_Y, OBS_VX, OBS_VY]]).any()
     assert checked >= 10
     # Walker 2 is absent at first, appears 2 s in (clock 100), and is gone after 11.6 s (580).
     assert not any(v for c, v in seen.items() if c < 95)
@@ -202,7 +203,9 @@ def test_collect_replay_with_replay_data_flag(tmp_path, capsys):
                "--replay-data", str(data), "--quiet"])  # fmt: skip
     assert rc == 0
     a = load_samples(tmp_path / "d", cache=False)
-    assert len(a) == 20 and np.isfinite(a.scans[np.isfinite(a.scans)]).all()
+    # 360-degree sim scans: no NaN (unseen) beam, every return within range_max.
+    assert len(a) == 20 and not np.isnan(a.scans).any()
+    assert (a.scans[np.isfinite(a.scans)] <= a.geometry.range_max).all()
     assert a.labels  # labelled
     rc = main(["collect", "sim", "--scenario", "square", "--out", str(tmp_path / "e"),
                "--replay-data", str(data)])  # fmt: skip
@@ -218,7 +221,8 @@ def test_shipped_replay_recipes_step(name):
     shown = 0
     for _ in range(100):
         b = env.step()
-        assert np.isfinite(b.ranges[np.isfinite(b.ranges)]).all()
+        assert not np.isnan(b.ranges).any()
+        assert (b.ranges[np.isfinite(b.ranges)] <= sc.lidar.range_max).all()
         shown += int(env.obstacles.present.sum())
     assert shown > 0
 

@@ -20,6 +20,7 @@ from vopdata.labels import (
     safe_velocity_regions,
 )
 from vopdata.labels.dense import safe_velocity_regions_dense
+from vopdata.labels.shapes import check_polygons
 from vopdata.schema import (
     OBS_KIND,
     OBS_SIZE_X,
@@ -198,6 +199,7 @@ def test_older_reader_refuses_kind_3(monkeypatch):
     kinds.check_rows(rows)  # this reader knows kind 3
     old = {k: v for k, v in kinds.KINDS.items() if k != ObstacleKind.POLYGON}
     monkeypatch.setattr(kinds, "KINDS", old)
+    monkeypatch.setattr(kinds, "_ROW_TABLES", kinds._row_tables())  # built from the old table
     with pytest.raises(ConfigError) as err:
         kinds.check_rows(rows)
     assert str(err.value) == (
@@ -246,4 +248,6 @@ def test_triangles_and_quads_never_go_round_twice():
         seen += 1
         winding = float(np.arctan2(turn, (e * f).sum(axis=1)).sum())
         assert winding == pytest.approx(2 * np.pi)
+        # ... and the compiled check, which skips the sum for them, accepts every one.
+        assert check_polygons(v[None, None]).tolist() == [[k]]
     assert seen > 1000

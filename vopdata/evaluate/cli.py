@@ -85,13 +85,8 @@ def run(args: argparse.Namespace) -> int:
         max_samples=args.max_samples,
         skip_damaged=args.skip_damaged,
     )
-    if result.get("damaged"):
-        from vopdata.io.reader import damage_summary
-        from vopdata.records import ShardDamage
-
-        lost = [ShardDamage(**{k: v for k, v in d.items() if k != "samples_lost"})
-                for d in result["damaged"]]  # fmt: skip
-        print(damage_summary(lost), file=sys.stderr)
+    if result.get("damage_note"):
+        print(result["damage_note"], file=sys.stderr)
     if args.json:
         print(json.dumps(result))
     else:

@@ -189,7 +189,8 @@ def evaluate(
         device: "auto", "cpu" or "cuda[:K]" for the model (a ``.pt2`` runs on the CPU).
         max_samples: evaluate at most this many evenly spaced labelled samples.
         skip_damaged: evaluate the readable part of damaged shards instead of refusing them
-            (the result's ``damaged`` then lists them).
+            (the result's ``damaged`` then lists them, and ``damage_note`` says what was
+            skipped in one line).
 
     Returns:
         A JSON-able dict with ``iou``, ``mse``, ``fs``, ``fu``, ``samples`` and the breakdowns
@@ -289,7 +290,10 @@ def evaluate(
         "warnings": warnings,
     }
     if arr.damage:
+        from vopdata.io.reader import damage_summary
+
         result["damaged"] = [asdict(d) | {"samples_lost": d.samples_lost} for d in arr.damage]
+        result["damage_note"] = damage_summary(arr.damage)
     result.update(evaluate_predictions(run_seen(main_name), gt, arr, rows, meta.robot_radius))
     if predictor is not None and predictor.step is not None:
         result["checkpoint_step"] = predictor.step

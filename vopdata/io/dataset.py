@@ -99,7 +99,7 @@ def write_manifest(
         "shards": shards,
         "label_sets": {k: v for k, v in labels.items() if k in present},
     }
-    return _write_json_atomic(folder / MANIFEST, manifest)
+    return _write_json(folder / MANIFEST, manifest)
 
 
 def update_manifest_entry(shard: str | os.PathLike, *, label_configs=None) -> Path | None:
@@ -128,20 +128,14 @@ def update_manifest_entry(shard: str | os.PathLike, *, label_configs=None) -> Pa
         samples=sum(s.get("samples", 0) for s in shards),
         label_sets={k: v for k, v in labels.items() if k in present},
     )
-    return _write_json_atomic(folder / MANIFEST, manifest)
+    return _write_json(folder / MANIFEST, manifest)
 
 
-def _write_json_atomic(path: Path, body: dict) -> Path:
-    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
-    try:
-        with open(tmp, "w") as f:
-            f.write(json.dumps(body, indent=2, sort_keys=True) + "\n")
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    finally:
-        tmp.unlink(missing_ok=True)
-    return path
+def _write_json(path: Path, body: dict) -> Path:
+    """The manifest's JSON, written atomically (a full disk is one line naming it)."""
+    from vopdata.io.outputs import write_bytes_atomic
+
+    return write_bytes_atomic(path, (json.dumps(body, indent=2, sort_keys=True) + "\n").encode())
 
 
 def read_manifest(folder: str | os.PathLike) -> dict | None:

@@ -9,6 +9,7 @@ import numpy as np
 
 from vopdata.errors import DamagedShardError, ShardError
 from vopdata.io.reader import cache_entries
+from vopdata.io.remote import tree_bytes
 from vopdata.schema import Version, parse_topic
 
 
@@ -93,13 +94,9 @@ def dataset_info(path: str) -> dict:
         "damaged": damaged,
         "scan_fovs": sorted([list(f) for f in fovs if f is not None]),  # (1.2.0) none: 360
         "sample_periods_ns": sorted(p for p in periods if p),  # recorded (1.2.0)
-        "cache_bytes": _tree_bytes(entries),
+        "cache_bytes": sum(map(tree_bytes, entries)),
         "cache_dirs": sorted({str(e.parent) for e in entries}),
     }
-
-
-def _tree_bytes(folders) -> int:
-    return sum(p.stat().st_size for d in folders for p in d.rglob("*") if p.is_file())
 
 
 def clear_cache(path: str) -> tuple[int, int, list[str]]:
@@ -113,7 +110,7 @@ def clear_cache(path: str) -> tuple[int, int, list[str]]:
     from vopdata.io import list_shards
 
     entries = [e for f in list_shards(Path(path)) for e in cache_entries(f)]
-    freed = _tree_bytes(entries)
+    freed = sum(map(tree_bytes, entries))
     for e in entries:
         shutil.rmtree(e)
     return len(entries), freed, sorted({str(e.parent) for e in entries})

@@ -449,6 +449,31 @@ def _write_cache(entry: Path, cols: ShardColumns) -> None:
 # --- samples -----------------------------------------------------------------------------------
 
 
+_MANIFEST_ENTRIES: dict[tuple, dict[str, dict]] = {}
+
+
+def _manifest_entries(folder) -> dict[str, dict]:
+    """Shard name -> manifest entry of a folder, parsed once per manifest version.
+
+    The streaming loader calls :func:`load_samples` once per shard: without this, each call
+    would parse a 10,000-shard manifest again and search it linearly.
+    """
+    from vopdata.io import remote
+
+    if remote.is_remote(folder):
+        key: tuple = (str(folder),)  # a remote manifest is read once per process
+    else:
+        f = Path(folder) / MANIFEST
+        st = f.stat() if f.is_file() else None
+        key = (str(folder), st.st_mtime_ns, st.st_size) if st else (str(folder), None, None)
+    if key not in _MANIFEST_ENTRIES:
+        if len(_MANIFEST_ENTRIES) >= 16:
+            _MANIFEST_ENTRIES.clear()
+        m = read_manifest(folder) or {}
+        _MANIFEST_ENTRIES[key] = {s["path"]: s for s in m.get("shards", [])}
+    return _MANIFEST_ENTRIES[key]
+
+
 def _load_checked(
     files: list[Path], *, cache: bool, skip_damaged: bool = False
 ) -> tuple[list, list[ShardDamage]]:
@@ -470,14 +495,13 @@ def _load_checked(
             folder, name = f.parent, f.name
         if folder not in manifests:
             try:
-                manifests[folder] = read_manifest(folder) or {}
+                manifests[folder] = _manifest_entries(folder)
             except DatasetError as exc:
                 if not skip_damaged:
                     raise DamagedDataError(f"{exc}; or pass --skip-damaged to read the shards "
                                            "without it") from None  # fmt: skip
                 manifests[folder] = {}
-        entry = next((s for s in manifests[folder].get("shards", []) if s.get("path") == name),
-                     None)  # fmt: skip
+        entry = manifests[folder].get(name)
         expected = entry.get("samples") if entry else None
         digest = sha256_file(f) if entry or (cache and cache_enabled()) else None
         try:
@@ -581,8 +605,7 @@ def load_samples(
     if damage and not skip_damaged:
         raise DamagedDataError(damage_message(damage), damage)
     if damage:
-        dead = {d.path for d in damage if d.samples_read == 0}
-        keep = [i for i, f in enumerate(files) if str(f) not in dead]
+        keep = [i for i, p in enumerate(parts) if p is not None]  # None: nothing readable
         files, parts = [files[i] for i in keep], [parts[i] for i in keep]
         if not files:
             raise DamagedDataError(f"{damage_message(damage)}: nothing readable is left", damage)

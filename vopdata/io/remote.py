@@ -167,14 +167,15 @@ def _cap_bytes() -> int:
     return int(float(os.environ.get("VOPDATA_REMOTE_CACHE_GB", "50")) * 1e9)
 
 
-def _tree_bytes(d: Path) -> int:
+def tree_bytes(d: Path) -> int:
+    """Bytes of the files under folder ``d`` (a cache entry, local or remote-shard)."""
     return sum(p.stat().st_size for p in d.rglob("*") if p.is_file())
 
 
 def _make_room(root: Path, incoming: int, keep: Path) -> None:
     """Evict the least recently used entries until ``incoming`` more bytes fit under the cap."""
     entries = [e for e in root.iterdir() if e.is_dir() and e != keep and not e.name.startswith(".")]
-    sized = sorted(((e.stat().st_mtime, _tree_bytes(e), e) for e in entries), key=lambda t: t[0])
+    sized = sorted(((e.stat().st_mtime, tree_bytes(e), e) for e in entries), key=lambda t: t[0])
     total = sum(b for _, b, _ in sized)
     cap = _cap_bytes()
     for _, b, e in sized:

@@ -51,7 +51,8 @@ __all__ = [
 ]
 
 # Above this many bytes of training shards `vopdata train` streams by itself. Decoded samples
-# take about 2.3x their on-disk size, plus the decoded-array cache: 8 GB of shards is ~20 GB.
+# take about 2.3x their on-disk size (issue 17's figures: 1,893 B on disk, about 4.3 KB
+# decoded, per sample; not measured by a bench here), so 8 GB of shards is ~20 GB in memory.
 STREAM_ABOVE_BYTES = 8_000_000_000
 
 
