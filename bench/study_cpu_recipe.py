@@ -100,28 +100,42 @@ class Stages:
 
     def run_many(self, jobs: list[tuple[str, list[str], Path]]) -> list[str]:
         """Run (name, cmd, log) jobs at the same time; returns their stdout texts in order."""
-        procs = []
-        for name, cmd, log in jobs:
-            log.parent.mkdir(parents=True, exist_ok=True)
-            print(f"[{time.strftime('%H:%M:%S')}] {name}: {shlex.join(cmd)}", flush=True)
-            err = open(log, "w")  # noqa: SIM115 - closed below, once the job ends
-            p = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=err, text=True, cwd=REPO)
-            procs.append((name, log, err, p, time.perf_counter()))
-        outs = []
-        for name, log, err, p, t0 in procs:
-            stdout, _ = p.communicate()
-            dt = time.perf_counter() - t0
-            err.write(stdout)
-            err.close()
-            if p.returncode != 0:
-                tail = log.read_text().splitlines()[-15:]
-                sys.exit(f"{name} failed (exit {p.returncode}); see {log}:\n" + "\n".join(tail))
-            self.rows.append(
-                (name, dt, "ran" if len(jobs) == 1 else f"ran ({len(jobs)} at a time)")
-            )
-            print(f"[{time.strftime('%H:%M:%S')}] {name}: {dt:.0f} s", flush=True)
-            outs.append(stdout)
-        return outs
+        return self.run_pool(jobs, len(jobs))
+
+    def run_pool(self, jobs: list[tuple[str, list[str], Path]], parallel: int) -> list[str]:
+        """Run (name, cmd, log) jobs, ``parallel`` at a time; returns their stdouts in order.
+
+        A job starts as soon as a running one ends, so a short run never waits for a long one
+        to free its core (runs of unequal budgets would otherwise idle a core).
+        """
+        pending, running, outs = list(enumerate(jobs)), [], {}
+        tag = "ran" if parallel == 1 or len(jobs) == 1 else f"ran ({parallel} at a time)"
+        while pending or running:
+            while pending and len(running) < parallel:
+                i, (name, cmd, log) = pending.pop(0)
+                log.parent.mkdir(parents=True, exist_ok=True)
+                print(f"[{time.strftime('%H:%M:%S')}] {name}: {shlex.join(cmd)}", flush=True)
+                out = log.with_suffix(".stdout")
+                # Files, not pipes: a pipe nobody reads while another job runs could fill.
+                files = (open(log, "w"), open(out, "w"))  # noqa: SIM115 - closed when it ends
+                p = subprocess.Popen(cmd, stdout=files[1], stderr=files[0], text=True, cwd=REPO)
+                running.append((i, name, log, out, files, p, time.perf_counter()))
+            time.sleep(0.5)
+            for job in [j for j in running if j[5].poll() is not None]:
+                running.remove(job)
+                i, name, log, out, files, p, t0 = job
+                dt = time.perf_counter() - t0
+                for f in files:
+                    f.close()
+                if p.returncode != 0:
+                    for other in running:
+                        other[5].terminate()  # a killed study resumes; the others re-run
+                    tail = (log.read_text() + out.read_text()).splitlines()[-15:]
+                    sys.exit(f"{name} failed (exit {p.returncode}); see {log}:\n" + "\n".join(tail))
+                self.rows.append((name, dt, tag))
+                print(f"[{time.strftime('%H:%M:%S')}] {name}: {dt:.0f} s", flush=True)
+                outs[i] = out.read_text()
+        return [outs[i] for i in range(len(jobs))]
 
     def skip(self, name: str) -> None:
         self.rows.append((name, 0.0, "reused"))

@@ -15,6 +15,7 @@ paper T=1              ``--model vopnet --history 1``   ablation     first
 variant T=5            ``--model vopnet-static``        headline     all
 variant T=5 + ego      ``... --ego-motion``             ablation     first
 variant T=1            ``... --history 1``              ablation     first
+variant T=5 + augment  ``... --augment rotate,mirror``  ablation     first
 variant T=5, 50 %      ``... --fraction 0.5``           headline     first
 baselines 2 and 3      ``vopdata eval --baselines``     -            -
 =====================  ===============================  ===========  =====
@@ -30,7 +31,7 @@ difference of 0.005 can be told from noise. ``--variant-flags`` adds flags to ev
 Columns: test IoU, MSE, FS, FU overall, IoU where the nearest obstacle moves (``by_dominant``
 ``moving``) and IoU within 0.5 m of the nearest obstacle (``by_distance`` ``<0.5m``).
 
-Runs are planned ``--parallel`` (default 2) at a time with ``--threads`` (default 1) each, so two
+Runs are pooled ``--parallel`` (default 2) at a time (the next starts when one ends) with ``--threads`` (default 1) each, so two
 runs share the two cores as in ``bench/study_cpu_recipe.py``. The study resumes after a kill:
 collections are kept, a run whose log has ended with the same budget and seed is reused, a run
 that was killed resumes from its ``last.pt`` (the trainer does that for the same command), and
@@ -100,6 +101,14 @@ ROWS = (
         False,
     ),  # fmt: skip
     Row("static-t1", "vopnet-static T=1", "vopnet-static", ("--history", "1"), True, False),
+    Row(
+        "static-t5-aug",
+        "vopnet-static T=5 + augment rotate,mirror",
+        "vopnet-static",
+        ("--augment", "rotate,mirror"),
+        True,
+        False,
+    ),  # fmt: skip
     Row(
         "static-t5-half",
         "vopnet-static T=5, 50% of train shards",
@@ -250,11 +259,9 @@ def main(argv: list[str] | None = None) -> int:
         if args.compile:
             cmd.append("--compile")
         todo.append((f"train {name}", cmd, logs / f"train_{name}.log"))
-    for i in range(0, len(todo), args.parallel):
-        group = todo[i : i + args.parallel]
-        for (name, _, _), stdout in zip(group, stages.run_many(group), strict=True):
-            run_dir = out / "runs" / name.removeprefix("train ")
-            (run_dir / "result.json").write_text(stdout.strip().splitlines()[-1] + "\n")
+    for (name, _, _), stdout in zip(todo, stages.run_pool(todo, args.parallel), strict=True):
+        run_dir = out / "runs" / name.removeprefix("train ")
+        (run_dir / "result.json").write_text(stdout.strip().splitlines()[-1] + "\n")
 
     # ---- 3. evaluate on the held-out test set (the baselines once, on the same samples)
     evals: dict[str, dict] = {}
