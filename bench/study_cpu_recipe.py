@@ -102,13 +102,17 @@ class Stages:
         """Run (name, cmd, log) jobs at the same time; returns their stdout texts in order."""
         return self.run_pool(jobs, len(jobs))
 
-    def run_pool(self, jobs: list[tuple[str, list[str], Path]], parallel: int) -> list[str]:
+    def run_pool(self, jobs: list[tuple[str, list[str], Path]], parallel: int,
+                 on_done=None) -> list[str]:  # fmt: skip
         """Run (name, cmd, log) jobs, ``parallel`` at a time; returns their stdouts in order.
+
+        ``on_done(i, stdout)`` runs as each job succeeds, so its results are kept even when a
+        later job fails (the study then exits once the others have ended).
 
         A job starts as soon as a running one ends, so a short run never waits for a long one
         to free its core (runs of unequal budgets would otherwise idle a core).
         """
-        pending, running, outs = list(enumerate(jobs)), [], {}
+        pending, running, outs, failed = list(enumerate(jobs)), [], {}, []
         tag = "ran" if parallel == 1 or len(jobs) == 1 else f"ran ({parallel} at a time)"
         while pending or running:
             while pending and len(running) < parallel:
@@ -128,13 +132,20 @@ class Stages:
                 for f in files:
                     f.close()
                 if p.returncode != 0:
-                    for other in running:
-                        other[5].terminate()  # a killed study resumes; the others re-run
+                    # The others go on: a rerun of the study reuses every job that finished.
                     tail = (log.read_text() + out.read_text()).splitlines()[-15:]
-                    sys.exit(f"{name} failed (exit {p.returncode}); see {log}:\n" + "\n".join(tail))
+                    failed.append(
+                        f"{name} failed (exit {p.returncode}); see {log}:\n" + "\n".join(tail)
+                    )
+                    print(failed[-1], flush=True)
+                    continue
                 self.rows.append((name, dt, tag))
                 print(f"[{time.strftime('%H:%M:%S')}] {name}: {dt:.0f} s", flush=True)
                 outs[i] = out.read_text()
+                if on_done is not None:
+                    on_done(i, outs[i])
+        if failed:
+            sys.exit("\n".join(failed))
         return [outs[i] for i in range(len(jobs))]
 
     def skip(self, name: str) -> None:

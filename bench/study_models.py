@@ -7,18 +7,19 @@ One command prints the issue's table on the CPU recipe's held-out test set::
 
 Rows (each a ``vopdata train`` run on the recipe's data, evaluated with ``vopdata eval``):
 
-=====================  ===============================  ===========  =====
-row                    flags                            budget       seeds
-=====================  ===============================  ===========  =====
-paper T=5              ``--model vopnet``               headline     all
-paper T=1              ``--model vopnet --history 1``   ablation     first
-variant T=5            ``--model vopnet-static``        headline     all
-variant T=5 + ego      ``... --ego-motion``             ablation     first
-variant T=1            ``... --history 1``              ablation     first
-variant T=5 + augment  ``... --augment rotate,mirror``  ablation     first
-variant T=5, 50 %      ``... --fraction 0.5``           headline     first
-baselines 2 and 3      ``vopdata eval --baselines``     -            -
-=====================  ===============================  ===========  =====
+======================  ===============================  ===========  =====
+row                     flags                            budget       seeds
+======================  ===============================  ===========  =====
+paper T=5               ``--model vopnet``               headline     all
+paper T=1               ``--model vopnet --history 1``   headline     first
+variant T=5             ``--model vopnet-static``        headline     all
+variant T=5 + ego       ``... --ego-motion``             ablation     first
+variant T=1             ``... --history 1``              headline     first
+variant T=5, 50 %       ``... --fraction 0.5``           headline     first
+variant T=5 + augment   ``... --augment rotate,mirror``  ablation     first
+variant T=5, gain 100   ``... --temporal-gain 100``      headline     first
+baselines 2 and 3       ``vopdata eval --baselines``     -            -
+======================  ===============================  ===========  =====
 
 (Ego-motion at T = 1 has no previous frame to warp, so that row is left out.) The headline
 budget (``--minutes``, default 24) and the ablation budget (``--ablation-minutes``, default 12)
@@ -90,7 +91,9 @@ class Row:
 
 ROWS = (
     Row("paper-t5", "VOP-Net (paper) T=5", "vopnet", (), False, True),
-    Row("paper-t1", "VOP-Net (paper) T=1", "vopnet", ("--history", "1"), True, False),
+    # T = 1 rows get the headline budget: T = 5 against T = 1 is the question, and a
+    # shorter T = 1 run would confound the history with the budget.
+    Row("paper-t1", "VOP-Net (paper) T=1", "vopnet", ("--history", "1"), False, False),
     Row("static-t5", "vopnet-static T=5", "vopnet-static", (), False, True),
     Row(
         "static-t5-ego",
@@ -100,7 +103,15 @@ ROWS = (
         True,
         False,
     ),  # fmt: skip
-    Row("static-t1", "vopnet-static T=1", "vopnet-static", ("--history", "1"), True, False),
+    Row("static-t1", "vopnet-static T=1", "vopnet-static", ("--history", "1"), False, False),
+    Row(
+        "static-t5-half",
+        "vopnet-static T=5, 50% of train shards",
+        "vopnet-static",
+        ("--fraction", "0.5"),
+        False,
+        False,
+    ),  # fmt: skip
     Row(
         "static-t5-aug",
         "vopnet-static T=5 + augment rotate,mirror",
@@ -110,10 +121,10 @@ ROWS = (
         False,
     ),  # fmt: skip
     Row(
-        "static-t5-half",
-        "vopnet-static T=5, 50% of train shards",
+        "static-t5-gain",
+        "vopnet-static T=5, temporal gain 100",
         "vopnet-static",
-        ("--fraction", "0.5"),
+        ("--temporal-gain", "100"),
         False,
         False,
     ),  # fmt: skip
@@ -259,9 +270,12 @@ def main(argv: list[str] | None = None) -> int:
         if args.compile:
             cmd.append("--compile")
         todo.append((f"train {name}", cmd, logs / f"train_{name}.log"))
-    for (name, _, _), stdout in zip(todo, stages.run_pool(todo, args.parallel), strict=True):
-        run_dir = out / "runs" / name.removeprefix("train ")
+
+    def keep_result(i: int, stdout: str) -> None:
+        run_dir = out / "runs" / todo[i][0].removeprefix("train ")
         (run_dir / "result.json").write_text(stdout.strip().splitlines()[-1] + "\n")
+
+    stages.run_pool(todo, args.parallel, on_done=keep_result)
 
     # ---- 3. evaluate on the held-out test set (the baselines once, on the same samples)
     evals: dict[str, dict] = {}
