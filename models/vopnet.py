@@ -19,7 +19,9 @@ Layers, in order (everything below runs inside the module, so exports carry it):
 
 1. **Preprocessing** into 3 channels on a (T, N) grid: range ``clip(r, 0, range_max) / range_max``
    (no return -> 1); tangential difference ``r[j] - r[j-1 mod N]`` (wraps around); temporal
-   difference ``r[t] - r[t-1]`` (0 at t = 0, so T = 1 gives an all-zero channel). With
+   difference ``clip(g * (r[t] - r[t-1]), -1, 1)`` of the normalised ranges (0 at t = 0, so
+   T = 1 gives an all-zero channel; the gain ``g = temporal_gain`` is 1 in the paper's model,
+   where the clip changes nothing, see :func:`preprocess_scans`). With
    ``ego_motion=True`` the previous frames are first warped into the current robot frame by
    odometry (:func:`warp_scans_to_current`), and the temporal channel differences the warped
    frames; the range and tangential channels always show the scans as measured.
@@ -109,6 +111,8 @@ class VOPNetConfig:
         head_channels: channels of the 1x1 conv before the flatten.
         hidden: width of the decoder MLP's hidden layer.
         dropout: dropout before the last linear layer (training only).
+        temporal_gain: gain of the temporal-difference channel, clipped to [-1, 1] after it
+            (1 = the paper's channel; see :func:`preprocess_scans`).
     """
 
     beams: int = 360
@@ -126,6 +130,7 @@ class VOPNetConfig:
     head_channels: int = 32
     hidden: int = 128
     dropout: float = 0.0
+    temporal_gain: float = 1.0
 
     def __post_init__(self) -> None:
         # Normalise the table to tuples so configs read back from JSON compare equal.
@@ -144,7 +149,7 @@ class VOPNetConfig:
                 raise ConfigError(f"{name}: must be a positive integer, got {value!r}")
         if self.beams < 3:
             raise ConfigError(f"beams: must be >= 3, got {self.beams}")
-        for name in ("v_max", "range_max", "width"):
+        for name in ("v_max", "range_max", "width", "temporal_gain"):
             value = getattr(self, name)
             if not isinstance(value, (int, float)) or not math.isfinite(value) or value <= 0:
                 raise ConfigError(f"{name}: must be a finite number > 0, got {value!r}")
@@ -251,18 +256,28 @@ def preprocess_scans(
     scans: torch.Tensor,
     range_max: float,
     odom: torch.Tensor | None = None,
+    temporal_gain: float = 1.0,
 ) -> torch.Tensor:
     """Turns raw ranges into the network's 3 input channels.
+
+    Why a gain: at 50 Hz a pedestrian walking at 1 m/s moves 2 cm between frames, so with a
+    10 m range the paper's temporal channel reads 0.002 beside range and tangential channels
+    of order 0.1 to 1. A gain of ``range_max / (v_max * frame period)`` (100 at 10 m, 4.5 m/s,
+    50 Hz) reads a range rate in units of v_max instead; the clip keeps occlusion edges, where
+    the range jumps by metres, at +-1. With the gain at 1 the clip is exact: both frames lie
+    in [0, 1], so their difference already does.
 
     Args:
         scans: (B, T, N) ranges in metres, oldest first; inf/NaN/>= range_max = no return.
         range_max: LiDAR range, metres.
         odom: (B, T, 3) world-frame poses; when given, the temporal channel differences the
             frames warped into the current robot frame.
+        temporal_gain: g of the temporal channel (dimensionless, > 0).
 
     Returns:
         (B, 3, T, N): range / range_max in [0, 1]; tangential difference
-        ``x[..., j] - x[..., j-1 mod N]``; temporal difference ``x[:, t] - x[:, t-1]`` (0 at t=0).
+        ``x[..., j] - x[..., j-1 mod N]``; temporal difference
+        ``clip(g * (x[:, t] - x[:, t-1]), -1, 1)`` (0 at t = 0).
     """
     scans = scans.to(torch.float32)
     finite = torch.isfinite(scans)
@@ -276,9 +291,8 @@ def preprocess_scans(
         moving = warped / range_max  # (B, T, N)
     else:
         moving = x
-    temporal = torch.cat(
-        [torch.zeros_like(moving[:, :1]), moving[:, 1:] - moving[:, :-1]], dim=1
-    )  # (B, T, N)
+    step = torch.clamp(temporal_gain * (moving[:, 1:] - moving[:, :-1]), -1.0, 1.0)  # (B, T-1, N)
+    temporal = torch.cat([torch.zeros_like(moving[:, :1]), step], dim=1)  # (B, T, N)
     return torch.stack([x, tangential, temporal], dim=1)  # (B, 3, T, N)
 
 
@@ -411,6 +425,7 @@ class VOPNet(nn.Module):
         self.v_max = float(config.v_max)
         self.range_max = float(config.range_max)
         self.ego_motion = config.ego_motion
+        self.temporal_gain = float(config.temporal_gain)
 
         kt = config.temporal_kernel
         ch = _make_divisible(config.stem_channels * config.width)
@@ -493,11 +508,11 @@ class VOPNet(nn.Module):
                 raise ValueError(
                     f"odom: expected shape (B, {self.history}, 3), got {list(odom.shape)}"
                 )
-            x = preprocess_scans(scans, self.range_max, odom)
+            x = preprocess_scans(scans, self.range_max, odom, self.temporal_gain)
         else:
             if odom is not None:
                 raise ValueError("odom: this model was built with ego_motion=False; pass no odom")
-            x = preprocess_scans(scans, self.range_max, None)
+            x = preprocess_scans(scans, self.range_max, None, self.temporal_gain)
         # Weights may be fp16 (exported with --half); preprocessing stays fp32.
         x = x.to(self.decoder[0].weight.dtype)  # (B, 3, T, N)
         # channels_last: PyTorch's CPU depthwise convs run ~15% faster in it at batch 1.

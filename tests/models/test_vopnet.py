@@ -119,6 +119,44 @@ def test_preprocessing_matches_slow_obvious_path() -> None:
     assert fast[0, 0, -1, 1] == 0.0  # negative garbage clipped to 0
 
 
+def _paper_temporal(x: torch.Tensor, range_max: float) -> torch.Tensor:
+    """The paper's temporal channel as first written, before the gain: x[t] - x[t-1], 0 at t=0."""
+    r = torch.where(torch.isfinite(x), x, torch.full_like(x, range_max))
+    r = torch.clamp(r, 0.0, range_max) / range_max
+    return torch.cat([torch.zeros_like(r[:, :1]), r[:, 1:] - r[:, :-1]], dim=1)
+
+
+def test_unit_temporal_gain_is_the_paper_channel_bit_for_bit() -> None:
+    x = _scans(3, 5, 64, seed=4)
+    channels = preprocess_scans(x, 10.0)  # (B, 3, T, N), default gain 1
+    assert torch.equal(channels[:, 2], _paper_temporal(x, 10.0))
+    assert torch.equal(channels, preprocess_scans(x, 10.0, temporal_gain=1.0))
+
+
+def test_temporal_gain_scales_motion_and_clips_occlusion_edges() -> None:
+    # A point closing at 1 m/s over one 50 Hz frame (2 cm) and a 4 m occlusion jump.
+    x = torch.full((1, 2, 8), 5.0)
+    x[0, 1, 0] = 5.0 - 0.02
+    x[0, 1, 1] = 1.0
+    x[0, 1, 2] = float("inf")  # 5 m -> no return: +0.5 before the gain
+    t = preprocess_scans(x, 10.0, temporal_gain=100.0)[0, 2, 1]  # (N,) current frame
+    assert t[0].item() == pytest.approx(-0.2, abs=1e-5)  # 100 * (-0.002)
+    assert t[1].item() == -1.0 and t[2].item() == 1.0  # clipped at +-1
+    assert torch.equal(t[3:], torch.zeros(5))
+    # The network reads it: the same scans give different outputs at another gain.
+    a = _randomise(vopnet(beams=8, directions=8, history=2)).eval()
+    b = _randomise(vopnet(beams=8, directions=8, history=2, temporal_gain=100.0)).eval()
+    assert not torch.equal(a(x), b(x))
+    _check_intervals(b(x), 4.5)
+
+
+def test_scripted_model_keeps_the_temporal_gain() -> None:
+    model = _randomise(vopnet(beams=40, directions=36, history=3, temporal_gain=50.0)).eval()
+    x = _scans(2, 3, 40, seed=2)
+    scripted = torch.jit.script(model)
+    assert torch.equal(scripted(x), model(x))
+
+
 @pytest.mark.parametrize("shift", [1, 7, 36])
 def test_rolling_the_scan_rolls_preprocessing_exactly(shift: int) -> None:
     x = _scans(2, 4, 72)
@@ -233,6 +271,9 @@ def test_config_round_trip_and_validation() -> None:
         VOPNetConfig.from_dict({"depth": 3})
     with pytest.raises(ConfigError, match="temporal_kernel"):
         vopnet(temporal_kernel=2)
+    for bad in (0.0, -1.0, float("inf")):
+        with pytest.raises(ConfigError, match="temporal_gain"):
+            vopnet(temporal_gain=bad)
 
 
 def test_bad_input_shapes_are_named() -> None:

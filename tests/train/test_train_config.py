@@ -20,6 +20,16 @@ def test_file_then_flags_override_defaults(tmp_path):
     assert cfg.model == {"width": 0.5}
 
 
+def test_model_flags_merge_into_the_files_model_keys(tmp_path):
+    f = tmp_path / "c.yaml"
+    f.write_text("train:\n  model: {width: 0.5}\n")
+    cfg = resolve_config(f, model_kwargs={"temporal_gain": 100.0})
+    assert cfg.model == {"width": 0.5, "temporal_gain": 100.0}
+    assert resolve_config(f, model_kwargs={"temporal_gain": None}).model == {"width": 0.5}
+    with pytest.raises(ConfigError, match="unknown vopnet arguments colour"):
+        resolve_config(None, model_kwargs={"colour": 1})
+
+
 def test_json_round_trip():
     cfg = TrainConfig(history=1, model={"width": 0.5}, time_budget_min=3.0)
     assert TrainConfig.from_dict(json.loads(json.dumps(cfg.to_dict()))) == cfg

@@ -96,6 +96,15 @@ def add_arguments(p: argparse.ArgumentParser) -> argparse.ArgumentParser:
         default=None,
         help="warp previous scans into the current frame by odometry",
     )
+    p.add_argument(
+        "--temporal-gain",
+        type=float,
+        default=None,
+        metavar="G",
+        help="gain of the model's temporal-difference channel, clipped to +-1 after it; about "
+        "range_max / (v_max * frame period), e.g. 100, reads a range rate "
+        "(TrainConfig.model.temporal_gain: 1, the paper's channel)",
+    )
     p.add_argument("--device", default=None, help="auto, cpu, cuda or cuda:K")
     p.add_argument("--amp", default=None, choices=("auto", "bf16", "off"), help="mixed precision")
     p.add_argument(
@@ -184,6 +193,7 @@ def config_from_args(args: argparse.Namespace):
         amp=args.amp,
         rerun=args.rerun,
         ckpt_every=args.ckpt_every,
+        model_kwargs={"temporal_gain": args.temporal_gain},
     )
 
 

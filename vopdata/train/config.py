@@ -221,12 +221,22 @@ def load_config_file(path: str | Path) -> dict[str, Any]:
     return values
 
 
-def resolve_config(file: str | Path | None = None, **overrides: Any) -> TrainConfig:
-    """Defaults < config file < overrides (overrides whose value is None are ignored)."""
+def resolve_config(
+    file: str | Path | None = None, *, model_kwargs: dict[str, Any] | None = None, **overrides: Any
+) -> TrainConfig:
+    """Defaults < config file < overrides (overrides whose value is None are ignored).
+
+    ``model_kwargs`` (None values ignored) are merged into the file's ``model`` mapping, key by
+    key, so a flag such as ``--temporal-gain`` keeps the file's other model keys.
+    """
     values: dict[str, Any] = {}
     source = "train config"
     if file is not None:
         values.update(load_config_file(file))
         source = f"--config {file}"
     values.update({k: v for k, v in overrides.items() if v is not None})
+    extra = {k: v for k, v in (model_kwargs or {}).items() if v is not None}
+    if extra:
+        base = values.get("model") or {}
+        values["model"] = {**base, **extra} if isinstance(base, dict) else base
     return TrainConfig.from_dict(values, source=source)
