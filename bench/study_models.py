@@ -7,19 +7,19 @@ One command prints the issue's table on the CPU recipe's held-out test set::
 
 Rows (each a ``vopdata train`` run on the recipe's data, evaluated with ``vopdata eval``):
 
-======================  ===============================  ===========  =====
-row                     flags                            budget       seeds
-======================  ===============================  ===========  =====
-paper T=5               ``--model vopnet``               headline     all
-paper T=1               ``--model vopnet --history 1``   headline     first
-variant T=5             ``--model vopnet-static``        headline     all
-variant T=5 + ego       ``... --ego-motion``             ablation     first
-variant T=1             ``... --history 1``              headline     first
-variant T=5, 50 %       ``... --fraction 0.5``           headline     first
-variant T=5 + augment   ``... --augment rotate,mirror``  ablation     first
-variant T=5, gain 100   ``... --temporal-gain 100``      headline     first
-baselines 2 and 3       ``vopdata eval --baselines``     -            -
-======================  ===============================  ===========  =====
+=========================  ========================================  ========  =====
+row                        flags                                     budget    seeds
+=========================  ========================================  ========  =====
+paper T=5                  ``--model vopnet``                        headline  all
+paper T=1                  ``--model vopnet --history 1``            headline  first
+variant T=5                ``--model vopnet-static``                 headline  first
+variant T=5 + ego          ``... --ego-motion``                      headline  all
+variant T=1                ``... --history 1``                       headline  first
+variant T=5 + ego, 50 %    ``... --ego-motion --fraction 0.5``       headline  first
+variant T=5, gain 100      ``... --temporal-gain 100``               headline  first
+variant T=5 + augment      ``... --augment rotate,mirror``           ablation  first
+baselines 2 and 3          ``vopdata eval --baselines``              -         -
+=========================  ========================================  ========  =====
 
 (Ego-motion at T = 1 has no previous frame to warp, so that row is left out.) The headline
 budget (``--minutes``, default 24) and the ablation budget (``--ablation-minutes``, default 12)
@@ -94,21 +94,31 @@ ROWS = (
     # T = 1 rows get the headline budget: T = 5 against T = 1 is the question, and a
     # shorter T = 1 run would confound the history with the budget.
     Row("paper-t1", "VOP-Net (paper) T=1", "vopnet", ("--history", "1"), False, False),
-    Row("static-t5", "vopnet-static T=5", "vopnet-static", (), False, True),
+    Row("static-t5", "vopnet-static T=5", "vopnet-static", (), False, False),
+    # The best variant, so its seeds are all run: ego-motion was worth +0.04 IoU to the paper's
+    # model in bench/study_cpu_recipe.py, the largest gain measured before this study.
     Row(
         "static-t5-ego",
         "vopnet-static T=5 + ego-motion",
         "vopnet-static",
         ("--ego-motion",),
-        True,
         False,
+        True,
     ),  # fmt: skip
     Row("static-t1", "vopnet-static T=1", "vopnet-static", ("--history", "1"), False, False),
     Row(
-        "static-t5-half",
-        "vopnet-static T=5, 50% of train shards",
+        "static-t5-ego-half",
+        "vopnet-static T=5 + ego-motion, 50% of train shards",
         "vopnet-static",
-        ("--fraction", "0.5"),
+        ("--ego-motion", "--fraction", "0.5"),
+        False,
+        False,
+    ),  # fmt: skip
+    Row(
+        "static-t5-gain",
+        "vopnet-static T=5, temporal gain 100",
+        "vopnet-static",
+        ("--temporal-gain", "100"),
         False,
         False,
     ),  # fmt: skip
@@ -118,14 +128,6 @@ ROWS = (
         "vopnet-static",
         ("--augment", "rotate,mirror"),
         True,
-        False,
-    ),  # fmt: skip
-    Row(
-        "static-t5-gain",
-        "vopnet-static T=5, temporal gain 100",
-        "vopnet-static",
-        ("--temporal-gain", "100"),
-        False,
         False,
     ),  # fmt: skip
 )
