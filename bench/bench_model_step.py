@@ -14,6 +14,11 @@ and weights after the timed steps, from the same initial weights and batches). O
 
     taskset -c 0 python bench/bench_model_step.py --compare --threads 1
 
+``--prior`` times ``vopnet-static``'s eager step with the dense reference prior against the
+windowed one (docs/model.md) in the same run, on real scans with ``--data DIR``::
+
+    taskset -c 0 python bench/bench_model_step.py --prior --threads 1 --batch 128 --data DIR
+
     python bench/bench_model_step.py [--batch 256] [--threads 2,1] [--steps 10] [--repeats 3] [--size]
 """
 
@@ -121,6 +126,78 @@ def compare_compiled(name: str, batch: int, steps: int, repeats: int) -> dict[st
     return out
 
 
+def bench_scans(batch: int, data: str | None) -> torch.Tensor:
+    """(B, 5, 360) scans: evenly spaced samples of ``data`` (labelled shards), else synthetic.
+
+    The prior's cost depends on how many returns lie near the robot, so uniform random ranges
+    (a return within r_A in nearly every sample) are no fair input. The synthetic scans have
+    returns at 1-10 m with 5 % of beams at 0.35-1.0 m (inside the prior's window edge).
+    """
+    if data is not None:
+        from vopdata.io import load_samples
+        from vopdata.train.data import choose_label_set, expand_paths, make_train_arrays
+
+        arr = load_samples(expand_paths([data], what="--data"), history=5)
+        d = make_train_arrays(arr, choose_label_set(arr, None, "--data"), ego_motion=False)
+        idx = torch.linspace(0, len(d) - 1, batch).round().long()
+        return d.gather(idx)[0]
+    gen = torch.Generator().manual_seed(0)
+    scans = 1.0 + torch.rand(batch, 5, 360, generator=gen) * 9.0
+    near = torch.rand(batch, 5, 360, generator=gen) < 0.05
+    return torch.where(near, 0.35 + 0.65 * torch.rand(batch, 5, 360, generator=gen), scans)
+
+
+def compare_prior(scans: torch.Tensor, steps: int, repeats: int) -> dict[str, float]:
+    """vopnet-static's eager train step with the dense reference prior against the windowed one.
+
+    Both from the same weights on the same batch; the first step's outputs must be equal bit
+    for bit (the windowed prior computes the same pair values and takes the same minimum).
+    """
+    import vopdata.models.static_prior as sp
+
+    meta = LabelMeta(config_id="bench", directions=360, v_max=4.5, horizon=2.0, robot_radius=0.3)
+    batch = scans.shape[0]
+    gen = torch.Generator().manual_seed(1)
+    hi = torch.rand(batch, 360, generator=gen) * 4.5
+    target = torch.stack([hi * torch.rand(hi.shape, generator=gen), hi], dim=-1)  # (B, d, 2)
+    windowed = sp.static_prior
+    out: dict[str, float] = {}
+    first = {}
+    try:
+        for mode, fn in (("dense", sp.static_prior_dense), ("windowed", windowed)):
+            sp.static_prior = fn  # what StaticPriorVOPNet.prior calls
+            torch.manual_seed(0)
+            model = build_named("vopnet-static", label_meta=meta).train()
+            opt = torch.optim.AdamW(model.parameters(), lr=1e-3, weight_decay=1e-4)
+
+            def step(model=model, opt=opt) -> torch.Tensor:
+                opt.zero_grad(set_to_none=True)
+                pred = model(scans)
+                vop_loss(pred, target).backward()
+                opt.step()
+                return pred.detach()
+
+            first[mode] = step()
+            t0 = time.perf_counter()
+            prior = model.prior(scans)  # the prior alone, once
+            out[f"{mode}_prior_ms"] = 1e3 * (time.perf_counter() - t0)
+            out[f"{mode}_prior"] = prior
+            rates = []
+            for _ in range(repeats):
+                t0 = time.perf_counter()
+                for _ in range(steps):
+                    step()
+                rates.append(batch * steps / (time.perf_counter() - t0))
+            out[mode] = statistics.median(rates)
+    finally:
+        sp.static_prior = windowed
+    out["equal"] = bool(
+        torch.equal(first["dense"], first["windowed"])
+        and torch.equal(out.pop("dense_prior"), out.pop("windowed_prior"))
+    )
+    return out
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--batch", type=int, default=256)
@@ -133,8 +210,33 @@ def main() -> None:
         action="store_true",
         help="only time eager against torch.compile steps (and check their numbers agree)",
     )
+    parser.add_argument(
+        "--prior",
+        action="store_true",
+        help="only time vopnet-static's eager step with the dense reference prior against "
+        "the windowed one (and check their outputs are equal bit for bit)",
+    )
+    parser.add_argument("--data", default=None, help="labelled shards for --prior's scans")
     args = parser.parse_args()
     threads = [int(t) for t in args.threads.split(",")]
+    if args.prior:
+        scans = bench_scans(args.batch, args.data)
+        print(
+            f"vopnet-static train step (fwd+bwd+AdamW), batch {args.batch}, eager, scans from "
+            f"{args.data or 'the synthetic mix'}, {args.steps} steps x {args.repeats} repeats, "
+            "median samples/s"
+        )
+        for n_threads in threads:
+            torch.set_num_threads(n_threads)
+            r = compare_prior(scans, args.steps, args.repeats)
+            print(
+                f"threads {n_threads}  dense prior {r['dense']:6.0f}  windowed {r['windowed']:6.0f}"
+                f"  ratio {r['windowed'] / r['dense']:.2f}  (prior alone: "
+                f"{r['dense_prior_ms']:.0f} ms -> {r['windowed_prior_ms']:.0f} ms; outputs "
+                f"{'equal bit for bit' if r['equal'] else 'DIFFER'})",
+                flush=True,
+            )
+        return
     if args.compare:
         print(
             f"train step (fwd+bwd+AdamW), batch {args.batch}, N = d = 360, T = 5, torch "

@@ -16,10 +16,16 @@ The decoder's last layer starts at zero weights, with the ``a`` bias at
 exactly, v_lo within 3e-4 of v_hi) and training learns motion on top of it. The ordering
 ``0 <= v_lo <= v_hi <= v_max`` holds exactly, as in the paper's head.
 
-The prior runs in float64 over chunks of beams (a (B, chunk, d) table at a time, so a batch
-of 256 at N = d = 360 needs ~35 MB per temporary), with the baseline's trigonometric tables
-as non-persistent buffers: it matches the numba baseline to float rounding and exports to
-TorchScript and ``.pt2`` with no numba.
+The prior runs in float64 with the baseline's trigonometric tables as non-persistent
+buffers: it matches the numba baseline to float rounding and exports to TorchScript and
+``.pt2`` with no numba. :func:`static_prior_dense` is the reference: every (beam, direction)
+pair, over chunks of beams. :func:`static_prior` gives the same bits faster. A return at range
+rho > r_A can only touch directions within ``asin(r_A / rho)`` of its own, so every beam is
+paired with the :data:`PRIOR_WINDOW` directions nearest it, and only the few beams closer
+than the window covers (``rho < r_A / sin(window)``, about 0.95 m at 1 degree per direction)
+are paired with every direction. The minimum over the same pair values is the same, bit for
+bit (tested). Under ``torch.compile`` and ``torch.export``, whose graphs want static shapes,
+the dense reference runs instead: same numbers.
 """
 
 from __future__ import annotations
@@ -36,10 +42,18 @@ from vopdata.errors import ConfigError
 
 from .vopnet import VOPNet, VOPNetConfig
 
-__all__ = ["LOW_BIAS", "StaticPriorConfig", "StaticPriorVOPNet", "static_prior", "vopnet_static"]
+__all__ = [
+    "LOW_BIAS",
+    "StaticPriorConfig",
+    "StaticPriorVOPNet",
+    "static_prior",
+    "static_prior_dense",
+    "vopnet_static",
+]
 
 LOW_BIAS = -8.0  # initial bias of the v_lo logit: sigmoid(-8) = 3.4e-4, v_lo starts at ~0
-PRIOR_CHUNK = 45  # beams per chunk of the prior's (B, chunk, d) table
+PRIOR_CHUNK = 45  # beams per chunk of the dense prior's (B, chunk, d) table
+PRIOR_WINDOW = 20  # directions each side of a beam that the windowed prior pairs it with
 
 
 @dataclass(frozen=True)
@@ -80,7 +94,30 @@ def _trig_tables(beams: int, directions: int) -> tuple[torch.Tensor, ...]:
     )
 
 
-def static_prior(
+def _pairs(
+    px: torch.Tensor,
+    py: torch.Tensor,
+    hit: torch.Tensor,
+    cos_u: torch.Tensor,
+    sin_u: torch.Tensor,
+    r2: float,
+    reach: float,
+) -> torch.Tensor:
+    """Metres to first contact of every (point, direction) pair; ``reach`` where none.
+
+    The same float64 operations, in the same order, as :func:`static_prior_dense`, so a pair
+    gets the same bits whichever function computes it. Shapes broadcast: px, py and hit are
+    (..., 1) points, cos_u and sin_u (..., k) directions.
+    """
+    along = px * cos_u + py * sin_u  # p.u
+    across = px * sin_u - py * cos_u  # p x u
+    c2 = r2 - across * across
+    touch = (along > 0.0) & (c2 > 0.0) & hit
+    s = along - torch.sqrt(torch.clamp(c2, min=0.0))
+    return torch.where(touch, s, torch.full_like(s, reach))
+
+
+def static_prior_dense(
     scan: torch.Tensor,
     cos_b: torch.Tensor,
     sin_b: torch.Tensor,
@@ -92,7 +129,7 @@ def static_prior(
     robot_radius: float,
     chunk: int = PRIOR_CHUNK,
 ) -> torch.Tensor:
-    """Baseline 3's v_hi per direction, in torch (float64 inside).
+    """Baseline 3's v_hi per direction, in torch (float64 inside): every pair, the reference.
 
     Args:
         scan: (B, N) current ranges in metres; inf/NaN/<= 0/>= range_max mean no return.
@@ -114,13 +151,77 @@ def static_prior(
         r = torch.where(hit[:, s0:s1], rho[:, s0:s1], torch.zeros_like(rho[:, s0:s1]))
         px = (r * cos_b[s0:s1]).unsqueeze(-1)  # (B, c, 1) robot frame, metres
         py = (r * sin_b[s0:s1]).unsqueeze(-1)
-        along = px * cos_u + py * sin_u  # (B, c, d) p.u
-        across = px * sin_u - py * cos_u  # (B, c, d) p x u
-        c2 = r2 - across * across  # (B, c, d)
-        touch = (along > 0.0) & (c2 > 0.0) & hit[:, s0:s1].unsqueeze(-1)  # (B, c, d)
-        s = along - torch.sqrt(torch.clamp(c2, min=0.0))  # (B, c, d) metres to first contact
-        s = torch.where(touch, s, torch.full_like(s, reach))
+        s = _pairs(px, py, hit[:, s0:s1].unsqueeze(-1), cos_u, sin_u, r2, reach)  # (B, c, d)
         h = torch.minimum(h, s.amin(dim=1))  # (B, d)
+    overlap = (hit & (rho <= robot_radius)).any(dim=1, keepdim=True)  # (B, 1)
+    v = torch.clamp(h / horizon, max=v_max)  # (B, d) m/s
+    v = torch.where(overlap | (v <= 0.0), torch.zeros_like(v), v)  # (B, d)
+    return v.to(torch.float32)
+
+
+def static_prior(
+    scan: torch.Tensor,
+    cos_b: torch.Tensor,
+    sin_b: torch.Tensor,
+    cos_u: torch.Tensor,
+    sin_u: torch.Tensor,
+    range_max: float,
+    v_max: float,
+    horizon: float,
+    robot_radius: float,
+    window: int = PRIOR_WINDOW,
+    chunk: int = PRIOR_CHUNK,
+) -> torch.Tensor:
+    """Baseline 3's v_hi per direction: :func:`static_prior_dense`'s bits, from fewer pairs.
+
+    Args:
+        scan: (B, N) current ranges in metres; inf/NaN/<= 0/>= range_max mean no return.
+        cos_b, sin_b: (N,) float64 beam directions; cos_u, sin_u: (d,) output directions.
+        range_max: LiDAR range, metres. v_max: m/s. horizon: tau, s. robot_radius: r_A, m.
+        window: directions each side of a beam's nearest one that it is always paired with.
+        chunk: near pairs per (chunk * B, d) table, as the dense path's beams per chunk.
+
+    Returns:
+        (B, d) float32 v_hi in [0, v_max]; every direction is 0 when a return lies within r_A.
+    """
+    d = cos_u.shape[0]
+    inc = 2.0 * math.pi / d
+    # A window that reaches a quarter turn covers every touching pair: nothing to save.
+    if 2 * window + 1 >= d or (window - 1.5) * inc >= 0.5 * math.pi:
+        return static_prior_dense(scan, cos_b, sin_b, cos_u, sin_u, range_max, v_max, horizon,
+                                  robot_radius)  # fmt: skip
+    if not torch.jit.is_scripting():
+        if torch.compiler.is_compiling():  # compile and export trace static shapes
+            return static_prior_dense(scan, cos_b, sin_b, cos_u, sin_u, range_max, v_max,
+                                      horizon, robot_radius)  # fmt: skip
+    b, n = scan.shape
+    rho = scan.to(torch.float64)  # (B, N) metres
+    hit = (rho > 0.0) & (rho < range_max)  # (B, N); False for NaN and inf too
+    reach = v_max * horizon
+    r2 = robot_radius * robot_radius
+    r = torch.where(hit, rho, torch.zeros_like(rho))  # (B, N)
+    px = (r * cos_b).unsqueeze(-1)  # (B, N, 1) robot frame, metres
+    py = (r * sin_b).unsqueeze(-1)
+    # Beam j (angle -pi + 2 pi j / N) is within inc/2 of direction round(j d / N): its window
+    # reaches (window - 1/2) inc either side, which covers asin(r_A / rho) with one direction to
+    # spare (float rounding at the edge) for every rho >= near.
+    beam = torch.arange(n, device=scan.device)
+    k0 = torch.div(2 * beam * d + n, 2 * n, rounding_mode="floor")  # (N,) round(j d / N)
+    offsets = torch.arange(-window, window + 1, device=scan.device)
+    kidx = torch.remainder(k0.unsqueeze(1) + offsets, d)  # (N, 2w+1) direction indices
+    s = _pairs(px, py, hit.unsqueeze(-1), cos_u[kidx], sin_u[kidx], r2, reach)  # (B, N, 2w+1)
+    h = torch.full((b, d), reach, dtype=torch.float64, device=scan.device)
+    h = h.scatter_reduce(1, kidx.reshape(1, -1).expand(b, -1), s.reshape(b, -1), "amin")
+    near = r2**0.5 / math.sin((window - 1.5) * inc)  # metres; closer beams pair with all
+    close = hit & (rho > robot_radius) & (rho < near)  # (B, N); <= r_A zeroes the sample below
+    pairs = torch.nonzero(close)  # (P, 2) (sample, beam)
+    step = max(1, chunk * b)  # pairs per (step, d) table: the dense path's memory
+    for p0 in range(0, pairs.shape[0], step):
+        bi = pairs[p0 : p0 + step, 0]
+        bj = pairs[p0 : p0 + step, 1]
+        sp = _pairs(px[bi, bj], py[bi, bj], hit[bi, bj].unsqueeze(-1), cos_u, sin_u, r2, reach)
+        flat = (bi.unsqueeze(1) * d + torch.arange(d, device=scan.device)).reshape(-1)
+        h = h.reshape(-1).scatter_reduce(0, flat, sp.reshape(-1), "amin").reshape(b, d)
     overlap = (hit & (rho <= robot_radius)).any(dim=1, keepdim=True)  # (B, 1)
     v = torch.clamp(h / horizon, max=v_max)  # (B, d) m/s
     v = torch.where(overlap | (v <= 0.0), torch.zeros_like(v), v)  # (B, d)

@@ -54,6 +54,44 @@ def test_prior_equals_baseline_3_on_random_scans() -> None:
         assert prior[10:].max() > 1.0 and (prior[10:] < 4.5).any()  # and real limits
 
 
+@pytest.mark.parametrize(("beams", "directions", "window"),
+                         [(360, 360, 20), (90, 64, 6), (40, 360, 3), (360, 72, 20)])  # fmt: skip
+def test_windowed_prior_gives_the_dense_references_bits(beams, directions, window) -> None:
+    from vopdata.models.static_prior import _trig_tables, static_prior, static_prior_dense
+
+    rng = np.random.default_rng(beams + directions)
+    # Far returns and misses, some near ones (the pairs the window leaves to the all-direction
+    # path) in the first 24 samples, and a return within r_A (the sample reads 0) in 4 more.
+    scans = rng.uniform(1.5, 11.0, (48, beams))
+    near = rng.random(scans.shape) < 0.3
+    near[24:] = False
+    scans[near] = rng.uniform(0.31, 1.5, near.sum())
+    scans[rng.random(scans.shape) < 0.1] = np.inf
+    scans[rng.random(scans.shape) < 0.05] = np.nan
+    scans[24:28, 0] = 0.25
+    scan = torch.from_numpy(scans.astype(np.float32))  # (B, N)
+    tables = _trig_tables(beams, directions)
+    args = (10.0, 4.5, 2.0, 0.3)
+    fast = static_prior(scan, *tables, *args, window=window)  # (B, d)
+    dense = static_prior_dense(scan, *tables, *args)
+    assert torch.equal(fast, dense)
+    assert (dense[24:28] == 0).all() and (dense[28:] > 1.0).any()  # overlap, open space
+    assert ((dense[:24] > 0) & (dense[:24] < 1.0)).any()  # near returns limit directions
+
+
+def test_scripted_variant_runs_the_windowed_prior_exactly() -> None:
+    from vopdata.models.static_prior import _trig_tables, static_prior_dense
+
+    model = vopnet_static(beams=360, history=2, directions=360).eval()
+    x = torch.from_numpy(
+        np.random.default_rng(1).uniform(0.35, 3.0, (6, 2, 360)).astype(np.float32)
+    )
+    scripted = torch.jit.script(model)
+    assert torch.equal(scripted(x), model(x))
+    ref = static_prior_dense(x[:, -1], *_trig_tables(360, 360), 10.0, 4.5, 2.0, 0.3)
+    assert torch.equal(model.prior(x), ref)
+
+
 def test_untrained_variant_scores_like_baseline_3(dataset) -> None:
     from vopdata.io import load_samples
     from vopdata.train.data import choose_label_set, make_train_arrays
