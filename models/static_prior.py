@@ -24,8 +24,9 @@ rho > r_A can only touch directions within ``asin(r_A / rho)`` of its own, so ev
 paired with the :data:`PRIOR_WINDOW` directions nearest it, and only the few beams closer
 than the window covers (``rho < r_A / sin(window)``, about 0.95 m at 1 degree per direction)
 are paired with every direction. The minimum over the same pair values is the same, bit for
-bit (tested). Under ``torch.compile`` and ``torch.export``, whose graphs want static shapes,
-the dense reference runs instead: same numbers.
+bit (tested). ``torch.export`` traces the dense reference instead, since a ``.pt2`` program
+wants static shapes (same numbers); under ``torch.compile`` the windowed prior runs eagerly,
+outside the compiled graph.
 """
 
 from __future__ import annotations
@@ -191,9 +192,12 @@ def static_prior(
         return static_prior_dense(scan, cos_b, sin_b, cos_u, sin_u, range_max, v_max, horizon,
                                   robot_radius)  # fmt: skip
     if not torch.jit.is_scripting():
-        if torch.compiler.is_compiling():  # compile and export trace static shapes
+        if torch.compiler.is_exporting():  # a .pt2 program wants static shapes: every pair
             return static_prior_dense(scan, cos_b, sin_b, cos_u, sin_u, range_max, v_max,
                                       horizon, robot_radius)  # fmt: skip
+        if torch.compiler.is_compiling():  # the near pairs' count varies: run it eagerly
+            return _outside_graph(scan, cos_b, sin_b, cos_u, sin_u, range_max, v_max, horizon,
+                                  robot_radius, window, chunk)  # fmt: skip
     b, n = scan.shape
     rho = scan.to(torch.float64)  # (B, N) metres
     hit = (rho > 0.0) & (rho < range_max)  # (B, N); False for NaN and inf too
@@ -226,6 +230,10 @@ def static_prior(
     v = torch.clamp(h / horizon, max=v_max)  # (B, d) m/s
     v = torch.where(overlap | (v <= 0.0), torch.zeros_like(v), v)  # (B, d)
     return v.to(torch.float32)
+
+
+# torch.compile calls this: a graph break, then the windowed prior runs eagerly.
+_outside_graph = torch.compiler.disable(static_prior)
 
 
 class StaticPriorVOPNet(VOPNet):
