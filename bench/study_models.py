@@ -36,7 +36,10 @@ Runs are pooled ``--parallel`` (default 2) at a time (the next starts when one e
 runs share the two cores as in ``bench/study_cpu_recipe.py``. The study resumes after a kill:
 collections are kept, a run whose log has ended with the same budget and seed is reused, a run
 that was killed resumes from its ``last.pt`` (the trainer does that for the same command), and
-an evaluation is recomputed only with ``--reeval``. The text also goes to ``OUT/study.md``.
+an evaluation is recomputed only with ``--reeval``. ``--rows`` trains some rows only and
+``--train-only`` stops before the evaluations, so a study can run in parts (one per core with
+``--parallel 1``); a last run without them evaluates every row and prints the table. The text
+also goes to ``OUT/study.md``.
 """
 
 from __future__ import annotations
@@ -157,6 +160,11 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--smoke", action="store_true",
                    help="a tiny collection and budget that only show the command works end to end")  # fmt: skip
     p.add_argument("--reeval", action="store_true", help="recompute existing evaluations")
+    p.add_argument("--rows", default=None,
+                   help="comma-separated row keys to train (default all): to run the study in "
+                   "parts, for instance one part per core with --parallel 1")  # fmt: skip
+    p.add_argument("--train-only", action="store_true",
+                   help="stop after training (a last run without it evaluates and prints)")  # fmt: skip
     args = p.parse_args(argv)
     for name in ("minutes", "ablation_minutes"):
         v = getattr(args, name)
@@ -168,6 +176,11 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         p.error(f"--seeds: expected comma-separated integers, got {args.seeds!r}")
     if not args.seed_list:
         p.error("--seeds: needs at least one seed")
+    keys = [r.key for r in ROWS]
+    args.row_keys = keys if args.rows is None else [k for k in args.rows.split(",") if k]
+    bad = sorted(set(args.row_keys) - set(keys))
+    if bad or not args.row_keys:
+        p.error(f"--rows: unknown or no row key(s) {', '.join(bad)}; known: {', '.join(keys)}")
     if args.parallel < 1 or args.threads < 1 or args.workers < 1:
         p.error("--parallel, --threads and --workers must be >= 1")
     return args
@@ -257,7 +270,7 @@ def main(argv: list[str] | None = None) -> int:
     # ---- 2. train, --parallel at a time (a killed run resumes from its last.pt)
     runs = plan(args)
     todo = []
-    for row, seed, minutes in runs:
+    for row, seed, minutes in (r for r in runs if r[0].key in args.row_keys):
         name = f"{row.key}-s{seed}"
         run_dir = out / "runs" / name
         done = run_finished(read_log(run_dir / "log.jsonl"), minutes, seed)
@@ -278,6 +291,9 @@ def main(argv: list[str] | None = None) -> int:
         (run_dir / "result.json").write_text(stdout.strip().splitlines()[-1] + "\n")
 
     stages.run_pool(todo, args.parallel, on_done=keep_result)
+    if args.train_only:
+        print(f"trained {', '.join(args.row_keys)}; --train-only: no evaluation", flush=True)
+        return 0
 
     # ---- 3. evaluate on the held-out test set (the baselines once, on the same samples)
     evals: dict[str, dict] = {}
