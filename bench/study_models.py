@@ -330,8 +330,15 @@ def main(argv: list[str] | None = None) -> int:
           f"{args.variant_flags or 'none'}; compile: {args.compile}.", "",
           table(head, rows), ""]  # fmt: skip
     per_seed = {n: metrics_of(ev) for n, ev in evals.items()}
-    md += ["Per run:", "", table(["run", *COLUMNS],
-           [[n, *(fmt(m[c]) for c in COLUMNS)] for n, m in per_seed.items()]), ""]  # fmt: skip
+
+    def seen(name: str) -> list[str]:
+        # Samples and steps in the budget: the models' step costs differ, so this differs too.
+        res = json.loads((out / "runs" / name / "result.json").read_text())
+        return [f"{res.get('samples_seen', 0):,}", str(res.get("step", "-"))]
+
+    md += ["Per run:", "", table(["run", *COLUMNS, "samples seen", "steps"],
+           [[n, *(fmt(m[c]) for c in COLUMNS), *seen(n)] for n, m in per_seed.items()]),
+           ""]  # fmt: skip
     write_report(out, md, stages, total_s)
     return 0
 
