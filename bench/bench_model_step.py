@@ -153,7 +153,10 @@ def compare_prior(scans: torch.Tensor, steps: int, repeats: int) -> dict[str, fl
     Both from the same weights on the same batch; the first step's outputs must be equal bit
     for bit (the windowed prior computes the same pair values and takes the same minimum).
     """
-    import vopdata.models.static_prior as sp
+    import importlib
+
+    # The module, not the function of the same name that vopdata.models re-exports.
+    sp = importlib.import_module("vopdata.models.static_prior")
 
     meta = LabelMeta(config_id="bench", directions=360, v_max=4.5, horizon=2.0, robot_radius=0.3)
     batch = scans.shape[0]
