@@ -2,7 +2,7 @@
 
 One command prints the issue's table on the CPU recipe's held-out test set::
 
-    python bench/study_models.py --out runs/model_study            # ~90 min on 2 cores
+    python bench/study_models.py --out runs/model_study            # ~2 h 20 min on 2 cores
     python bench/study_models.py --out runs/smoke --smoke          # a few minutes, smoke only
 
 Rows (each a ``vopdata train`` run on the recipe's data, evaluated with ``vopdata eval``):
