@@ -85,8 +85,8 @@ def input_share(module, data, idx: torch.Tensor) -> list[float]:
     from vopdata.models import preprocess_scans
 
     scans, _, odom = data.gather(idx)
-    gain = float(getattr(module, "temporal_gain", 1.0))
-    x = preprocess_scans(scans, module.range_max, odom if module.ego_motion else None, gain)
+    odom = odom if module.ego_motion else None
+    x = preprocess_scans(scans, module.range_max, odom, module.temporal_gain)
     rms = x.pow(2).mean(dim=(0, 2, 3)).sqrt()  # (3,) per channel
     conv = next(m for m in module.features[0] if isinstance(m, torch.nn.Conv2d))
     w = conv.weight.detach().float().pow(2).sum(dim=(0, 2, 3)).sqrt()  # (3,)
@@ -112,8 +112,9 @@ def analyse(ckpt: Path, data_dir: Path, max_samples: int) -> dict:
     idx = torch.linspace(0, len(data) - 1, min(max_samples, len(data))).round().long()
     rows = data.rows[idx].numpy()
     meta = arr.label_meta[pred.label_set]
-    moving = sample_context(arr, rows, meta.robot_radius)["dominant_moving"]
-    static = ~moving & ~np.isnan(sample_context(arr, rows, meta.robot_radius)["clearance"])
+    ctx = sample_context(arr, rows, meta.robot_radius)
+    moving = ctx["dominant_moving"]
+    static = ~moving & ctx["has_obstacles"]
     gt = data.labels[idx].numpy()
 
     def metrics(p: np.ndarray) -> dict:
@@ -138,7 +139,6 @@ def analyse(ckpt: Path, data_dir: Path, max_samples: int) -> dict:
 def main(argv: list[str] | None = None) -> int:
     args = parse_args(argv)
     *ckpts, data_dir = args.paths
-    torch.set_num_threads(max(1, torch.get_num_threads()))
     results = []
     for ckpt in ckpts:
         try:

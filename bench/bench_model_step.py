@@ -48,6 +48,17 @@ def model_size(**kwargs) -> tuple[int, int]:
     return sum(p.numel() for p in model.parameters()), int(counter.get_total_flops())
 
 
+def timed_rates(step, batch: int, steps: int, repeats: int) -> list[float]:
+    """Samples/s of ``repeats`` timed windows of ``steps`` calls of ``step``."""
+    rates = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        for _ in range(steps):
+            step()
+        rates.append(batch * steps / (time.perf_counter() - t0))
+    return rates
+
+
 def samples_per_s(batch: int, steps: int, repeats: int, **kwargs) -> list[float]:
     torch.manual_seed(0)
     model = vopnet(**kwargs).train()
@@ -66,13 +77,7 @@ def samples_per_s(batch: int, steps: int, repeats: int, **kwargs) -> list[float]
 
     for _ in range(3):
         step()
-    rates = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        for _ in range(steps):
-            step()
-        rates.append(batch * steps / (time.perf_counter() - t0))
-    return rates
+    return timed_rates(step, batch, steps, repeats)
 
 
 def compare_compiled(name: str, batch: int, steps: int, repeats: int) -> dict[str, float]:
@@ -112,14 +117,9 @@ def compare_compiled(name: str, batch: int, steps: int, repeats: int) -> dict[st
         opt.step()
         step()
         opt.step()
-        rates = []
-        for _ in range(repeats):
-            t0 = time.perf_counter()
-            for _ in range(steps):
-                step()
-                opt.step()
-            rates.append(batch * steps / (time.perf_counter() - t0))
-        out[mode] = statistics.median(rates)
+        out[mode] = statistics.median(
+            timed_rates(lambda step=step, opt=opt: (step(), opt.step()), batch, steps, repeats)
+        )
     (pe, ge), (pc, gc) = first["eager"], first["compiled"]
     out["max_abs_output_diff"] = float((pe - pc).abs().max())
     out["max_abs_grad_diff"] = max(float((a - b).abs().max()) for a, b in zip(ge, gc, strict=True))
@@ -185,13 +185,7 @@ def compare_prior(scans: torch.Tensor, steps: int, repeats: int) -> dict[str, fl
             prior = model.prior(scans)  # the prior alone, once
             out[f"{mode}_prior_ms"] = 1e3 * (time.perf_counter() - t0)
             out[f"{mode}_prior"] = prior
-            rates = []
-            for _ in range(repeats):
-                t0 = time.perf_counter()
-                for _ in range(steps):
-                    step()
-                rates.append(batch * steps / (time.perf_counter() - t0))
-            out[mode] = statistics.median(rates)
+            out[mode] = statistics.median(timed_rates(step, batch, steps, repeats))
     finally:
         sp.static_prior = windowed
     out["equal"] = bool(

@@ -153,6 +153,23 @@ class Stages:
         print(f"{name}: reused", flush=True)
 
 
+def evaluate_run(stages: Stages, out: Path, name: str, test: Path, *, baselines: bool,
+                 reeval: bool) -> dict:  # fmt: skip
+    """``vopdata eval`` of run ``name``'s best.pt on ``test`` (kept in OUT/eval/NAME.json).
+
+    An existing result is reused unless ``reeval``; ``baselines`` adds baselines 2 and 3.
+    """
+    path = out / "eval" / f"{name}.json"
+    cmd = ["vopdata", "eval", str(out / "runs" / name / "best.pt"), str(test), "--json"]
+    if baselines:
+        cmd.append("--baselines")
+    if path.exists() and not reeval:
+        stages.skip(f"eval {name}")
+    else:
+        stages.run(f"eval {name}", cmd, out / "logs" / f"eval_{name}.log", stdout=path)
+    return json.loads(path.read_text())
+
+
 def collect_cmd(recipe: dict, split: str, out: Path, workers: int) -> list[str]:
     """``vopdata collect sim`` for one split of the recipe's ``collect`` section."""
     sec = recipe["collect"]
@@ -276,15 +293,8 @@ def main(argv: list[str] | None = None) -> int:
     # ---- 3. evaluate on the held-out test set (baselines once, on the same samples)
     evals: dict[str, dict] = {}
     for name, _, _ in RUNS:
-        path = evdir / f"{name}.json"
-        cmd = ["vopdata", "eval", str(out / "runs" / name / "best.pt"), str(data["test"]), "--json"]
-        if name == "full":
-            cmd.append("--baselines")
-        if path.exists() and not args.reeval:
-            stages.skip(f"eval {name}")
-        else:
-            stages.run(f"eval {name}", cmd, logs / f"eval_{name}.log", stdout=path)
-        evals[name] = json.loads(path.read_text())
+        evals[name] = evaluate_run(stages, out, name, data["test"], baselines=name == "full",
+                                   reeval=args.reeval)  # fmt: skip
     for b in BASELINE_LABELS:
         evals[b] = evals["full"]["baselines"][b]
     total_s = time.perf_counter() - t_all

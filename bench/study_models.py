@@ -62,6 +62,7 @@ from study_cpu_recipe import (  # noqa: E402 - the sibling study's helpers
     SPLITS,
     Stages,
     collect_cmd,
+    evaluate_run,
     fmt,
     read_log,
     run_finished,
@@ -300,15 +301,8 @@ def main(argv: list[str] | None = None) -> int:
     first = f"{ROWS[0].key}-s{args.seed_list[0]}"
     for row, seed, _ in runs:
         name = f"{row.key}-s{seed}"
-        path = evdir / f"{name}.json"
-        cmd = ["vopdata", "eval", str(out / "runs" / name / "best.pt"), str(data["test"]), "--json"]
-        if name == first:
-            cmd.append("--baselines")
-        if path.exists() and not args.reeval:
-            stages.skip(f"eval {name}")
-        else:
-            stages.run(f"eval {name}", cmd, logs / f"eval_{name}.log", stdout=path)
-        evals[name] = json.loads(path.read_text())
+        evals[name] = evaluate_run(stages, out, name, data["test"], baselines=name == first,
+                                   reeval=args.reeval)  # fmt: skip
     total_s = time.perf_counter() - t_all
 
     # ---- 4. the table

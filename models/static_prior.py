@@ -118,6 +118,17 @@ def _pairs(
     return torch.where(touch, s, torch.full_like(s, reach))
 
 
+def _speeds(
+    h: torch.Tensor, hit: torch.Tensor, rho: torch.Tensor, horizon: float, v_max: float,
+    robot_radius: float,
+) -> torch.Tensor:  # fmt: skip
+    """(B, d) metres to first contact -> float32 v_hi in m/s; 0 where a return lies within r_A."""
+    overlap = (hit & (rho <= robot_radius)).any(dim=1, keepdim=True)  # (B, 1)
+    v = torch.clamp(h / horizon, max=v_max)  # (B, d) m/s
+    v = torch.where(overlap | (v <= 0.0), torch.zeros_like(v), v)  # (B, d)
+    return v.to(torch.float32)
+
+
 def static_prior_dense(
     scan: torch.Tensor,
     cos_b: torch.Tensor,
@@ -154,10 +165,7 @@ def static_prior_dense(
         py = (r * sin_b[s0:s1]).unsqueeze(-1)
         s = _pairs(px, py, hit[:, s0:s1].unsqueeze(-1), cos_u, sin_u, r2, reach)  # (B, c, d)
         h = torch.minimum(h, s.amin(dim=1))  # (B, d)
-    overlap = (hit & (rho <= robot_radius)).any(dim=1, keepdim=True)  # (B, 1)
-    v = torch.clamp(h / horizon, max=v_max)  # (B, d) m/s
-    v = torch.where(overlap | (v <= 0.0), torch.zeros_like(v), v)  # (B, d)
-    return v.to(torch.float32)
+    return _speeds(h, hit, rho, horizon, v_max, robot_radius)
 
 
 def static_prior(
@@ -226,10 +234,7 @@ def static_prior(
         sp = _pairs(px[bi, bj], py[bi, bj], hit[bi, bj].unsqueeze(-1), cos_u, sin_u, r2, reach)
         flat = (bi.unsqueeze(1) * d + torch.arange(d, device=scan.device)).reshape(-1)
         h = h.reshape(-1).scatter_reduce(0, flat, sp.reshape(-1), "amin").reshape(b, d)
-    overlap = (hit & (rho <= robot_radius)).any(dim=1, keepdim=True)  # (B, 1)
-    v = torch.clamp(h / horizon, max=v_max)  # (B, d) m/s
-    v = torch.where(overlap | (v <= 0.0), torch.zeros_like(v), v)  # (B, d)
-    return v.to(torch.float32)
+    return _speeds(h, hit, rho, horizon, v_max, robot_radius)
 
 
 # torch.compile calls this: a graph break, then the windowed prior runs eagerly.
