@@ -13,7 +13,10 @@ and the digests would depend on where the checkout lives and where the recipes s
 from __future__ import annotations
 
 import hashlib
+import os
 import shutil
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
@@ -24,10 +27,13 @@ torch = pytest.importorskip("torch")
 # Computed at commit 76d8afe4dbaa7158a3f13d7797bb78ce06fe1113, before the package-layout move;
 # they must not change. The collection digest was re-pinned once, deliberately, for schema 1.2.0:
 # the shards and the manifest record the schema version string, and that string is the only
-# change (the label and model digests, which do not hold it, are the 76d8afe values).
+# change (the label digest, which does not hold it, is the 76d8afe value). The model digest was
+# re-pinned once, at 0d1297d with no code change, when training moved into a child with
+# portable numerics (PORTABLE_NUMERICS): the old value was the kernels of the machine it was
+# computed on (an AMD EPYC with AVX2 here trains 0d1297d to f12c01ad..., not to ab6819ce...).
 COLLECTION_SHA256 = "58aa9d84530730f1f8a96fb3bf908b907641b28490e7a6a5cad62e5bb27e07fe"
 LABELS_SHA256 = "c7fe82acd65d11320a16e82364134a02d0bb962f6d3a3f2afc33fc18ad757a4c"
-MODEL_SHA256 = "ab6819ce33ba9de78133865d8cfde4389c3b9ec716c4d54962d64a9bc4b68240"
+MODEL_SHA256 = "add2b132e4f43efb86ddf8427e0c0aae9a681f554d2ef74d792ec320ba720c60"
 
 
 # The tiny VOP-Net of the trainer tests: 20 CPU steps take about a second.
@@ -73,14 +79,51 @@ def state_digest(state: dict) -> str:
     return h.hexdigest()
 
 
+# The CPU's instruction set decides which MKL, oneDNN and ATen kernels run, and so the last bits
+# of the weights: an AVX-512 machine and an AVX2 one train to different bytes from the same data.
+# The child pins the kernels to the baseline x86-64 paths (and one thread), so the digest is a
+# property of the code, not of the machine CI happens to run on.
+PORTABLE_NUMERICS = {
+    "ATEN_CPU_CAPABILITY": "default",
+    "MKL_CBWR": "COMPATIBLE",
+    "ONEDNN_MAX_CPU_ISA": "SSE41",
+    "OMP_NUM_THREADS": "1",
+    "MKL_NUM_THREADS": "1",
+}
+
+_TRAIN_CHILD = """
+import sys
+from pathlib import Path
+sys.path.insert(0, sys.argv[3])
+from train.vopsynth import tiny_config
+from vopdata.train import expand_paths, split_shards, train
+data, run = Path(sys.argv[1]), Path(sys.argv[2])
+# The 2 shards are one chain, so the split names the validation shard explicitly.
+shards = expand_paths([data])
+split = split_shards(shards[:1], val=shards[1:], seed=0)
+# The trainer tests' tiny model, on one thread.
+config = tiny_config(max_steps=20, warmup_steps=5, eval_every=20, ckpt_every=20, log_every=20)
+assert train(config, split, run, verbose=False).step == 20
+"""
+
+
+def _train_portably(root: Path, data: Path) -> None:
+    """Trains the tiny model for 20 steps on ``data`` in a child with portable numerics."""
+    env = {**os.environ, **PORTABLE_NUMERICS}
+    tests = Path(__file__).resolve().parent
+    subprocess.run(
+        [sys.executable, "-c", _TRAIN_CHILD, str(data), str(root / "run"), str(tests)],
+        env=env,
+        check=True,
+        timeout=600,
+    )
+
+
 @pytest.fixture(scope="module")
 def pipeline(tmp_path_factory) -> dict[str, Path]:
     """Collect, label and train once for the module; returns the data and run folders."""
-    from train.vopsynth import tiny_config
-
     from vopdata.collectors.sim.collect import CollectConfig, collect
     from vopdata.collectors.sim.scenario import resolve_scenario
-    from vopdata.train import expand_paths, split_shards, train
 
     root = tmp_path_factory.mktemp("layout_digest")
     # A relative recipe path keeps absolute paths out of the shards (see the module docstring).
@@ -102,17 +145,7 @@ def pipeline(tmp_path_factory) -> dict[str, Path]:
             )
         )
 
-    # The 2 shards are one chain, so the split names the validation shard explicitly.
-    shards = expand_paths([data])
-    split = split_shards(shards[:1], val=shards[1:], seed=0)
-    # The trainer tests' tiny model; one thread, so CPU training is bit-reproducible.
-    config = tiny_config(max_steps=20, warmup_steps=5, eval_every=20, ckpt_every=20, log_every=20)
-    threads = torch.get_num_threads()
-    try:
-        result = train(config, split, root / "run", verbose=False)
-    finally:
-        torch.set_num_threads(threads)  # train() sets the process-wide thread count
-    assert result.step == 20
+    _train_portably(root, data)
     return {"data": data, "run": root / "run"}
 
 
