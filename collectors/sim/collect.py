@@ -38,7 +38,7 @@ import numpy as np
 
 from vopdata.collectors.sim.scenario import Scenario, load_scenario
 from vopdata.errors import ConfigError
-from vopdata.io.outputs import check_output
+from vopdata.io.outputs import check_output, write_bytes_atomic
 
 STATE_DIR = ".sim_state"
 STATS_FILE = "sim_stats.json"
@@ -255,12 +255,6 @@ def _make_driver(plan: RunPlan):
 # -- one chain (runs in a worker) ------------------------------------------------------------
 
 
-def _atomic_write(path: Path, data: bytes) -> None:
-    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
-    tmp.write_bytes(data)
-    os.replace(tmp, path)
-
-
 def _chain_seed(plan: RunPlan, c: int) -> np.random.SeedSequence:
     return np.random.SeedSequence(plan.seed, spawn_key=(c,))
 
@@ -326,10 +320,10 @@ def run_chain(plan: RunPlan, c: int, progress_queue=None) -> dict:
             result["written"].append(k)
         result["env_steps"] += plan.steps * plan.envs
         shard_stats = _stats_diff(env.stats, before)
-        _atomic_write(stats_path[k], json.dumps(shard_stats).encode())
+        write_bytes_atomic(stats_path[k], json.dumps(shard_stats).encode())
         result["stats"][k] = shard_stats
         if k != shards[-1]:
-            _atomic_write(ckpt_path, pickle.dumps({"next_shard": k + 1, "env": env.get_state()},
+            write_bytes_atomic(ckpt_path, pickle.dumps({"next_shard": k + 1, "env": env.get_state()},
                                                   protocol=pickle.HIGHEST_PROTOCOL))  # fmt: skip
         _notify(progress_queue)
     ckpt_path.unlink(missing_ok=True)  # the chain is complete
@@ -383,7 +377,7 @@ def _check_folder(plan: RunPlan) -> None:
                 "use a new folder, or delete it to start over"
             )
     else:
-        _atomic_write(cfg_path, json.dumps(mine, indent=1, sort_keys=True).encode())
+        write_bytes_atomic(cfg_path, json.dumps(mine, indent=1, sort_keys=True).encode())
     for stale in out.glob("*.mcap.tmp*"):  # left by a killed writer
         stale.unlink(missing_ok=True)
 
@@ -448,7 +442,7 @@ def collect(cfg: CollectConfig) -> CollectResult:
         for k in sorted(r["stats"]):
             total.add(LevelStats.from_dict(total.levels, r["stats"][k]))
     res.stats = total
-    _atomic_write(out / STATS_FILE, json.dumps(total.to_dict(), indent=1).encode())
+    write_bytes_atomic(out / STATS_FILE, json.dumps(total.to_dict(), indent=1).encode())
     res.seconds = time.perf_counter() - t0
 
     from vopdata.io import GeneratorInfo, write_manifest

@@ -131,8 +131,9 @@ def write_dataset(
 
     Args:
         unlabelled_every: if > 0, every such step is written without a label (NaN rows).
-        chain_shards: recorded in the manifest as the sim collector does (rollouts that run on
-            through that many consecutive shards); the scenes themselves do not chain.
+        chain_shards: shards per chain (rollouts that run on through that many consecutive
+            shards): each shard's manifest ``group`` names its chain, and the generator config
+            records ``chain_shards`` as the sim collector does; the scenes do not chain.
     Returns:
         The dataset folder.
     """
@@ -200,5 +201,7 @@ def write_dataset(
                 if label and not (unlabelled_every and t % unlabelled_every == 0):
                     lab = labels_from_records(robot.astype(np.float64), obs.astype(np.float64), cfg)
                     w.write_labels(np.arange(envs), np.full(envs, time_ns), meta, lab)
-    write_manifest(folder, generator=gen)
+    # Each shard's group, as the collector contract has it: chain c holds [c*L, (c+1)*L).
+    groups = {shard_name(s): f"chain{s // chain_shards}" for s in range(shards)}
+    write_manifest(folder, generator=gen, groups=groups if chain_shards > 1 else None)
     return folder

@@ -28,6 +28,7 @@ import numpy as np
 from vopdata.errors import CheckpointError, ConfigError, DatasetError
 from vopdata.evaluate.baselines import cluster_track_labels, static_world_labels
 from vopdata.io import load_samples
+from vopdata.io.select import choose_label_set, expand_paths, labelled_rows
 from vopdata.kinds import clearance as surface_distance
 from vopdata.labels.metrics import region_metrics
 from vopdata.records import LabelMeta, SampleArrays
@@ -38,7 +39,6 @@ from vopdata.schema import (
     ROBOT_Y,
     clear_unseen,
 )
-from vopdata.train.data import choose_label_set, expand_paths, make_train_arrays
 
 __all__ = [
     "DISTANCE_BINS",
@@ -158,12 +158,6 @@ def evaluate_predictions(
 # --------------------------------------------------------------------------- top level
 
 
-def _label_rows(arr: SampleArrays, label_set: str) -> tuple[np.ndarray, int]:
-    labels = arr.labels[label_set]
-    ok = ~np.isnan(labels).any(axis=(1, 2))
-    return np.flatnonzero(ok), int((~ok).sum())
-
-
 def evaluate(
     model_or_ckpt: str | Path,
     data: Sequence[str | Path],
@@ -243,7 +237,7 @@ def evaluate(
         predictor.require_beams(arr.scans.shape[1], "DATA")
     warnings = [w for w in [predictor and predictor.period_warning(arr.sample_period_ns, "DATA")]
                 if w]  # fmt: skip
-    rows, dropped = _label_rows(arr, label_set)
+    rows, dropped = labelled_rows(arr, label_set)
     if rows.size == 0:
         raise DatasetError(f"DATA: no sample carries a label of set {label_set!r}")
     if max_samples is not None and rows.size > max_samples:
@@ -254,6 +248,7 @@ def evaluate(
         if name == "model":
             import torch
 
+            from vopdata.models.inputs import make_train_arrays
             from vopdata.models.runtime import amp_context, predict
 
             data_t = make_train_arrays(

@@ -1,7 +1,9 @@
 """Dataset folders: shards plus ``manifest.json``.
 
 The manifest records the schema version, the generator (collector, resolved config, seed) and,
-per shard, its sample count, byte size, sha256 and label sets. It is rewritten atomically.
+per shard, its sample count, byte size, sha256, label sets and, where the collector gives one,
+its ``group`` (shards whose episodes may continue into each other share one). It is rewritten
+atomically.
 """
 
 from __future__ import annotations
@@ -9,6 +11,8 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+import re
+from collections.abc import Iterable, Mapping
 from dataclasses import asdict
 from pathlib import Path
 
@@ -76,7 +80,11 @@ def shard_summary(path: Path) -> dict:
 
 
 def write_manifest(
-    folder: str | os.PathLike, *, generator: GeneratorInfo | None = None, label_configs=None
+    folder: str | os.PathLike,
+    *,
+    generator: GeneratorInfo | None = None,
+    label_configs=None,
+    groups: Mapping[str, str] | None = None,
 ) -> Path:
     """(Re)build ``manifest.json`` from the complete shards in ``folder``, atomically.
 
@@ -84,10 +92,14 @@ def write_manifest(
         folder: the dataset folder.
         generator: what produced the data; kept from the old manifest when None.
         label_configs: label-set id -> config dict, merged into the manifest's ``label_sets``.
+        groups: shard file name -> its ``group``; when None, each shard keeps the group the
+            old manifest gave it (a shard without one is its own group).
     """
     folder = Path(folder)
     old = read_manifest(folder) or {}
-    shards = [shard_summary(f) for f in sorted(folder.glob("*.mcap"))]
+    if groups is None:
+        groups = {s["path"]: s["group"] for s in old.get("shards", []) if "group" in s}
+    shards = [_with_group(shard_summary(f), groups) for f in sorted(folder.glob("*.mcap"))]
     labels = dict(old.get("label_sets", {}))
     labels.update(label_configs or {})
     present = {k for s in shards for k in s["label_sets"]}
@@ -117,7 +129,8 @@ def update_manifest_entry(shard: str | os.PathLike, *, label_configs=None) -> Pa
     manifest = read_manifest(folder)
     if manifest is None:
         return None
-    entry = shard_summary(shard)
+    old = {s["path"]: s["group"] for s in manifest.get("shards", []) if "group" in s}
+    entry = _with_group(shard_summary(shard), old)
     shards = [s for s in manifest.get("shards", []) if s.get("path") != shard.name] + [entry]
     shards.sort(key=lambda s: s["path"])
     labels = dict(manifest.get("label_sets", {}))
@@ -129,6 +142,31 @@ def update_manifest_entry(shard: str | os.PathLike, *, label_configs=None) -> Pa
         label_sets={k: v for k, v in labels.items() if k in present},
     )
     return _write_json(folder / MANIFEST, manifest)
+
+
+def _with_group(entry: dict, groups: Mapping[str, str]) -> dict:
+    group = groups.get(entry["path"])
+    return entry if group is None else {**entry, "group": str(group)}
+
+
+def manifest_groups(manifest: Mapping, names: Iterable[str]) -> dict[str, str]:
+    """Shard file name -> ``group``, for those of ``names`` the manifest gives one.
+
+    A manifest written before the per-shard ``group`` existed is read as its collector laid the
+    shards out: the sim collector recorded ``chain_shards`` L in its generator config, and chain
+    ``c`` holds the shards ``shard-NNNNN.mcap`` numbered ``[c*L, (c+1)*L)``. That is the
+    migration of the old layout, so an existing dataset splits into the same groups as before.
+    """
+    entries = [s for s in manifest.get("shards", []) if isinstance(s, dict)]
+    named = {s["path"]: str(s["group"]) for s in entries if s.get("group") is not None}
+    if named:
+        return {n: named[n] for n in names if n in named}
+    cfg = (manifest.get("generator") or {}).get("config") or {}
+    chain = cfg.get("chain_shards", 1) if isinstance(cfg, dict) else 1
+    if not (isinstance(chain, int) and chain > 1):
+        return {}
+    found = ((n, re.fullmatch(r"shard-(\d+)\.mcap", n)) for n in names)
+    return {n: f"chain{int(m.group(1)) // chain}" for n, m in found if m}
 
 
 def _write_json(path: Path, body: dict) -> Path:

@@ -3,22 +3,60 @@
 Flags override ``--config FILE``, which overrides the defaults of
 :class:`~vopdata.train.config.TrainConfig`. Re-running the same command on the same ``--out``
 resumes from ``RUN/last.pt``.
+
+The path of ``DATA``: the flags become a config (:func:`config_from_args`), the shards are
+selected once (:func:`vopdata.io.select.select_shards`: listed, grouped, split), the loader is
+chosen (:func:`vopdata.train.batches.choose_loader`), and :func:`vopdata.train.loop.train` runs.
+Importing this module imports neither torch nor the trainer: only :func:`run` does.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
-import os
 import signal
 
-from vopdata.train.stream import STREAM_ABOVE_BYTES, StreamConfig
+from vopdata.train.config import STREAM_ABOVE_BYTES, StreamConfig
 
 __all__ = ["add_arguments", "register", "run", "config_from_args"]
 
 
+class _ModelFlag(argparse.Action):
+    """``--model NAME``, whose help lists the models only when help is shown.
+
+    The names and summaries live in :data:`vopdata.models.MODELS`, which imports torch; a bad
+    name is refused by :class:`~vopdata.train.config.TrainConfig`, in one line naming the known
+    ones.
+    """
+
+    @property
+    def help(self) -> str:
+        from vopdata.models import MODELS
+
+        return "network to train (TrainConfig.model_name: vopnet): " + "; ".join(
+            f"{name}: {spec.summary}" for name, spec in MODELS.items()
+        )
+
+    @help.setter
+    def help(self, _value) -> None:
+        pass  # argparse sets it in __init__; the property computes it
+
+    def __call__(self, parser, namespace, values, option_string=None) -> None:
+        setattr(namespace, self.dest, values)
+
+
 def add_arguments(p: argparse.ArgumentParser) -> argparse.ArgumentParser:
     """Add the trainer's arguments to ``p`` (shared by ``vopdata train`` and train_vopnet.py)."""
+    _data_flags(p)
+    _model_flags(p)
+    _run_flags(p)
+    _loader_flags(p)
+    p.add_argument("--quiet", action="store_true", help="no progress lines")
+    p.add_argument("--json", action="store_true", help="print the result as one JSON object")
+    return p
+
+
+def _data_flags(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "data",
         metavar="DATA",
@@ -63,16 +101,10 @@ def add_arguments(p: argparse.ArgumentParser) -> argparse.ArgumentParser:
     p.add_argument(
         "--history", type=int, default=None, metavar="T", help="frames per sample (1 = baseline 1)"
     )
-    from vopdata.models import MODELS
 
-    p.add_argument(
-        "--model",
-        default=None,
-        choices=tuple(MODELS),
-        metavar="NAME",
-        help="network to train (TrainConfig.model_name: vopnet): "
-        + "; ".join(f"{name}: {spec.summary}" for name, spec in MODELS.items()),
-    )
+
+def _model_flags(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--model", action=_ModelFlag, default=None, metavar="NAME")
     p.add_argument(
         "--augment",
         default=None,
@@ -105,6 +137,9 @@ def add_arguments(p: argparse.ArgumentParser) -> argparse.ArgumentParser:
         "range_max / (v_max * frame period), e.g. 100, reads a range rate "
         "(TrainConfig.model.temporal_gain: 1, the paper's channel)",
     )
+
+
+def _run_flags(p: argparse.ArgumentParser) -> None:
     p.add_argument("--device", default=None, help="auto, cpu, cuda or cuda:K")
     p.add_argument("--amp", default=None, choices=("auto", "bf16", "off"), help="mixed precision")
     p.add_argument(
@@ -127,6 +162,9 @@ def add_arguments(p: argparse.ArgumentParser) -> argparse.ArgumentParser:
         help="train on the readable part of shards that fail their checks, instead of refusing "
         "them; says how many samples it skipped",
     )
+
+
+def _loader_flags(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--stream",
         action=argparse.BooleanOptionalAction,
@@ -155,9 +193,6 @@ def add_arguments(p: argparse.ArgumentParser) -> argparse.ArgumentParser:
         metavar="N",
         help="stream loader processes per training process, 0 = none (default: %(default)s)",
     )
-    p.add_argument("--quiet", action="store_true", help="no progress lines")
-    p.add_argument("--json", action="store_true", help="print the result as one JSON object")
-    return p
 
 
 def register(subparsers) -> argparse.ArgumentParser:
@@ -197,51 +232,19 @@ def config_from_args(args: argparse.Namespace):
     )
 
 
-def choose_loader(args: argparse.Namespace, train_shards, *, verbose: bool) -> StreamConfig | None:
-    """The stream config, or None for the in-memory loader, and one line saying which and why."""
-    from vopdata.errors import ConfigError
-    from vopdata.train.loop import Distributed
-
-    if args.stream_above is None or not args.stream_above > 0:
-        raise ConfigError(f"--stream-above: must be > 0 GB, got {args.stream_above}")
-    from vopdata.io import remote
-
-    urls = [s for s in train_shards if remote.is_remote(s)]
-    size = sum(os.path.getsize(s) for s in train_shards if not remote.is_remote(s))
-    size += sum(remote.sizes(urls)) if urls else 0
-    limit = args.stream_above * 1e9
-    streamed = args.stream if args.stream is not None else size > limit
-    why = (
-        ("--stream" if args.stream else "--no-stream")
-        if args.stream is not None
-        else f"{size / 1e9:.3g} GB of training shards {'>' if streamed else '<='} "
-        f"--stream-above {args.stream_above:g} GB"
-    )
-    stream = None
-    if streamed:
-        stream = StreamConfig(shuffle_buffer=args.shuffle_buffer, workers=args.loader_workers)
-    if verbose and Distributed.from_env().main:
-        print(f"loader: {'stream' if streamed else 'in-memory'} ({why})", flush=True)
-    return stream
-
-
 def run(args: argparse.Namespace) -> int:
-    """Resolve the config, split by shard (chains kept whole), train; returns the exit code."""
-    from vopdata.train.data import expand_paths, shard_groups, split_shards
-    from vopdata.train.loop import Distributed, train
+    """Resolve the config, select the shards (groups kept whole), train; returns the exit code."""
+    from vopdata.io.select import select_shards
+    from vopdata.train.batches import choose_loader
+    from vopdata.train.dist import Distributed
+    from vopdata.train.loop import train
 
     config = config_from_args(args)
-    shards = expand_paths(args.data, what="DATA")
-    val = expand_paths(args.val, what="--val") if args.val else None
-    split = split_shards(
-        shards,
-        val=val,
-        val_fraction=config.val_fraction,
-        fraction=config.fraction,
-        seed=config.seed,
-        groups=shard_groups(shards),
-    )
-    stream = choose_loader(args, split.train, verbose=not args.quiet)
+    split = select_shards(args.data, args.val, val_fraction=config.val_fraction,
+                          fraction=config.fraction, seed=config.seed)  # fmt: skip
+    loader = choose_loader(split.train, stream=args.stream, stream_above_gb=args.stream_above,
+                           shuffle_buffer=args.shuffle_buffer, workers=args.loader_workers,
+                           verbose=not args.quiet)  # fmt: skip
     result = train(
         config,
         split,
@@ -249,7 +252,7 @@ def run(args: argparse.Namespace) -> int:
         restart=args.restart,
         verbose=not args.quiet,
         skip_damaged=args.skip_damaged,
-        stream=stream,
+        stream=loader,
     )
     if args.json and Distributed.from_env().main:
         print(

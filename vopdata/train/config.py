@@ -17,7 +17,14 @@ from typing import Any
 
 from vopdata.errors import ConfigError
 
-__all__ = ["TrainConfig", "load_config_file", "resolve_config", "RESUME_IGNORED_FIELDS"]
+__all__ = [
+    "TrainConfig",
+    "StreamConfig",
+    "load_config_file",
+    "resolve_config",
+    "RESUME_IGNORED_FIELDS",
+    "STREAM_ABOVE_BYTES",
+]
 
 # Fields a resumed run may change without invalidating the checkpoint it resumes from: they
 # only decide how often and where it runs, never what a step computes. (The time budget is
@@ -182,6 +189,61 @@ class TrainConfig:
 
     def replace(self, **changes: Any) -> TrainConfig:
         return dataclasses.replace(self, **changes)
+
+
+# Above this many bytes of training shards `vopdata train` streams by itself. Decoded samples
+# take about 2.3x their on-disk size (issue 17's figures: 1,893 B on disk, about 4.3 KB
+# decoded, per sample; not measured by a bench here), so 8 GB of shards is ~20 GB in memory.
+STREAM_ABOVE_BYTES = 8_000_000_000
+
+
+@dataclass(frozen=True)
+class StreamConfig:
+    """How the streaming loader (:mod:`vopdata.train.stream`) reads (all of it decides the batch order, so resumes check it).
+
+    Attributes:
+        shuffle_buffer: samples each loader worker holds to draw batches from (>= 0).
+        workers: DataLoader worker processes per rank (0: read in the training process).
+        prefetch: batches each worker prepares ahead (DataLoader ``prefetch_factor``).
+    """
+
+    shuffle_buffer: int = 8192
+    workers: int = 2
+    prefetch: int = 2
+
+    def __post_init__(self) -> None:
+        flags = {"shuffle_buffer": "--shuffle-buffer", "workers": "--loader-workers"}
+
+        def need(ok: bool, name: str, what: str) -> None:
+            if not ok:
+                flag = f" ({flags[name]})" if name in flags else ""
+                raise ConfigError(f"stream config: {name}={getattr(self, name)!r}{flag} {what}")
+
+        def is_int(v) -> bool:
+            return isinstance(v, int) and not isinstance(v, bool)
+
+        need(
+            is_int(self.shuffle_buffer) and self.shuffle_buffer >= 0,
+            "shuffle_buffer",
+            "must be >= 0",
+        )
+        need(is_int(self.workers) and 0 <= self.workers <= 64, "workers", "must be 0..64")
+        need(is_int(self.prefetch) and self.prefetch >= 1, "prefetch", "must be >= 1")
+
+    @property
+    def slots_per_rank(self) -> int:
+        return max(1, self.workers)
+
+    def to_dict(self) -> dict[str, int]:
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, values: Mapping[str, Any], source: str = "stream config") -> StreamConfig:
+        names = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(values) - names)
+        if unknown:
+            raise ConfigError(f"{source}: unknown key {unknown[0]!r}; known: {sorted(names)}")
+        return cls(**dict(values))
 
 
 def _pos_int(v: Any) -> bool:

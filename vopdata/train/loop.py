@@ -6,9 +6,16 @@ One call, :func:`train`, runs (or resumes) a run in a folder::
     RUN/best.pt      the state with the best validation IoU so far
     RUN/log.jsonl    one JSON record per line (see :mod:`vopdata.train.log`)
 
+A :class:`Run` holds what the loop needs (model, optimizer, batches, log) and its state; its
+methods are the steps of a run: :meth:`Run.start` checks the checkpoint to resume and the data
+(:func:`load_inputs`), builds the model and opens the loader's batches
+(:mod:`vopdata.train.batches`, one interface for the in-memory and the streaming loader);
+:meth:`Run.loop` trains; :meth:`Run.finish` validates, saves and closes.
+
 Under ``torchrun`` (``WORLD_SIZE`` > 1) every process loads the same shards and trains on its
-slice of each global batch; gradients are averaged by DDP (gloo on CPU, NCCL on CUDA). Rank 0
-validates and writes the files, in the same format as a single-process run.
+slice of each global batch; gradients are averaged by DDP (gloo on CPU, NCCL on CUDA; see
+:mod:`vopdata.train.dist`). Rank 0 validates and writes the files, in the same format as a
+single-process run.
 
 Ctrl-C (SIGINT) and SIGTERM (what schedulers and spot instances send before they stop a job)
 end the current step, write ``last.pt`` at that step and return with ``stopped`` naming the
@@ -27,7 +34,6 @@ from __future__ import annotations
 import math
 import os
 import signal
-import threading
 import time
 from collections.abc import Callable
 from contextlib import nullcontext
@@ -41,25 +47,38 @@ import torch
 from vopdata.errors import CheckpointError, ConfigError, DamagedDataError, DatasetError
 from vopdata.models import read_checkpoint
 from vopdata.models.runtime import amp_context, predict, resolve_device
+from vopdata.records import ScanGeometry
 from vopdata.train.augment import Augmentation
-from vopdata.train.checkpoint import (
-    git_commit,
-    rng_state,
-    save_checkpoint,
-    set_rng_state,
-)
+from vopdata.train.batches import Batches, Loader, OpenArgs, loader_for
+from vopdata.train.checkpoint import git_commit, rng_state, save_checkpoint
 from vopdata.train.config import RESUME_IGNORED_FIELDS, TrainConfig
-from vopdata.train.data import (
-    BatchPlan,
-    ShardSplit,
-    TrainArrays,
-    choose_label_set,
-    make_train_arrays,
+from vopdata.train.data import ShardSplit, TrainArrays, choose_label_set, make_train_arrays
+from vopdata.train.dist import (
+    Distributed,
+    StopSignals,
+    all_max,
+    barrier,
+    dense_grads,
+    gather_rng_states,
+    init_distributed,
+    restore_rng,
 )
 from vopdata.train.log import RunLog
 from vopdata.train.loss import vop_loss_terms
+from vopdata.train.stream import StreamConfig
+from vopdata.train.stream import check_resume as check_loader
 
-__all__ = ["TrainResult", "train", "learning_rate", "build_model", "Distributed"]
+__all__ = [
+    "TrainResult",
+    "train",
+    "learning_rate",
+    "build_model",
+    "Distributed",
+    "Inputs",
+    "load_inputs",
+    "Run",
+    "restore_rng",
+]
 
 
 @dataclass(frozen=True)
@@ -86,129 +105,6 @@ class TrainResult:
     dropped_train: int
     dropped_val: int
     samples_seen: int = 0
-
-
-# --------------------------------------------------------------------------- distributed
-
-
-@dataclass(frozen=True)
-class Distributed:
-    """This process's place in a torchrun job (rank 0 of 1 without torchrun)."""
-
-    rank: int = 0
-    world: int = 1
-    local_rank: int = 0
-
-    @property
-    def enabled(self) -> bool:
-        return self.world > 1
-
-    @property
-    def main(self) -> bool:
-        return self.rank == 0
-
-    @classmethod
-    def from_env(cls) -> Distributed:
-        world = int(os.environ.get("WORLD_SIZE", "1"))
-        if world <= 1:
-            return cls()
-        return cls(int(os.environ["RANK"]), world, int(os.environ.get("LOCAL_RANK", "0")))
-
-
-def _init_distributed(dist_info: Distributed, device: torch.device) -> bool:
-    """Join the process group torchrun set up; returns True if this call created it."""
-    import torch.distributed as dist
-
-    if not dist_info.enabled or dist.is_initialized():
-        return False
-    backend = "nccl" if device.type == "cuda" else "gloo"
-    dist.init_process_group(backend=backend)
-    return True
-
-
-def _all_max(values: list[float], dist_info: Distributed, device: torch.device) -> list[float]:
-    """The element-wise maximum of ``values`` over all ranks (identity without DDP)."""
-    if not dist_info.enabled:
-        return values
-    import torch.distributed as dist
-
-    t = torch.tensor(values, dtype=torch.float64, device=device)
-    dist.all_reduce(t, op=dist.ReduceOp.MAX)
-    return t.tolist()
-
-
-def _dense_grads(model: torch.nn.Module) -> None:
-    """Give weights with a size-1 dimension gradients in their own (contiguous) layout.
-
-    The CPU depthwise convolution returns the (C, 1, k, k) weight's gradient with stride 1 on
-    the size-1 axis, which DDP's reducer finds different from its bucket view, and warns "Grad
-    strides do not match bucket view strides" once per rank. A hook that copies such
-    gradients into the contiguous layout before they are accumulated removes the cause.
-    """
-    for p in model.parameters():
-        if p.requires_grad and 1 in p.shape[:-1]:
-            p.register_hook(lambda g: g.clone(memory_format=torch.contiguous_format))
-
-
-class StopSignals:
-    """While active, SIGINT and SIGTERM set ``signum`` instead of killing the process.
-
-    The loop reads the flag between steps, so a stop always lands on a completed step. A
-    second SIGINT raises KeyboardInterrupt at once (for a user who does not want to wait).
-    Outside the main thread signals cannot be caught; there it does nothing.
-    """
-
-    SIGNALS = (signal.SIGINT, signal.SIGTERM)
-
-    def __init__(self) -> None:
-        self.signum = 0
-        self._old: dict[int, Any] = {}
-
-    def _handle(self, signum, _frame) -> None:
-        if self.signum and signum == signal.SIGINT:
-            raise KeyboardInterrupt
-        self.signum = signum
-
-    def __enter__(self) -> StopSignals:
-        if threading.current_thread() is threading.main_thread():
-            self._old = {s: signal.signal(s, self._handle) for s in self.SIGNALS}
-        return self
-
-    def __exit__(self, *exc) -> None:
-        for s, old in self._old.items():
-            signal.signal(s, old)
-
-
-def _barrier(dist_info: Distributed) -> None:
-    if dist_info.enabled:
-        import torch.distributed as dist
-
-        dist.barrier()
-
-
-def gather_rng_states(dist_info: Distributed) -> list[dict[str, Any]]:
-    """Every rank's RNG states, in rank order (a collective under DDP)."""
-    mine = rng_state()
-    if not dist_info.enabled:
-        return [mine]
-    import torch.distributed as dist
-
-    states: list[Any] = [None] * dist_info.world
-    dist.all_gather_object(states, mine)
-    return states
-
-
-def restore_rng(ckpt: dict[str, Any], dist_info: Distributed) -> None:
-    """Give this rank the RNG states it had when ``ckpt`` was saved.
-
-    A checkpoint from a run with another world size (or one without ``rng_per_rank``) has no
-    state for this rank; rank 0's is used then, so a resume stays reproducible per world size.
-    """
-    per_rank = ckpt.get("rng_per_rank") or []
-    if len(per_rank) == dist_info.world:
-        set_rng_state(per_rank[dist_info.rank])
-    else:
-        set_rng_state(ckpt["rng"])
 
 
 # --------------------------------------------------------------------------- pieces
@@ -322,104 +218,43 @@ def validate(
     return out
 
 
-# --------------------------------------------------------------------------- the loop
+# --------------------------------------------------------------------------- inputs
 
 
-def train(
-    config: TrainConfig,
-    split: ShardSplit,
-    out: str | Path,
-    *,
-    restart: bool = False,
-    on_step: Callable[[int], None] | None = None,
-    verbose: bool = True,
-    skip_damaged: bool = False,
-    stream=None,
-) -> TrainResult:
-    """Train (or resume) a VOP-Net run in ``out``.
+@dataclass(frozen=True)
+class Inputs:
+    """Both sides of the split, loaded and checked: what a run trains and validates on.
 
-    Args:
-        config: the resolved, validated :class:`TrainConfig`.
-        split: the shard split (see :func:`vopdata.train.data.split_shards`).
-        out: the run folder. If it holds ``last.pt``, the run resumes from it (the config,
-            apart from :data:`RESUME_IGNORED_FIELDS`, and the shards must match).
-        restart: ignore and replace an existing ``last.pt``/``best.pt``/``log.jsonl``.
-        on_step: called with the completed step count after every step (tests use it to kill
-            a run in the middle).
-        verbose: print one progress line per log record (rank 0).
-        skip_damaged: train on the readable part of damaged shards instead of refusing them.
-        stream: a :class:`~vopdata.train.stream.StreamConfig` to stream the training shards
-            (bounded memory) instead of loading them all; None: the in-memory path.
-
-    Returns:
-        A :class:`TrainResult`.
-
-    Raises:
-        ConfigError / DatasetError / CheckpointError: bad settings, data or checkpoint.
+    Attributes:
+        train / val: the labelled samples of each side as tensors (a stream's ``train`` holds
+            only its first shard: the model's shapes).
+        label_set: the label set trained on.
+        geometry: the scans' geometry (beams, range).
+        sample_period_ns: the data's sample period, recorded so eval/viz can warn on others.
     """
-    from vopdata.io.outputs import check_output
 
-    out = check_output(out, flag="--out", kind="folder")  # checked now, created later
-    dist_info = Distributed.from_env()
-    device = resolve_device(config.device, dist_info.local_rank)
-    threads = config.num_threads or max(1, (os.cpu_count() or 1) // dist_info.world)
-    torch.set_num_threads(threads)
-    created_group = _init_distributed(dist_info, device)
-    try:
-        return _train(config, split, out, dist_info, device, restart, on_step, verbose,
-                      skip_damaged, stream)  # fmt: skip
-    finally:
-        if created_group:
-            import torch.distributed as dist
-
-            dist.destroy_process_group()
+    train: TrainArrays
+    val: TrainArrays
+    label_set: str
+    geometry: ScanGeometry
+    sample_period_ns: int | None
 
 
-def _train(
-    config, split, out, dist_info, device, restart, on_step, verbose, skip_damaged, stream
-) -> TrainResult:
-    t_setup = time.perf_counter()
-    last_path, best_path, log_path = out / "last.pt", out / "best.pt", out / "log.jsonl"
-    ckpt = None
-    if last_path.exists() and not restart:
-        ckpt = read_checkpoint(last_path)
-        _check_resume(ckpt, config, split, last_path)
-        from vopdata.train.stream import check_resume
-
-        check_resume(ckpt, stream, last_path)
-    # ---- data: both sides of the split, one label set, unlabelled samples dropped
+def _load_side(files: list[str], config: TrainConfig):
+    """(samples or None, damage) of one side, damaged shards' readable parts included."""
     from vopdata.io import load_samples
-    from vopdata.io.reader import damage_message, damage_summary
 
-    # Streaming reads only its first shard here, for the label set and the model's shapes.
-    train_in = list(split.train) if stream is None else list(split.train[:1])
-    if stream is None:
-        val_in = list(split.val)
-    else:
-        from vopdata.train.stream import val_shards
+    try:
+        arr = load_samples(
+            files, history=config.history, label_set=config.label_set, skip_damaged=True
+        )
+    except DamagedDataError as exc:  # nothing readable is left on this side
+        return None, exc.damage
+    return arr, arr.damage
 
-        val_in = val_shards(split.val, config.val_max_samples)
 
-    def load(files):
-        # Both sides are read before refusing, so that one line names every damaged shard.
-        try:
-            arr = load_samples(
-                files, history=config.history, label_set=config.label_set, skip_damaged=True
-            )
-        except DamagedDataError as exc:  # nothing readable is left on this side
-            return None, exc.damage
-        return arr, arr.damage
-
-    (train_arr, d_train), (val_arr, d_val) = load(train_in), load(val_in)
-    damage = (*d_train, *d_val)
-    if damage and not skip_damaged:
-        raise DamagedDataError(damage_message(damage), damage)
-    if train_arr is None or val_arr is None:
-        side = "training" if train_arr is None else "validation"
-        raise DamagedDataError(f"{damage_message(damage)}: no {side} shard is readable", damage)
-    if damage and verbose and dist_info.main:
-        print(damage_summary(damage), flush=True)
-    label_set = choose_label_set(train_arr, config.label_set, "DATA")
+def _check_val(train_arr, val_arr, label_set: str, split: ShardSplit) -> None:
+    """Refuse validation samples that cannot be compared with the training ones."""
     if label_set not in val_arr.labels:
         # The validation shards may be held out of DATA: say which files, not only "--val".
         first = Path(split.val[0]).name if split.val else "?"
@@ -435,298 +270,441 @@ def _train(
         raise DatasetError(
             f"--val: {val_arr.geometry.beams}-beam scans, but DATA has {train_arr.geometry.beams}"
         )
-    geometry = train_arr.geometry
-    sample_period_ns = train_arr.sample_period_ns  # recorded, so eval/viz can warn on others
-    train_data = make_train_arrays(train_arr, label_set, ego_motion=config.ego_motion, what="DATA")
-    val_data = make_train_arrays(val_arr, label_set, ego_motion=config.ego_motion, what="--val")
-    meta = train_data.meta
-    augment = Augmentation.for_layout(config.augment, geometry.beams, meta.directions)
-    del train_arr, val_arr
-    # The run folder appears only once the inputs are checked: a refused run leaves nothing.
-    if dist_info.main:
-        out.mkdir(parents=True, exist_ok=True)
-        if restart:
-            for p in (last_path, best_path, log_path):
-                p.unlink(missing_ok=True)
-    _barrier(dist_info)
-    if device.type == "cuda" and stream is None:
-        # Gather batches on the GPU when the columns fit comfortably; else copy each batch.
-        free, _ = torch.cuda.mem_get_info(device)
-        if train_data.nbytes() + val_data.nbytes() < 0.4 * free:
-            train_data, val_data = train_data.to(device), val_data.to(device)
 
-    # ---- model and optimiser (seeded: every rank builds the same initial weights)
-    torch.manual_seed(config.seed)
-    model = build_model(config, train_data, geometry).to(device)
-    optimizer = torch.optim.AdamW(_param_groups(model, config.weight_decay), lr=config.lr)
-    step, samples_seen, elapsed_prev = 0, 0, 0.0
-    best: dict[str, Any] = {}
-    metrics: dict[str, Any] = {}
-    if ckpt is not None:
-        try:
-            model.load_state_dict(ckpt["model_state"])
-            optimizer.load_state_dict(ckpt["optimizer_state"])
-        except (RuntimeError, ValueError, KeyError) as exc:
-            raise CheckpointError(f"{last_path}: does not fit this model ({exc})") from exc
-        restore_rng(ckpt, dist_info)
-        step = int(ckpt["step"])
-        samples_seen = int(ckpt.get("samples_seen", 0))
-        elapsed_prev = float(ckpt.get("elapsed_s", 0.0))
-        best = dict(ckpt.get("best", {}))
-        metrics = dict(ckpt.get("metrics", {}))
-    net: torch.nn.Module = model
-    if dist_info.enabled:
-        from torch.nn.parallel import DistributedDataParallel as DDP
 
-        _dense_grads(model)
-        net = DDP(model, device_ids=[device.index] if device.type == "cuda" else None)
-    if config.compile:
-        net = torch.compile(net)  # the step only; validation and checkpoints use ``model``
-    autocast = amp_context(config.amp, device)
-    plan = BatchPlan(
-        len(train_data), config.batch_size, config.seed, dist_info.rank, dist_info.world
+def load_inputs(
+    config: TrainConfig,
+    split: ShardSplit,
+    loader: Loader,
+    *,
+    skip_damaged: bool,
+    say: Callable[[str], None],
+) -> Inputs:
+    """Read the shards ``loader`` needs before the run, choose the label set, check both sides.
+
+    Both sides are read before refusing, so that one line names every damaged shard.
+
+    Raises:
+        DamagedDataError: a shard is damaged and not ``skip_damaged``, or a side has nothing
+            readable left.
+        DatasetError: no usable label set, or validation data unlike the training data.
+    """
+    from vopdata.io.reader import damage_message, damage_summary
+
+    train_in, val_in = loader.setup_shards(split, config.val_max_samples)
+    (train_arr, d_train), (val_arr, d_val) = (
+        _load_side(train_in, config),
+        _load_side(val_in, config),
     )
-    # (The plan's batch shrinks to a small dataset; a stream's data size is not known here.)
-    global_batch = plan.batch_size if stream is None else config.batch_size
-    batches = None
-    if stream is not None:
-        from vopdata.train.stream import ShardStream, StreamBatches, resume_position
+    damage = (*d_train, *d_val)
+    if damage and not skip_damaged:
+        raise DamagedDataError(damage_message(damage), damage)
+    if train_arr is None or val_arr is None:
+        side = "training" if train_arr is None else "validation"
+        raise DamagedDataError(f"{damage_message(damage)}: no {side} shard is readable", damage)
+    if damage:
+        say(damage_summary(damage))
+    label_set = choose_label_set(train_arr, config.label_set, "DATA")
+    _check_val(train_arr, val_arr, label_set, split)
+    return Inputs(
+        train=make_train_arrays(train_arr, label_set, ego_motion=config.ego_motion, what="DATA"),
+        val=make_train_arrays(val_arr, label_set, ego_motion=config.ego_motion, what="--val"),
+        label_set=label_set,
+        geometry=train_arr.geometry,
+        sample_period_ns=train_arr.sample_period_ns,
+    )
 
-        start, offset, note = resume_position(
-            (ckpt or {}).get("stream"), rank=dist_info.rank, world=dist_info.world, config=stream
+
+# --------------------------------------------------------------------------- the run
+
+
+class _Window:
+    """The training terms summed since the last log record.
+
+    The sums stay on the device; reading them (a sync) happens only at log time.
+    """
+
+    def __init__(self) -> None:
+        self.reset(time.perf_counter())
+
+    def reset(self, now: float) -> None:
+        self.t, self.samples, self.n = now, 0, 0
+        self.loss: Any = 0.0
+        self.iou: Any = 0.0
+        self.mse: Any = 0.0
+
+    def add(self, loss, l_iou, l_mse, samples: int) -> None:
+        self.loss = self.loss + loss.detach()
+        self.iou = self.iou + (1.0 - l_iou.detach())
+        self.mse = self.mse + l_mse.detach()
+        self.n += 1
+        self.samples += samples
+
+
+class Run:
+    """One training run in its folder: set up or resumed (:meth:`start`), stepped
+    (:meth:`loop`), checkpointed, and finished (:meth:`finish`).
+
+    Its state is what ``last.pt`` restores: ``step``, ``samples_seen``, the elapsed time, the
+    latest and the best validation metrics, the model, the optimizer and the RNG states.
+    """
+
+    model: torch.nn.Module
+    net: torch.nn.Module  # the module stepped: model, or its DDP / compiled wrapper
+    optimizer: torch.optim.Optimizer
+    augment: Augmentation | None
+    train_data: TrainArrays
+    val_data: TrainArrays
+    batches: Batches
+    log: RunLog
+
+    def __init__(self, config: TrainConfig, split: ShardSplit, out: Path, *,
+                 dist: Distributed, device: torch.device, loader: Loader,
+                 verbose: bool) -> None:  # fmt: skip
+        self.t_setup = time.perf_counter()
+        self.config, self.split, self.out = config, split, out
+        self.dist, self.device, self.loader, self.verbose = dist, device, loader, verbose
+        self.last_path, self.best_path = out / "last.pt", out / "best.pt"
+        self.log_path = out / "log.jsonl"
+        self.step, self.samples_seen = 0, 0
+        self.elapsed_prev = self.elapsed = 0.0
+        self.t0 = time.perf_counter()
+        self.best: dict[str, Any] = {}
+        self.metrics: dict[str, Any] = {}
+        self.header: dict[str, Any] = {}
+        self.common: dict[str, Any] = {}
+
+    # ---- setup
+
+    @classmethod
+    def start(cls, config: TrainConfig, split: ShardSplit, out: Path, *, dist: Distributed,
+              device: torch.device, loader: Loader, restart: bool, verbose: bool,
+              skip_damaged: bool) -> Run:  # fmt: skip
+        """Check the checkpoint to resume and the data, then build everything the loop needs."""
+        run = cls(config, split, out, dist=dist, device=device, loader=loader, verbose=verbose)
+        ckpt = run.resume_checkpoint(restart)
+        inputs = load_inputs(config, split, loader, skip_damaged=skip_damaged, say=run.say)
+        run.augment = Augmentation.for_layout(
+            config.augment, inputs.geometry.beams, inputs.train.meta.directions
         )
-        if note and verbose and dist_info.main:
-            print(f"resume: {note}", flush=True)
-        batches = StreamBatches(
-            ShardStream(split.train, label_set=label_set, history=config.history,
-                        ego_motion=config.ego_motion, batch=global_batch // dist_info.world,
-                        seed=config.seed, rank=dist_info.rank, world=dist_info.world,
-                        config=stream, start=start, offset=offset),
-            pin_memory=device.type == "cuda",
-        )  # fmt: skip
+        run.make_folder(restart)  # only now: a refused run leaves nothing behind
+        run.train_data, run.val_data = loader.place(inputs.train, inputs.val, device)
+        run.build_model(inputs.geometry, ckpt)
+        # After the model and the restored RNG states: the stream's DataLoader draws its seed.
+        run.batches = loader.open(OpenArgs(data=run.train_data, split=split,
+                                           label_set=inputs.label_set, config=config, dist=dist,
+                                           device=device, saved=ckpt, say=run.say))  # fmt: skip
+        run.open_log(inputs, ckpt, restart)
+        return run
 
-    # rerun cannot append to an .rrd: a resumed run writes its own file next to the first.
-    rrd = out / ("scalars.rrd" if ckpt is None else f"scalars-from-{step}.rrd")
-    log = RunLog(log_path, enabled=dist_info.main, rerun_path=rrd if config.rerun else None)
-    commit = git_commit()
-    common = {
-        "model_config": model.config.to_dict(),
-        "model_name": config.model_name,
-        "train_config": config.to_dict(),
-        "schema_version": _schema_version(),
-        "label_config": asdict(meta),
-        "data": split.to_dict(),
-        "sample_period_ns": sample_period_ns,
-        "git_commit": commit,
-        "world_size": dist_info.world,
-        "stream_config": None if stream is None else stream.to_dict(),
-    }
-
-    def say(msg: str) -> None:
-        if verbose and dist_info.main:
+    def say(self, msg: str) -> None:
+        """A progress line (rank 0, unless quiet)."""
+        if self.verbose and self.dist.main:
             print(msg, flush=True)
 
-    def checkpoint_body(rng_per_rank: list[dict[str, Any]] | None = None) -> dict[str, Any]:
+    def resume_checkpoint(self, restart: bool) -> dict[str, Any] | None:
+        """``last.pt`` to resume from, checked against this run's settings; None: a new run."""
+        if restart or not self.last_path.exists():
+            return None
+        ckpt = read_checkpoint(self.last_path)
+        _check_resume(ckpt, self.config, self.split, self.last_path)
+        check_loader(ckpt, self.loader.stream_config(), self.last_path)
+        return ckpt
+
+    def make_folder(self, restart: bool) -> None:
+        if self.dist.main:
+            self.out.mkdir(parents=True, exist_ok=True)
+            if restart:
+                for p in (self.last_path, self.best_path, self.log_path):
+                    p.unlink(missing_ok=True)
+        barrier(self.dist)
+
+    def build_model(self, geometry: ScanGeometry, ckpt: dict[str, Any] | None) -> None:
+        """Model and optimiser, seeded (every rank builds the same weights), then restored."""
+        cfg = self.config
+        torch.manual_seed(cfg.seed)
+        self.model = build_model(cfg, self.train_data, geometry).to(self.device)
+        self.optimizer = torch.optim.AdamW(_param_groups(self.model, cfg.weight_decay), lr=cfg.lr)
+        if ckpt is not None:
+            self.restore(ckpt)
+        self.net = self.model
+        if self.dist.enabled:
+            from torch.nn.parallel import DistributedDataParallel as DDP
+
+            dense_grads(self.model)
+            ids = [self.device.index] if self.device.type == "cuda" else None
+            self.net = DDP(self.model, device_ids=ids)
+        if cfg.compile:
+            self.net = torch.compile(self.net)  # the step only; validation and checkpoints: model
+        self.autocast = amp_context(cfg.amp, self.device)
+
+    def restore(self, ckpt: dict[str, Any]) -> None:
+        try:
+            self.model.load_state_dict(ckpt["model_state"])
+            self.optimizer.load_state_dict(ckpt["optimizer_state"])
+        except (RuntimeError, ValueError, KeyError) as exc:
+            raise CheckpointError(f"{self.last_path}: does not fit this model ({exc})") from exc
+        restore_rng(ckpt, self.dist)
+        self.step = int(ckpt["step"])
+        self.samples_seen = int(ckpt.get("samples_seen", 0))
+        self.elapsed_prev = float(ckpt.get("elapsed_s", 0.0))
+        self.best = dict(ckpt.get("best", {}))
+        self.metrics = dict(ckpt.get("metrics", {}))
+
+    def open_log(self, inputs: Inputs, ckpt: dict[str, Any] | None, restart: bool) -> None:
+        """The log and its start (or resume) record, the checkpoints' fixed entries, and the
+        start lines."""
+        cfg, dist, b = self.config, self.dist, self.batches
+        # rerun cannot append to an .rrd: a resumed run writes its own file next to the first.
+        rrd = self.out / ("scalars.rrd" if ckpt is None else f"scalars-from-{self.step}.rrd")
+        self.log = RunLog(self.log_path, enabled=dist.main, rerun_path=rrd if cfg.rerun else None)
+        commit = git_commit()
+        self.common = {
+            "model_config": self.model.config.to_dict(), "model_name": cfg.model_name,
+            "train_config": cfg.to_dict(), "schema_version": _schema_version(),
+            "label_config": asdict(inputs.train.meta), "data": self.split.to_dict(),
+            "sample_period_ns": inputs.sample_period_ns, "git_commit": commit,
+            "world_size": dist.world, "stream_config": self.loader.stream_config(),
+        }  # fmt: skip
+        self.header = {
+            "train_samples": b.train_samples, "val_samples": len(self.val_data),
+            "dropped_train": b.dropped, "dropped_val": self.val_data.dropped,
+            "label_set": inputs.label_set, "world_size": dist.world, "device": str(self.device),
+            "global_batch": b.global_batch, "steps_per_epoch": b.steps_per_epoch,
+            "loader": b.kind, "setup_s": time.perf_counter() - self.t_setup,
+        }  # fmt: skip
+        if ckpt is None:
+            self.log.write("start", config=cfg.to_dict(), data=self.split.to_dict(),
+                           git_commit=commit, **self.header)  # fmt: skip
+        else:
+            self.log.write("resume", step=self.step, **self.header)
+        if ckpt is not None:
+            self.say(f"resuming at step {self.step} from {self.last_path}")
+        elif restart:
+            self.say(f"--restart: starting {self.out} over at step 0")
+        else:
+            self.say(f"no checkpoint in {self.out}: starting at step 0")
+        v = self.val_data
+        self.say(
+            f"{'resume' if ckpt else 'start'}: {b.describe(self.split)}, {len(v)} val "
+            f"({len(self.split.val)} shards, {v.dropped} dropped), label set "
+            f"{inputs.label_set}, {dist.world} process(es) on {self.device}"
+        )
+
+    # ---- checkpoints and validation
+
+    def checkpoint_body(self, rng_per_rank: list[dict[str, Any]] | None = None) -> dict[str, Any]:
         rng = rng_per_rank if rng_per_rank is not None else [rng_state()]
         return {
-            **common,
-            "model_state": model.state_dict(),
-            "optimizer_state": optimizer.state_dict(),
-            "metrics": metrics,
-            "best": best,
-            "step": step,
-            "epoch": plan.epoch_of(max(0, step - 1)) if batches is None else batches.epoch,
-            "samples_seen": samples_seen,
-            "elapsed_s": elapsed,
+            **self.common,
+            "model_state": self.model.state_dict(),
+            "optimizer_state": self.optimizer.state_dict(),
+            "metrics": self.metrics,
+            "best": self.best,
+            "step": self.step,
+            "epoch": self.batches.epoch(self.step),
+            "samples_seen": self.samples_seen,
+            "elapsed_s": self.elapsed,
             "rng": rng[0],
             "rng_per_rank": rng,
         }
 
-    def run_validation() -> None:
-        nonlocal metrics, best
-        if dist_info.main:
-            model.eval()
-            metrics = validate(
-                model,
-                val_data,
-                alpha=config.alpha,
-                device=device,
-                autocast=autocast,
-                max_samples=config.val_max_samples,
+    def validate_now(self) -> None:
+        """Validate (rank 0), log it, and write ``best.pt`` on a new best IoU."""
+        if self.dist.main:
+            self.model.eval()
+            self.metrics = validate(self.model, self.val_data, alpha=self.config.alpha,
+                                    device=self.device, autocast=self.autocast,
+                                    max_samples=self.config.val_max_samples)  # fmt: skip
+            self.model.train()
+            m = self.metrics
+            m["step"] = self.step
+            m["samples_seen"] = self.samples_seen
+            self.log.write("val", **m)
+            self.say(
+                f"val   step {self.step:>7}  iou {m['iou']:.4f}  mse {m['mse']:.4f}  "
+                f"fs {m['fs']:.4f}  fu {m['fu']:.4f}"
             )
-            model.train()
-            metrics["step"] = step
-            metrics["samples_seen"] = samples_seen
-            log.write("val", **metrics)
-            say(
-                f"val   step {step:>7}  iou {metrics['iou']:.4f}  mse {metrics['mse']:.4f}  "
-                f"fs {metrics['fs']:.4f}  fu {metrics['fu']:.4f}"
-            )
-            if not best or metrics["iou"] > best["iou"]:
-                best = dict(metrics)
-                save_checkpoint(best_path, checkpoint_body())
-        _barrier(dist_info)
+            if not self.best or m["iou"] > self.best["iou"]:
+                self.best = dict(m)
+                save_checkpoint(self.best_path, self.checkpoint_body())
+        barrier(self.dist)
 
-    def save_last() -> None:
-        rng = gather_rng_states(dist_info)  # a collective: every rank takes part
-        body = checkpoint_body(rng)
-        if batches is not None:  # where each rank's stream stands (also a collective)
-            from vopdata.train.stream import gather_positions
+    def save_last(self) -> None:
+        """Write ``last.pt`` (collectives: every rank takes part; rank 0 writes)."""
+        body = self.checkpoint_body(gather_rng_states(self.dist))
+        body.update(self.batches.checkpoint_entries())  # e.g. where each rank's stream stands
+        if self.dist.main:
+            save_checkpoint(self.last_path, body)
+        barrier(self.dist)
 
-            body["stream"] = gather_positions(batches, dist_info.world, stream)
-        if dist_info.main:
-            save_checkpoint(last_path, body)
-        _barrier(dist_info)
+    # ---- the loop
 
-    header = {
-        # A stream learns its sample count only as it reads: null there.
-        "train_samples": len(train_data) if batches is None else None,
-        "val_samples": len(val_data),
-        "dropped_train": train_data.dropped if batches is None else None,
-        "dropped_val": val_data.dropped,
-        "label_set": label_set,
-        "world_size": dist_info.world,
-        "device": str(device),
-        "global_batch": global_batch,
-        "steps_per_epoch": plan.steps_per_epoch if batches is None else None,
-        "loader": "in-memory" if batches is None else "stream",
-        "setup_s": time.perf_counter() - t_setup,
-    }
-    if ckpt is None:
-        log.write(
-            "start", config=config.to_dict(), data=split.to_dict(), git_commit=commit, **header
+    def loop(self, on_step: Callable[[int], None] | None = None) -> str:
+        """Train up to ``max_steps`` (or a stop); returns why it stopped."""
+        cfg = self.config
+        budget_s = None if cfg.time_budget_min is None else 60.0 * cfg.time_budget_min
+        self.t0 = time.perf_counter()
+        self.elapsed = self.elapsed_prev
+        stopped = "max_steps" if self.step < cfg.max_steps else "complete"
+        window = _Window()
+        self.model.train()
+        # Signals are caught only around the loop: before it, Ctrl-C simply interrupts the setup.
+        with StopSignals() as stop:
+            while self.step < cfg.max_steps:
+                why = self._stop_reason(stop.signum, budget_s)
+                if why is not None:
+                    stopped = why
+                    break
+                lr = learning_rate(cfg, self.step, self.elapsed)
+                loss, l_iou, l_mse, grad_norm = self.train_step(lr)
+                window.add(loss, l_iou, l_mse, self.batches.global_batch)
+                if self.step % cfg.log_every == 0 or self.step == cfg.max_steps:
+                    self._log_train(window, lr, grad_norm)
+                self.elapsed = self._clock()
+                if self.step % cfg.eval_every == 0 and self.step < cfg.max_steps:
+                    self.validate_now()
+                if self.step % cfg.ckpt_every == 0 and self.step < cfg.max_steps:
+                    self.save_last()
+                if on_step is not None:
+                    on_step(self.step)
+        return stopped
+
+    def _clock(self) -> float:
+        return self.elapsed_prev + time.perf_counter() - self.t0
+
+    def _stop_reason(self, signum: int, budget_s: float | None) -> str | None:
+        # One all-reduce per step carries both the wall time and any rank's stop signal.
+        self.elapsed, any_signum = all_max([self._clock(), float(signum)], self.dist, self.device)
+        if any_signum:
+            return signal.Signals(int(any_signum)).name
+        if budget_s is not None and self.elapsed >= budget_s:
+            return "time_budget"
+        return None
+
+    def train_step(self, lr: float):
+        """One optimiser step at learning rate ``lr``; returns (loss, l_iou, l_mse, grad_norm)."""
+        cfg, device = self.config, self.device
+        for group in self.optimizer.param_groups:
+            group["lr"] = lr
+        scans, target, odom = self.batches.next(self.step)
+        if self.augment is not None:
+            turn, flip = self.augment.draw(scans.shape[0], cfg.seed, self.step, self.dist.rank)
+            scans, target, odom = self.augment.apply(scans, target, odom, turn, flip)
+        scans = scans.to(device, non_blocking=True)
+        target = target.to(device, non_blocking=True)
+        if odom is not None:
+            odom = odom.to(device, non_blocking=True)
+        with self.autocast():
+            pred = self.net(scans, odom) if odom is not None else self.net(scans)
+        l_iou, l_mse = vop_loss_terms(pred.float(), target)
+        loss = cfg.alpha * l_iou + (1.0 - cfg.alpha) * l_mse  # = vop_loss(); terms are logged
+        self.optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        if cfg.grad_clip > 0:
+            grad_norm = torch.nn.utils.clip_grad_norm_(self.model.parameters(), cfg.grad_clip)
+        else:
+            grad_norm = torch.tensor(float("nan"))
+        self.optimizer.step()
+        self.step += 1
+        self.samples_seen += self.batches.global_batch
+        return loss, l_iou, l_mse, grad_norm
+
+    def _log_train(self, window: _Window, lr: float, grad_norm) -> None:
+        now = time.perf_counter()
+        n = max(1, window.n)
+        rec = {
+            "step": self.step,
+            "epoch": self.batches.epoch(self.step),
+            "samples_seen": self.samples_seen,
+            "loss": float(window.loss) / n,
+            "iou": float(window.iou) / n,
+            "mse": float(window.mse) / n,
+            "lr": lr,
+            "grad_norm": float(grad_norm),
+            "samples_per_s": window.samples / max(1e-9, now - window.t),
+            "elapsed_s": self.elapsed_prev + now - self.t0,
+        }
+        self.log.write("train", **rec)
+        self.say(
+            f"train step {self.step:>7}  loss {rec['loss']:.4f}  iou {rec['iou']:.4f}  "
+            f"lr {lr:.2e}  {rec['samples_per_s']:.0f} samples/s"
         )
-    else:
-        log.write("resume", step=step, **header)
-    if ckpt is not None:
-        say(f"resuming at step {step} from {last_path}")
-    elif restart:
-        say(f"--restart: starting {out} over at step 0")
-    else:
-        say(f"no checkpoint in {out}: starting at step 0")
-    what = (
-        f"{len(train_data)} train samples ({len(split.train)} shards, {train_data.dropped} "
-        "unlabelled dropped)"
-        if batches is None
-        else f"{len(split.train)} train shards streamed ({stream.workers} loader worker(s), "
-        f"shuffle buffer {stream.shuffle_buffer})"
-    )
-    say(
-        f"{'resume' if ckpt else 'start'}: {what}, {len(val_data)} val "
-        f"({len(split.val)} shards, {val_data.dropped} dropped), label set {label_set}, "
-        f"{dist_info.world} process(es) on {device}"
-    )
+        window.reset(now)
 
-    budget_s = None if config.time_budget_min is None else 60.0 * config.time_budget_min
-    t0 = time.perf_counter()
-    elapsed = elapsed_prev
-    stopped = "max_steps" if step < config.max_steps else "complete"
-    window_t, window_n = time.perf_counter(), 0
-    sums = {"loss": 0.0, "iou": 0.0, "mse": 0.0, "n": 0}
-    model.train()
+    # ---- the end
 
-    # Signals are caught only around the loop: before it, Ctrl-C simply interrupts the setup.
-    with StopSignals() as stop:
-        while step < config.max_steps:
-            # One all-reduce per step carries both the wall time and any rank's stop signal.
-            elapsed, signum = _all_max(
-                [elapsed_prev + time.perf_counter() - t0, float(stop.signum)], dist_info, device
-            )
-            if signum:
-                stopped = signal.Signals(int(signum)).name
-                break
-            if budget_s is not None and elapsed >= budget_s:
-                stopped = "time_budget"
-                break
-            lr = learning_rate(config, step, elapsed)
-            for group in optimizer.param_groups:
-                group["lr"] = lr
-            if batches is None:
-                idx = plan.rows(step).to(train_data.history.device)
-                scans, target, odom = train_data.gather(idx)
-            else:
-                scans, target, odom = batches.next()
-            if augment is not None:
-                turn, flip = augment.draw(scans.shape[0], config.seed, step, dist_info.rank)
-                scans, target, odom = augment.apply(scans, target, odom, turn, flip)
-            scans = scans.to(device, non_blocking=True)
-            target = target.to(device, non_blocking=True)
-            if odom is not None:
-                odom = odom.to(device, non_blocking=True)
-            with autocast():
-                pred = net(scans, odom) if odom is not None else net(scans)
-            pred = pred.float()
-            l_iou, l_mse = vop_loss_terms(pred, target)
-            loss = (
-                config.alpha * l_iou + (1.0 - config.alpha) * l_mse
-            )  # = vop_loss(); the terms are logged
-            optimizer.zero_grad(set_to_none=True)
-            loss.backward()
-            if config.grad_clip > 0:
-                grad_norm = torch.nn.utils.clip_grad_norm_(model.parameters(), config.grad_clip)
-            else:
-                grad_norm = torch.tensor(float("nan"))
-            optimizer.step()
-            step += 1
-            samples_seen += global_batch
-            window_n += global_batch
-            # Running sums stay on the device; reading them (a sync) happens only at log time.
-            sums["loss"] = sums["loss"] + loss.detach()
-            sums["iou"] = sums["iou"] + (1.0 - l_iou.detach())
-            sums["mse"] = sums["mse"] + l_mse.detach()
-            sums["n"] += 1
-            if step % config.log_every == 0 or step == config.max_steps:
-                now = time.perf_counter()
-                n = max(1, sums["n"])
-                rec = {
-                    "step": step,
-                    "epoch": plan.epoch_of(step - 1) if batches is None else batches.epoch,
-                    "samples_seen": samples_seen,
-                    "loss": float(sums["loss"]) / n,
-                    "iou": float(sums["iou"]) / n,
-                    "mse": float(sums["mse"]) / n,
-                    "lr": lr,
-                    "grad_norm": float(grad_norm),
-                    "samples_per_s": window_n / max(1e-9, now - window_t),
-                    "elapsed_s": elapsed_prev + now - t0,
-                }
-                log.write("train", **rec)
-                say(
-                    f"train step {step:>7}  loss {rec['loss']:.4f}  iou {rec['iou']:.4f}  "
-                    f"lr {lr:.2e}  {rec['samples_per_s']:.0f} samples/s"
-                )
-                window_t, window_n = now, 0
-                sums = {"loss": 0.0, "iou": 0.0, "mse": 0.0, "n": 0}
-            elapsed = elapsed_prev + time.perf_counter() - t0
-            if step % config.eval_every == 0 and step < config.max_steps:
-                run_validation()
-            if step % config.ckpt_every == 0 and step < config.max_steps:
-                save_last()
-            if on_step is not None:
-                on_step(step)
+    def finish(self, stopped: str) -> TrainResult:
+        """Validate and save as ``stopped`` requires, close the loader and the log."""
+        self.elapsed = self._clock()
+        if stopped in ("SIGINT", "SIGTERM"):
+            self.save_last()  # at once: a scheduler's grace period is short, so no validation
+            self.say(f"{stopped}: saved {self.last_path} at step {self.step}; run the same "
+                     "command to resume")  # fmt: skip
+        elif stopped != "complete":
+            self.validate_now()
+            self.save_last()
+        self.batches.close()
+        self.log.write("end", step=self.step, stopped=stopped, samples_seen=self.samples_seen,
+                       elapsed_s=self.elapsed, best=self.best)  # fmt: skip
+        self.log.close()
+        best_iou = self.best.get("iou", float("nan"))
+        self.say(f"end   step {self.step} ({stopped}); best val iou {best_iou:.4f} -> "
+                 f"{self.best_path}")  # fmt: skip
+        counts = ("train_samples", "val_samples", "dropped_train", "dropped_val")
+        return TrainResult(out=self.out, step=self.step, stopped=stopped,
+                           metrics=dict(self.metrics), best=dict(self.best),
+                           samples_seen=self.samples_seen,
+                           **{k: self.header[k] for k in counts})  # fmt: skip
 
-    elapsed = elapsed_prev + time.perf_counter() - t0
-    if stopped in ("SIGINT", "SIGTERM"):
-        save_last()  # at once: a scheduler's grace period is short, so no validation first
-        say(f"{stopped}: saved {last_path} at step {step}; run the same command to resume")
-    elif stopped != "complete":
-        run_validation()
-        save_last()
-    if batches is not None:
-        batches.close()
-    log.write(
-        "end", step=step, stopped=stopped, samples_seen=samples_seen, elapsed_s=elapsed, best=best
-    )
-    log.close()
-    say(
-        f"end   step {step} ({stopped}); best val iou {best.get('iou', float('nan')):.4f} -> {best_path}"
-    )
-    return TrainResult(
-        out=out,
-        step=step,
-        stopped=stopped,
-        metrics=dict(metrics),
-        best=dict(best),
-        samples_seen=samples_seen,
-        **{k: header[k] for k in ("train_samples", "val_samples", "dropped_train", "dropped_val")},
-    )
+
+def train(
+    config: TrainConfig,
+    split: ShardSplit,
+    out: str | Path,
+    *,
+    restart: bool = False,
+    on_step: Callable[[int], None] | None = None,
+    verbose: bool = True,
+    skip_damaged: bool = False,
+    stream: StreamConfig | Loader | None = None,
+) -> TrainResult:
+    """Train (or resume) a VOP-Net run in ``out``.
+
+    Args:
+        config: the resolved, validated :class:`TrainConfig`.
+        split: the shard split (see :func:`vopdata.io.select.split_shards`).
+        out: the run folder. If it holds ``last.pt``, the run resumes from it (the config,
+            apart from :data:`RESUME_IGNORED_FIELDS`, and the shards must match).
+        restart: ignore and replace an existing ``last.pt``/``best.pt``/``log.jsonl``.
+        on_step: called with the completed step count after every step (tests use it to kill
+            a run in the middle).
+        verbose: print one progress line per log record (rank 0).
+        skip_damaged: train on the readable part of damaged shards instead of refusing them.
+        stream: a :class:`~vopdata.train.stream.StreamConfig` to stream the training shards
+            (bounded memory), or a loader from :func:`~vopdata.train.batches.choose_loader`;
+            None: the in-memory loader.
+
+    Returns:
+        A :class:`TrainResult`.
+
+    Raises:
+        ConfigError / DatasetError / CheckpointError: bad settings, data or checkpoint.
+    """
+    from vopdata.io.outputs import check_output
+
+    out = check_output(out, flag="--out", kind="folder")  # checked now, created later
+    dist_info = Distributed.from_env()
+    device = resolve_device(config.device, dist_info.local_rank)
+    torch.set_num_threads(config.num_threads or max(1, (os.cpu_count() or 1) // dist_info.world))
+    created_group = init_distributed(dist_info, device)
+    try:
+        run = Run.start(config, split, out, dist=dist_info, device=device,
+                        loader=loader_for(stream), restart=restart, verbose=verbose,
+                        skip_damaged=skip_damaged)  # fmt: skip
+        return run.finish(run.loop(on_step))
+    finally:
+        if created_group:
+            import torch.distributed as dist
+
+            dist.destroy_process_group()

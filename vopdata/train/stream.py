@@ -29,16 +29,15 @@ where it stopped.
 
 from __future__ import annotations
 
-import dataclasses
 import json
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 import torch
 
 from vopdata.errors import ConfigError, VopdataError
+from vopdata.train.config import STREAM_ABOVE_BYTES, StreamConfig
 
 __all__ = [
     "StreamConfig",
@@ -50,59 +49,7 @@ __all__ = [
     "STREAM_ABOVE_BYTES",
 ]
 
-# Above this many bytes of training shards `vopdata train` streams by itself. Decoded samples
-# take about 2.3x their on-disk size (issue 17's figures: 1,893 B on disk, about 4.3 KB
-# decoded, per sample; not measured by a bench here), so 8 GB of shards is ~20 GB in memory.
-STREAM_ABOVE_BYTES = 8_000_000_000
-
-
-@dataclass(frozen=True)
-class StreamConfig:
-    """How the streaming loader reads (all of it decides the batch order, so resumes check it).
-
-    Attributes:
-        shuffle_buffer: samples each loader worker holds to draw batches from (>= 0).
-        workers: DataLoader worker processes per rank (0: read in the training process).
-        prefetch: batches each worker prepares ahead (DataLoader ``prefetch_factor``).
-    """
-
-    shuffle_buffer: int = 8192
-    workers: int = 2
-    prefetch: int = 2
-
-    def __post_init__(self) -> None:
-        flags = {"shuffle_buffer": "--shuffle-buffer", "workers": "--loader-workers"}
-
-        def need(ok: bool, name: str, what: str) -> None:
-            if not ok:
-                flag = f" ({flags[name]})" if name in flags else ""
-                raise ConfigError(f"stream config: {name}={getattr(self, name)!r}{flag} {what}")
-
-        def is_int(v) -> bool:
-            return isinstance(v, int) and not isinstance(v, bool)
-
-        need(
-            is_int(self.shuffle_buffer) and self.shuffle_buffer >= 0,
-            "shuffle_buffer",
-            "must be >= 0",
-        )
-        need(is_int(self.workers) and 0 <= self.workers <= 64, "workers", "must be 0..64")
-        need(is_int(self.prefetch) and self.prefetch >= 1, "prefetch", "must be >= 1")
-
-    @property
-    def slots_per_rank(self) -> int:
-        return max(1, self.workers)
-
-    def to_dict(self) -> dict[str, int]:
-        return dataclasses.asdict(self)
-
-    @classmethod
-    def from_dict(cls, values: Mapping[str, Any], source: str = "stream config") -> StreamConfig:
-        names = {f.name for f in dataclasses.fields(cls)}
-        unknown = sorted(set(values) - names)
-        if unknown:
-            raise ConfigError(f"{source}: unknown key {unknown[0]!r}; known: {sorted(names)}")
-        return cls(**dict(values))
+_DEFAULT_CONFIG = StreamConfig()
 
 
 def worker_shards(n_shards: int, *, seed: int, epoch: int, slot: int, slots: int) -> np.ndarray:
@@ -224,7 +171,7 @@ class ShardStream(torch.utils.data.IterableDataset):
         seed: int,
         rank: int = 0,
         world: int = 1,
-        config: StreamConfig = StreamConfig(),
+        config: StreamConfig = _DEFAULT_CONFIG,
         start: Mapping[int, Mapping[str, Any]] | None = None,
         offset: int = 0,
         epochs: int | None = None,
@@ -442,10 +389,15 @@ def gather_positions(batches: StreamBatches, world: int, config: StreamConfig) -
     return {"world": world, "config": config.to_dict(), "ranks": ranks}
 
 
-def check_resume(ckpt: Mapping[str, Any], stream: StreamConfig | None, path) -> None:
-    """Refuse to resume a checkpoint trained with another loader (the batch order would differ)."""
+def check_resume(ckpt: Mapping[str, Any], new: Mapping[str, Any] | None, path) -> None:
+    """Refuse to resume a checkpoint trained with another loader (the batch order would differ).
+
+    Args:
+        ckpt: the checkpoint.
+        new: the loader's ``stream_config`` now (None: the in-memory loader).
+        path: the checkpoint's path, for the message.
+    """
     old = ckpt.get("stream_config")
-    new = None if stream is None else stream.to_dict()
     if old != new:
 
         def name(d):

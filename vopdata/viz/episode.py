@@ -159,9 +159,10 @@ def load_episode(
     Raises:
         DatasetError: no shards, or no sample matches the selection.
     """
-    from vopdata.io import list_shards, load_samples
+    from vopdata.io import load_samples
+    from vopdata.io.select import expand_paths
 
-    shards = list_shards(path)
+    shards = expand_paths([path], what="DATA")
     seen: list[str] = []
     skipped = []
     for shard in shards:
