@@ -207,3 +207,49 @@ def test_cli_says_which_loader_and_streams_above_the_threshold(chained, tmp_path
     assert read_log(tmp_path / "b2" / "log.jsonl")[0]["global_batch"] == 128
     assert main(["train", *base, "--out", str(tmp_path / "f"), "--stream-above", "0"]) == 2
     assert "--stream-above: must be > 0 GB" in capsys.readouterr().err
+
+
+def test_a_damaged_shard_met_mid_stream_is_one_line_or_skipped_and_counted(tmp_path, capsys,
+                                                                            monkeypatch):  # fmt: skip
+    # Issue 28: through a DataLoader worker process, a damaged training shard stops the run
+    # in one line naming it; with --skip-damaged its readable part is used (or it is skipped),
+    # each damaged shard is said once, with the samples lost, and the run completes.
+    import os
+    import shutil
+
+    from vopdata.cli import main
+    from vopdata.io import read_manifest
+
+    monkeypatch.setenv("VOPDATA_CACHE_DIR", str(tmp_path / "cache"))
+    clean = write_dataset(tmp_path / "clean", shards=5, envs=2, steps=30)
+    data, val = tmp_path / "data", tmp_path / "val"
+    shutil.copytree(clean, data)
+    val.mkdir()
+    (data / "shard-00004.mcap").rename(val / "shard-00004.mcap")
+    # The run reads DATA's first shard before it starts; these two it meets only in the stream.
+    cut, flip = data / "shard-00002.mcap", data / "shard-00003.mcap"
+    lost = next(s["samples"] for s in read_manifest(data)["shards"] if s["path"] == cut.name)
+    os.truncate(cut, cut.stat().st_size // 2)  # no complete chunk is left
+    raw = bytearray(flip.read_bytes())
+    raw[-40] ^= 0xFF  # its chunks intact, its sha256 no longer the manifest's
+    flip.write_bytes(bytes(raw))
+    cfg = tmp_path / "c.json"
+    cfg.write_text(json.dumps({"train": tiny_config(max_steps=12, batch_size=8).to_dict()}))
+    base = ["train", str(data), "--val", str(val), "--config", str(cfg), "--stream",
+            "--loader-workers", "1", "--shuffle-buffer", "8"]  # fmt: skip
+
+    assert main([*base, "--out", str(tmp_path / "refused")]) == 2
+    out = capsys.readouterr()
+    assert "Traceback" not in out.err + out.out
+    assert out.err.count("\n") == 1 and "damaged shard" in out.err and "--skip-damaged" in out.err
+    assert cut.name in out.err or flip.name in out.err  # whichever the worker met first
+
+    assert main([*base, "--out", str(tmp_path / "run"), "--skip-damaged", "--json"]) == 0
+    out = capsys.readouterr()
+    assert "Traceback" not in out.err + out.out
+    said = [line for line in out.out.splitlines() if "met by the stream" in line]
+    assert 1 <= len(said) <= 2 and all(line.startswith("--skip-damaged: skipped") for line in said)
+    assert sum(line.count(cut.name) for line in said) == 1
+    assert sum(line.count(flip.name) for line in said) == 1
+    assert sum(int(line.split("skipped ")[1].split(" samples")[0]) for line in said) == lost
+    assert json.loads(out.out.strip().splitlines()[-1])["step"] == 12

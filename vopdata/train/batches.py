@@ -120,12 +120,20 @@ class StreamedBatches:
     dropped = None
     steps_per_epoch = None
 
-    def __init__(self, inner, config: StreamConfig, global_batch: int, world: int) -> None:
+    def __init__(self, inner, config: StreamConfig, global_batch: int, world: int,
+                 warn: Callable[[str], None]) -> None:  # fmt: skip
         self.inner, self.config, self.world = inner, config, world
         self.global_batch = global_batch
+        self.warn = warn
 
     def next(self, step: int) -> Batch:
-        return self.inner.next()
+        batch = self.inner.next()
+        if self.inner.new_damage:  # --skip-damaged: a shard met mid-stream, said once
+            from vopdata.io.reader import damage_summary
+
+            self.warn(f"{damage_summary(self.inner.new_damage)}, met by the stream")
+            self.inner.new_damage = []
+        return batch
 
     def epoch(self, step: int) -> int:
         return self.inner.epoch
@@ -156,7 +164,9 @@ class OpenArgs:
     dist: Distributed
     device: torch.device
     saved: Mapping[str, Any] | None  # the checkpoint being resumed, or None
-    say: Callable[[str], None]
+    say: Callable[[str], None]  # a progress line (rank 0)
+    warn: Callable[[str], None]  # a line from any rank (what only that rank saw)
+    skip_damaged: bool = False
 
 
 class Loader(Protocol):
@@ -239,9 +249,10 @@ class StreamLoader:
             args.split.train, label_set=args.label_set, history=cfg.history,
             ego_motion=cfg.ego_motion, batch=batch, seed=cfg.seed,
             rank=dist.rank, world=dist.world, config=self.config, start=start, offset=offset,
+            skip_damaged=args.skip_damaged,
         )  # fmt: skip
         inner = StreamBatches(stream, pin_memory=args.device.type == "cuda")
-        return StreamedBatches(inner, self.config, cfg.batch_size, dist.world)
+        return StreamedBatches(inner, self.config, cfg.batch_size, dist.world, args.warn)
 
 
 def loader_for(stream: StreamConfig | Loader | None) -> Loader:

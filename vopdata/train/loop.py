@@ -393,7 +393,9 @@ class Run:
         # After the model and the restored RNG states: the stream's DataLoader draws its seed.
         run.batches = loader.open(OpenArgs(data=run.train_data, split=split,
                                            label_set=inputs.label_set, config=config, dist=dist,
-                                           device=device, saved=ckpt, say=run.say))  # fmt: skip
+                                           device=device, saved=ckpt, say=run.say,
+                                           warn=run.warn,
+                                           skip_damaged=skip_damaged))  # fmt: skip
         run.open_log(inputs, ckpt, restart)
         return run
 
@@ -401,6 +403,12 @@ class Run:
         """A progress line (rank 0, unless quiet)."""
         if self.verbose and self.dist.main:
             print(msg, flush=True)
+
+    def warn(self, msg: str) -> None:
+        """A line about what this rank alone met (any rank, unless quiet)."""
+        if self.verbose:
+            prefix = f"rank {self.dist.rank}: " if self.dist.enabled else ""
+            print(f"{prefix}{msg}", flush=True)
 
     def resume_checkpoint(self, restart: bool) -> dict[str, Any] | None:
         """``last.pt`` to resume from, checked against this run's settings; None: a new run."""

@@ -29,6 +29,7 @@ where it stopped.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from collections.abc import Mapping, Sequence
 from typing import Any
@@ -36,7 +37,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from vopdata.errors import ConfigError, VopdataError
+from vopdata.errors import ConfigError, DamagedDataError, VopdataError
 from vopdata.train.config import STREAM_ABOVE_BYTES, StreamConfig
 
 __all__ = [
@@ -45,6 +46,7 @@ __all__ = [
     "StreamBatches",
     "worker_shards",
     "shard_arrays",
+    "read_shard",
     "gather_samples",
     "STREAM_ABOVE_BYTES",
 ]
@@ -63,14 +65,33 @@ def shard_arrays(path: str, *, label_set: str, history: int, ego_motion: bool):
 
     Returns None when no sample of the shard carries a label. The histories are row indices;
     :func:`gather_samples` turns a slice of them into batch columns.
+
+    Raises:
+        DamagedDataError: the shard is damaged (see :func:`read_shard` to use its readable part).
+    """
+    return read_shard(path, label_set=label_set, history=history, ego_motion=ego_motion)[0]
+
+
+def read_shard(path: str, *, label_set: str, history: int, ego_motion: bool,
+               skip_damaged: bool = False):  # fmt: skip
+    """(:func:`shard_arrays` of the shard, its damage): with ``skip_damaged`` a damaged shard
+    gives the samples of its complete chunks (None when none is left) and says what it lost.
+
+    Raises:
+        DamagedDataError: the shard is damaged and not ``skip_damaged``.
     """
     from vopdata.io import load_samples
-    from vopdata.train.data import make_train_arrays
+    from vopdata.models.inputs import make_train_arrays
 
-    arr = load_samples([path], history=history, label_set=label_set)
+    try:
+        arr = load_samples([path], history=history, label_set=label_set, skip_damaged=skip_damaged)
+    except DamagedDataError as exc:
+        if not skip_damaged:
+            raise
+        return None, exc.damage  # nothing readable is left in it
     if np.isnan(arr.labels[label_set]).any(axis=(1, 2)).all():
-        return None
-    return make_train_arrays(arr, label_set, ego_motion=ego_motion, what=str(path))
+        return None, arr.damage
+    return make_train_arrays(arr, label_set, ego_motion=ego_motion, what=str(path)), arr.damage
 
 
 def gather_samples(data, rows: np.ndarray) -> dict[str, np.ndarray]:
@@ -156,6 +177,8 @@ class ShardStream(torch.utils.data.IterableDataset):
             ``(w + offset) % workers`` so that the DataLoader's round robin picks up where it
             stopped.
         epochs: stop after this many epochs (None: run on forever; the trainer counts steps).
+        skip_damaged: use the readable part of a damaged shard (or skip it) and report it with
+            the next batch (``damage``), instead of stopping with a one-line error.
     """
 
     slice_samples = 4096
@@ -175,8 +198,11 @@ class ShardStream(torch.utils.data.IterableDataset):
         start: Mapping[int, Mapping[str, Any]] | None = None,
         offset: int = 0,
         epochs: int | None = None,
+        skip_damaged: bool = False,
     ) -> None:
         super().__init__()
+        self.skip_damaged = skip_damaged
+        self._damage: list[Any] = []  # met since the last batch (per worker process)
         self.shards = [str(s) for s in shards]
         self.label_set, self.history, self.ego_motion = label_set, history, ego_motion
         self.batch, self.seed, self.rank, self.world = batch, seed, rank, world
@@ -211,12 +237,22 @@ class ShardStream(torch.utils.data.IterableDataset):
             yield {"error": f"{type(exc).__name__}\t{exc}", "worker": logical}
 
     def _load(self, index: int):
-        return shard_arrays(
-            self.shards[index],
-            label_set=self.label_set,
-            history=self.history,
-            ego_motion=self.ego_motion,
-        )
+        data, damage = read_shard(self.shards[index], label_set=self.label_set,
+                                  history=self.history, ego_motion=self.ego_motion,
+                                  skip_damaged=self.skip_damaged)  # fmt: skip
+        self._damage.extend(damage)
+        return data
+
+    def _item(self, out: dict[str, Any], logical: int, read: list[int], state: dict[str, Any]):
+        """A batch as handed to the trainer: the samples plus the worker's position."""
+        out["worker"] = logical
+        out["epoch"] = state["epoch"]
+        out["read"] = np.asarray(read, np.int64)
+        out["state"] = state
+        # Plain JSON strings: a DataLoader worker hands them over unchanged.
+        out["damage"] = [json.dumps(dataclasses.asdict(d)) for d in self._damage]
+        self._damage = []
+        return out
 
     def _worker(self, logical: int, state: Mapping[str, Any] | None):
         w = self.config.slots_per_rank
@@ -255,19 +291,11 @@ class ShardStream(torch.utils.data.IterableDataset):
                 while buf.n >= b and (final or buf.n - b >= size):
                     out = buf.take(rng.choice(buf.n, b, replace=False))
                     emitted += 1
-                    out["worker"] = logical
-                    out["epoch"] = epoch
-                    out["read"] = np.asarray(read, np.int64)
-                    out["state"] = {
-                        "epoch": epoch,
-                        "next": nxt,
-                        "row": pos,
-                        "emitted": emitted,
-                        "rng": json.dumps(rng.bit_generator.state),
-                        "ids": buf.ids[: buf.n].copy(),
-                    }
+                    state = {"epoch": epoch, "next": nxt, "row": pos, "emitted": emitted,
+                             "rng": json.dumps(rng.bit_generator.state),
+                             "ids": buf.ids[: buf.n].copy()}  # fmt: skip
+                    yield self._item(out, logical, read, state)
                     read = []
-                    yield out
                 if final:
                     break
                 if current is None:
@@ -318,6 +346,8 @@ class StreamBatches:
         self.consumed = stream.offset
         self.states: dict[int, Any] = dict(stream.start)
         self.epoch = min((int(s["epoch"]) for s in self.states.values()), default=0)
+        self.damaged: dict[str, Any] = {}  # path -> ShardDamage, each shard once
+        self.new_damage: list[Any] = []  # damaged shards met since the caller last looked
         loader = torch.utils.data.DataLoader(
             stream,
             batch_size=None,
@@ -334,6 +364,13 @@ class StreamBatches:
         if "error" in item:
             _reraise(item["error"])
         self.consumed += 1
+        for text in item.get("damage", ()):
+            from vopdata.records import ShardDamage
+
+            d = ShardDamage(**json.loads(text))
+            if d.path not in self.damaged:
+                self.damaged[d.path] = d
+                self.new_damage.append(d)
         self.states[int(item["worker"])] = item["state"]
         self.epoch = int(item["epoch"])
         return item["scans"], item["target"], item.get("odom")
