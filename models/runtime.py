@@ -57,7 +57,7 @@ def amp_context(amp: str, device: torch.device):
 
 
 def predict(model, data, idx=None, *, batch_size: int = 1024, device=None, autocast=nullcontext):
-    """Run ``model`` on samples of ``data`` (a :class:`vopdata.train.data.TrainArrays`).
+    """Run ``model`` on samples of ``data`` (a :class:`vopdata.models.inputs.TrainArrays`).
 
     Args:
         model: a VOP-Net (its ``training`` flag is left as it is; call ``.eval()`` first).

@@ -37,7 +37,7 @@ def test_torchrun_two_processes_on_cpu(tiny_dataset, tmp_path):
            str(tiny_dataset), "--out", str(out), "--config", str(cfg), "--quiet", "--json"]  # fmt: skip
     proc = subprocess.run(cmd, capture_output=True, text=True, timeout=120, env=env, cwd=tmp_path)
     assert proc.returncode == 0, proc.stderr[-3000:]
-    # The depthwise weights' gradients come in their own layout (loop._dense_grads).
+    # The depthwise weights' gradients come in their own layout (vopdata.train.dist.dense_grads).
     assert "Grad strides do not match" not in proc.stderr
     result = json.loads(proc.stdout.strip().splitlines()[-1])  # only rank 0 prints
     assert result["step"] == 4 and result["stopped"] == "max_steps"

@@ -45,14 +45,15 @@ import numpy as np
 import torch
 
 from vopdata.errors import CheckpointError, ConfigError, DamagedDataError, DatasetError
+from vopdata.io.select import ShardSplit, choose_label_set
 from vopdata.models import read_checkpoint
+from vopdata.models.inputs import TrainArrays, make_train_arrays
 from vopdata.models.runtime import amp_context, predict, resolve_device
 from vopdata.records import ScanGeometry
 from vopdata.train.augment import Augmentation
 from vopdata.train.batches import Batches, Loader, OpenArgs, loader_for
 from vopdata.train.checkpoint import git_commit, rng_state, save_checkpoint
-from vopdata.train.config import RESUME_IGNORED_FIELDS, TrainConfig
-from vopdata.train.data import ShardSplit, TrainArrays, choose_label_set, make_train_arrays
+from vopdata.train.config import RESUME_IGNORED_FIELDS, StreamConfig, TrainConfig
 from vopdata.train.dist import (
     Distributed,
     StopSignals,
@@ -65,7 +66,6 @@ from vopdata.train.dist import (
 )
 from vopdata.train.log import RunLog
 from vopdata.train.loss import vop_loss_terms
-from vopdata.train.stream import StreamConfig
 from vopdata.train.stream import check_resume as check_loader
 
 __all__ = [
