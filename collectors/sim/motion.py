@@ -23,6 +23,8 @@ from typing import TYPE_CHECKING, Protocol
 
 import numpy as np
 
+from vopdata.kinds import orca_polygons
+
 if TYPE_CHECKING:  # the field and the recipe import this module, not the other way round
     from vopdata.collectors.sim.arena import SlotLayout
     from vopdata.collectors.sim.obstacles import ObstacleField
@@ -166,9 +168,11 @@ class OrcaMotion:
     * **The robot** never reciprocates. A fraction ``r_react`` of each episode's agents (drawn
       from ``rng_world``; the nearest integer count) is reactive: they take full responsibility
       for avoiding it; the others ignore it.
-    * **Static obstacles**: walls are ORCA segments, boxes their 4-corner polygons, and posts and
-      trees the 8-sided polygons that circumscribe them (:func:`vopdata.crowd.circle_polygon`),
-      so an agent never enters the true circle. Agents keep to the obstacle zone as the linear
+    * **Static obstacles**: walls are ORCA segments, and each static slot is what its kind's
+      ``KindInfo.orca`` gives (:data:`vopdata.kinds.KINDS`): boxes their 4-corner polygons,
+      posts and trees the 8-sided polygons that circumscribe them
+      (:func:`vopdata.crowd.circle_polygon`, so an agent never enters the true circle), meshes
+      their footprint's convex pieces; a kind without one is refused in one line. Agents keep to the obstacle zone as the linear
       model does (reflection at its boundary, which ORCA's goals there rarely need).
 
     Attributes:
@@ -207,21 +211,20 @@ class OrcaMotion:
         return np.stack([x0 + radius + u[:, 0] * (x1 - x0 - 2 * radius),
                          y0 + radius + u[:, 1] * (y1 - y0 - 2 * radius)], axis=-1)  # fmt: skip
 
-    def _static_polygons(self, field, e: int) -> list[np.ndarray]:
-        """World-frame CCW polygons (and wall segments) that env ``e``'s agents avoid."""
-        from vopdata.crowd import box_polygon, circle_polygon
+    def _static_polygons(self, field, e: int, rows: np.ndarray) -> list[np.ndarray]:
+        """World-frame CCW polygons (and wall segments) that env ``e``'s agents avoid: the
+        arena's walls, then each static slot as its kind's ``orca`` polygons
+        (:func:`vopdata.kinds.orca_polygons`; a mesh gives its footprint's convex pieces).
 
+        Args:
+            rows: (E, R, OBSTACLE_FIELDS) the field's rows (:meth:`ObstacleField.rows`).
+        """
         out = [np.array([[x0, y0], [x1, y1]], dtype=np.float64) for x0, y0, x1, y1 in
                self.layout.walls]  # fmt: skip
         static = np.flatnonzero(field.active[e] & ~self.layout.dynamic)
         for k in static.tolist():
-            x, y = field.pos[e, k]
-            if self.layout.is_box[k]:
-                out.append(box_polygon(x, y, field.yaw[e, k], *field.dims[e, k, :2]))
-            elif self.layout.is_mesh[k]:  # a mesh: its footprint's convex pieces
-                out.extend(field.mesh_polygons(e, k))
-            else:
-                out.append(circle_polygon(x, y, 0.5 * field.dims[e, k, 0]))
+            pieces = field.mesh_polygons(e, k) if self.layout.is_mesh[k] else None
+            out.extend(orca_polygons(rows[e, k], pieces))
         return out
 
     PLACE_TRIES = 24  # candidate spots per agent; the clearest one is kept if none is free
@@ -275,8 +278,9 @@ class OrcaMotion:
         self.reactive[idx] = dyn & (rank < count[:, None])
         self.goal[idx] = goals
         self.pref_speed[idx] = speed
+        rows = field.rows()
         for e in idx.tolist():
-            self._polygons[e] = self._static_polygons(field, e)
+            self._polygons[e] = self._static_polygons(field, e, rows)
         self._fresh.extend(idx.tolist())
         return self._preferred(field.pos[idx], goals, speed, self.sc.dt)
 
@@ -294,7 +298,8 @@ class OrcaMotion:
 
         cfg = self.cfg
         if self._packed is None:  # first step, or after set_state: every env from the field
-            self._polygons = [self._static_polygons(field, e) for e in range(field.pos.shape[0])]
+            rows = field.rows()
+            self._polygons = [self._static_polygons(field, e, rows) for e in range(len(rows))]
             self._packed = pack_obstacles(self._polygons)
             self._workspace = OrcaWorkspace()
         elif self._fresh:  # envs that started an episode since the last step

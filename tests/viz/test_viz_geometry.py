@@ -53,16 +53,17 @@ def test_shapes_boxes_walls_and_arrows():
             np.full(OBSTACLE_FIELDS, np.nan),
         ]
     )[None]  # (1, 4, F)
-    centers, radii, dyn, lens = geo.circles(ob)
-    assert (
-        lens.tolist() == [1] and radii.tolist() == [pytest.approx(0.3)] and dyn.tolist() == [True]
-    )
-    strips, _, lens = geo.box_outlines(ob)
+    shapes = {k.info.name: k for k in geo.obstacle_shapes(ob)}  # no footprints: no polygons
+    assert list(shapes) == ["circle", "box", "segment"]
+    disk = shapes["circle"]
+    assert disk.lengths.tolist() == [1] and disk.radii.tolist() == [pytest.approx(0.3)]
+    assert disk.dynamic.tolist() == [True] and disk.centers.tolist() == [[1.0, 2.0]]
+    strips, lens = shapes["box"].strips, shapes["box"].lengths
     assert strips.shape == (1, 5, 2) and lens.tolist() == [1]
     # A 2 x 1 box turned by 90 degrees spans x in [-0.5, 0.5], y in [-1, 1]; the outline closes.
     np.testing.assert_allclose(np.abs(strips[0, :4]).max(axis=0), [0.5, 1.0], atol=1e-6)
     np.testing.assert_allclose(strips[0, 0], strips[0, 4])
-    segs, lens = geo.wall_segments(ob)
+    segs = shapes["segment"].strips
     np.testing.assert_allclose(segs[0], [[3.0, 0.0], [7.0, 0.0]], atol=1e-6)
     origins, vectors, lens = geo.obstacle_velocity_arrows(ob)
     assert lens.tolist() == [1]  # only the moving circle

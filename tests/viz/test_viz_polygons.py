@@ -8,7 +8,7 @@ from synthetic import polygon_batches
 
 from vopdata.evaluate.core import sample_context
 from vopdata.io import ShardWriter, load_samples
-from vopdata.kinds import clearance
+from vopdata.kinds import KINDS, clearance
 from vopdata.records import ScanGeometry
 from vopdata.schema import OBS_KIND, OBS_SIZE_X, OBS_X, OBS_Y, OBSTACLE_FIELDS, ObstacleKind
 from vopdata.viz import geometry as geo
@@ -51,7 +51,8 @@ def test_evaluation_and_outlines_use_the_footprints(tmp_path):
     ctx = sample_context(a, rows, 0.35)
     want = clearance(a.robot[:, :2], a.obstacles, a.footprints)
     np.testing.assert_allclose(ctx["clearance"], np.nanmin(want, axis=1) - 0.35)
-    strips, dyn, lens = geo.polygon_outlines(a.obstacles, a.footprints)
+    shapes = geo.kind_shapes(a.obstacles, KINDS[ObstacleKind.POLYGON], a.footprints)
+    strips, dyn, lens = shapes.strips, shapes.dynamic, shapes.lengths
     poly = (a.obstacles[..., OBS_KIND] == ObstacleKind.POLYGON) & ~np.isnan(a.obstacles[..., OBS_X])
     np.testing.assert_array_equal(lens, poly.sum(axis=1))
     assert strips.shape[1:] == (6, 2) and np.isfinite(strips).all()

@@ -11,14 +11,16 @@ the *robot* frame (x forward, y left, m/s), the frame the labels are defined in.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 
-from vopdata.kinds import bounding_radius, clearance, outlines, present
+from vopdata.errors import ConfigError
+from vopdata.kinds import KINDS, KindInfo, bounding_radius, check_known, clearance, present
 from vopdata.records import ScanGeometry
 from vopdata.schema import (
     OBS_DYNAMIC,
     OBS_KIND,
-    OBS_SIZE_X,
     OBS_VX,
     OBS_VY,
     OBS_X,
@@ -28,7 +30,6 @@ from vopdata.schema import (
     ROBOT_X,
     ROBOT_Y,
     ROBOT_YAW,
-    ObstacleKind,
     beam_angles,
 )
 
@@ -62,44 +63,68 @@ def lidar_points_world(scans: np.ndarray, robot: np.ndarray, geometry: ScanGeome
     return points, valid.sum(axis=1).astype(np.int64)
 
 
-def circles(obstacles: np.ndarray):
-    """CIRCLE obstacles: ``(centers (K, 2), radii (K,), dynamic (K,) bool, lengths (n,))``."""
-    mask = present(obstacles, ObstacleKind.CIRCLE)  # (n, M)
-    ob = obstacles[mask]  # (K, F), row-major so instances stay grouped per sample
-    centers = ob[:, [OBS_X, OBS_Y]].astype(np.float32)
-    radii = (0.5 * ob[:, OBS_SIZE_X]).astype(np.float32)  # size_x is the diameter
-    return centers, radii, ob[:, OBS_DYNAMIC] > 0.5, mask.sum(axis=1).astype(np.int64)
+@dataclass(frozen=True)
+class KindShapes:
+    """The present rows of one kind in ``n`` samples, ready to draw (world frame, m).
 
-
-def box_outlines(obstacles: np.ndarray):
-    """BOX obstacles as closed outlines: ``(strips (K, 5, 2), dynamic (K,), lengths (n,))``."""
-    mask = present(obstacles, ObstacleKind.BOX)
-    strips = outlines(obstacles[mask], ObstacleKind.BOX).astype(np.float32)  # (K, 5, 2) world
-    return strips, obstacles[mask][:, OBS_DYNAMIC] > 0.5, mask.sum(axis=1).astype(np.int64)
-
-
-def polygon_outlines(obstacles: np.ndarray, footprints: np.ndarray | None):
-    """POLYGON obstacles as closed outlines: ``(strips (K, P, 2), dynamic (K,), lengths (n,))``.
-
-    ``footprints`` (n, M, Kv, 2) holds their world-frame vertices; each strip closes on its
-    first vertex and repeats it to the common length P = Kv + 1. None: no polygons drawn.
+    Attributes:
+        info: the kind (its ``draw`` says which of the arrays below hold the rows).
+        dynamic: (K,) bool, moving obstacles.
+        lengths: (n,) int64 rows per sample.
+        centers: (K, 2) float32 disk centres (``draw == "disk"``; else empty).
+        radii: (K,) float32 disk radii (``draw == "disk"``; else empty).
+        strips: (K, P, 2) float32 outlines (``"outline"``: closed; ``"wall"``: as the kind's
+            outline runs, a segment's two ends; ``"disk"``: empty).
     """
-    mask = present(obstacles, ObstacleKind.POLYGON)
-    if footprints is None:
-        mask = np.zeros_like(mask)
-        return np.zeros((0, 2, 2), np.float32), np.zeros(0, bool), mask.sum(axis=1).astype(np.int64)
-    verts = np.asarray(footprints, dtype=np.float64)[mask]  # (K, Kv, 2)
-    ring = np.concatenate([verts, verts[:, :1]], axis=1)  # (K, Kv + 1, 2)
-    first = np.broadcast_to(verts[:, :1], ring.shape)
-    strips = np.where(np.isnan(ring), first, ring).astype(np.float32)
-    return strips, obstacles[mask][:, OBS_DYNAMIC] > 0.5, mask.sum(axis=1).astype(np.int64)
+
+    info: KindInfo
+    dynamic: np.ndarray
+    lengths: np.ndarray
+    centers: np.ndarray
+    radii: np.ndarray
+    strips: np.ndarray
 
 
-def wall_segments(obstacles: np.ndarray):
-    """SEGMENT obstacles (walls): ``(segments (K, 2, 2), lengths (n,))``."""
-    mask = present(obstacles, ObstacleKind.SEGMENT)
-    ends = outlines(obstacles[mask], ObstacleKind.SEGMENT)  # (K, 2, 2) world
-    return ends.astype(np.float32), mask.sum(axis=1).astype(np.int64)
+def kind_shapes(obstacles: np.ndarray, info: KindInfo, footprints: np.ndarray | None = None):
+    """One kind's present rows as :class:`KindShapes`.
+
+    Args:
+        obstacles: (n, M, OBSTACLE_FIELDS) world-frame rows.
+        info: the kind, one that is drawn (``info.draw`` set).
+        footprints: (n, M, Kv, 2) world-frame vertices, for a kind with ``vertices``.
+    """
+    mask = present(obstacles, info.kind)  # (n, M)
+    ob = obstacles[mask]  # (K, F), row-major so instances stay grouped per sample
+    verts = None
+    if info.vertices:
+        verts = None if footprints is None else np.asarray(footprints)[mask]  # (K, Kv, 2)
+        if verts is None and len(ob):
+            raise ConfigError(f"the viewer: obstacle kind {info.kind} ({info.name}) is drawn "
+                              "from its vertices, and these samples have no footprints")  # fmt: skip
+    empty = np.zeros((0, 2), np.float32)
+    if info.draw == "disk":
+        centers = ob[:, [OBS_X, OBS_Y]].astype(np.float32)
+        radii = info.radius(ob).astype(np.float32)
+        strips = np.zeros((0, 2, 2), np.float32)
+    else:
+        centers, radii = empty, np.zeros(0, np.float32)
+        strips = info.outline(ob, verts).astype(np.float32)  # (K, P, 2) world
+    return KindShapes(info, ob[:, OBS_DYNAMIC] > 0.5, mask.sum(axis=1).astype(np.int64),
+                      centers, radii, strips)  # fmt: skip
+
+
+def obstacle_shapes(obstacles: np.ndarray, footprints: np.ndarray | None = None):
+    """Every drawn kind of :data:`~vopdata.kinds.KINDS`, as a list of :class:`KindShapes`.
+
+    A kind drawn from its vertices is left out when there are no ``footprints`` (data from
+    before schema 1.2.0, which holds no such rows).
+
+    Raises:
+        ConfigError: a present row's kind is unknown or not drawn (one line, naming it).
+    """
+    check_known(obstacles, "draw", "the viewer")
+    return [kind_shapes(obstacles, info, footprints) for info in KINDS.values()
+            if info.draw and not (info.vertices and footprints is None)]  # fmt: skip
 
 
 def obstacle_velocity_arrows(obstacles: np.ndarray, min_speed: float = MIN_ARROW_SPEED):
@@ -207,9 +232,10 @@ def vo_outlines(robot: np.ndarray, obstacles: np.ndarray, robot_radius: float, h
     radius ``r/tau`` at ``p/tau``. The outline runs out along one tangent ray (to ``reach``),
     back to the tangent point, around the near side of that disc, and out along the other ray.
 
-    Circles use their radius; boxes their circumscribed circle (an outer approximation, drawn
-    for orientation only); walls are skipped. Obstacles already touching the robot disk have
-    no cone and are skipped.
+    Kinds with ``vo`` in :data:`~vopdata.kinds.KINDS` are drawn, from their bounding circle:
+    circles their own, boxes the circumscribed one (an outer approximation, drawn for
+    orientation only); walls and polygons are skipped. Obstacles already touching the robot
+    disk have no cone and are skipped.
 
     Args:
         robot: (n, ROBOT_FIELDS) world-frame robot states.
@@ -220,10 +246,14 @@ def vo_outlines(robot: np.ndarray, obstacles: np.ndarray, robot_radius: float, h
 
     Returns:
         ``(strips (K, P, 2) float32 robot frame m/s, lengths (n,) int64)``, P = 4 + arc points.
+
+    Raises:
+        ConfigError: a present row's kind is unknown (one line, naming it).
     """
     ob = np.asarray(obstacles, dtype=np.float64)
     rb = np.asarray(robot, dtype=np.float64)
-    kind = ob[..., OBS_KIND]
+    check_known(ob, where="velocity obstacles")
+    drawn = np.isin(ob[..., OBS_KIND], [k for k, info in KINDS.items() if info.vo])  # (n, M)
     r = bounding_radius(ob) + robot_radius  # (n, M)
     yaw = rb[:, ROBOT_YAW][:, None]  # (n, 1)
     c, s = np.cos(yaw), np.sin(yaw)
@@ -233,11 +263,7 @@ def vo_outlines(robot: np.ndarray, obstacles: np.ndarray, robot_radius: float, h
     wy = -s * ob[..., OBS_VX] + c * ob[..., OBS_VY]
     dist = np.hypot(px, py)
     with np.errstate(invalid="ignore"):
-        mask = (
-            ((kind == ObstacleKind.CIRCLE) | (kind == ObstacleKind.BOX))
-            & np.isfinite(dist + wx + wy + r + yaw)
-            & (dist > r)
-        )  # (n, M)
+        mask = drawn & np.isfinite(dist + wx + wy + r + yaw) & (dist > r)  # (n, M)
     dist, r = dist[mask], r[mask]  # (K,)
     phi = np.arctan2(py[mask], px[mask])
     alpha = np.arcsin(r / dist)  # cone half-angle

@@ -15,8 +15,8 @@ world/lidar                    Points2D        valid returns in the world frame
 world/obstacles/circles        Ellipses2D      CIRCLE obstacles (red moving, grey static)
 world/obstacles/boxes          LineStrips2D    BOX obstacles, closed outlines
 world/obstacles/polygons       LineStrips2D    POLYGON obstacles (mesh pieces), closed outlines
-world/obstacles/velocity       Arrows2D        moving obstacles' velocities
 world/walls                    LineStrips2D    SEGMENT obstacles
+world/obstacles/velocity       Arrows2D        moving obstacles' velocities
 velocity/gt                    LineStrips2D    ground truth: one radial v_lo..v_hi segment
                                                per non-empty direction (robot frame, m/s)
 velocity/gt/boundary           LineStrips2D    its outer (v_hi) and inner (v_lo) boundary
@@ -28,6 +28,9 @@ metrics/{iou,fs,fu,mse}        Scalars         per step, :mod:`vopdata.labels.me
 state/speed                    Scalars         robot speed, m/s
 state/nearest_obstacle         Scalars         robot centre to nearest obstacle surface, m
 =============================  ==============  ============================================
+
+The obstacle layers are those of :data:`vopdata.kinds.KINDS`: one per kind that is drawn, at
+its ``KindInfo.layer``, an ``Ellipses2D`` for ``draw="disk"`` and ``LineStrips2D`` otherwise.
 
 Timelines: ``step`` (sequence, step within the episode) and ``time`` (the sample's log time:
 a duration from 0 for sim data, a timestamp for bag data, i.e. when it is after 1973).
@@ -45,6 +48,7 @@ from pathlib import Path
 import numpy as np
 
 from vopdata.io.outputs import write_bytes_atomic
+from vopdata.kinds import KINDS, KindInfo
 from vopdata.labels.metrics import per_sample_metrics
 from vopdata.schema import ROBOT_VX, ROBOT_VY, ROBOT_X, ROBOT_Y, ROBOT_YAW
 from vopdata.viz import geometry as geo
@@ -136,6 +140,31 @@ def step_metrics(ep: Episode) -> tuple[np.ndarray, dict[str, np.ndarray]]:
     return rows, per_sample_metrics(ep.pred[rows], ep.labels[rows])
 
 
+def _kind_layer(shapes: geo.KindShapes) -> Layer:
+    """The world-view layer of one kind (``KindInfo.layer``), drawn as its ``draw`` says."""
+    rr, info = _rr(), shapes.info
+    colors = np.where(shapes.dynamic[:, None], _rgba("dynamic"), _rgba("static")).astype(np.uint8)
+    if info.draw == "disk":
+        fields = {"centers": shapes.centers, "half_sizes": np.repeat(shapes.radii[:, None], 2, 1),
+                  "colors": colors}  # fmt: skip
+        return Layer(info.layer, rr.Ellipses2D, fields, shapes.lengths)
+    if info.draw == "wall":  # one colour for all walls, set with the style
+        return Layer(info.layer, rr.LineStrips2D, {"strips": shapes.strips}, shapes.lengths)
+    return Layer(info.layer, rr.LineStrips2D, {"strips": shapes.strips, "colors": colors},
+                 shapes.lengths)  # fmt: skip
+
+
+def _kind_style(info: KindInfo):
+    """The static style of a kind's layer (a static component would shadow a temporal one,
+    so none of these is also logged over time)."""
+    rr = _rr()
+    if info.draw == "disk":
+        return rr.Ellipses2D.from_fields(line_radii=[0.03], draw_order=[20.0])
+    if info.draw == "wall":
+        return rr.LineStrips2D.from_fields(colors=[COLORS["wall"]], radii=[0.05], draw_order=[19.0])
+    return rr.LineStrips2D.from_fields(radii=[0.03], draw_order=[20.0])
+
+
 def build_layers(ep: Episode, *, vo: bool = False) -> list[Layer]:
     """Every temporal entity of the recording, as flat columns."""
     n = len(ep)
@@ -174,41 +203,8 @@ def build_layers(ep: Episode, *, vo: bool = False) -> list[Layer]:
 
     if ep.obstacles is not None:
         ob = ep.obstacles
-        centers, radii, dyn, lens = geo.circles(ob)
-        colors = np.where(dyn[:, None], _rgba("dynamic"), _rgba("static")).astype(np.uint8)
-        layers.append(
-            Layer(
-                "world/obstacles/circles",
-                _rr().Ellipses2D,
-                {
-                    "centers": centers,
-                    "half_sizes": np.repeat(radii[:, None], 2, 1),
-                    "colors": colors,
-                },
-                lens,
-            )
-        )
-        strips, dyn, lens = geo.box_outlines(ob)
-        colors = np.where(dyn[:, None], _rgba("dynamic"), _rgba("static")).astype(np.uint8)
-        layers.append(
-            Layer(
-                "world/obstacles/boxes",
-                _rr().LineStrips2D,
-                {"strips": strips, "colors": colors},
-                lens,
-            )
-        )
-        if ep.footprints is not None:  # POLYGON obstacles (mesh pieces), since schema 1.2.0
-            strips, dyn, lens = geo.polygon_outlines(ob, ep.footprints)
-            colors = np.where(dyn[:, None], _rgba("dynamic"), _rgba("static")).astype(np.uint8)
-            layers.append(
-                Layer(
-                    "world/obstacles/polygons",
-                    _rr().LineStrips2D,
-                    {"strips": strips, "colors": colors},
-                    lens,
-                )
-            )
+        for shapes in geo.obstacle_shapes(ob, ep.footprints):  # one layer per drawn kind
+            layers.append(_kind_layer(shapes))
         origins, vectors, lens = geo.obstacle_velocity_arrows(ob)
         layers.append(
             Layer(
@@ -218,8 +214,6 @@ def build_layers(ep: Episode, *, vo: bool = False) -> list[Layer]:
                 lens,
             )
         )
-        segs, lens = geo.wall_segments(ob)
-        layers.append(Layer("world/walls", _rr().LineStrips2D, {"strips": segs}, lens))
         if vo:
             strips, lens = geo.vo_outlines(ep.robot, ob, r_a, ep.horizon, reach=1.5 * ep.v_max)
             layers.append(Layer("velocity/vo", _rr().LineStrips2D, {"strips": strips}, lens))
@@ -301,11 +295,8 @@ def static_entities(ep: Episode, present: set[str]) -> list[tuple[str, object]]:
         ("world/robot/velocity", rr.Arrows2D.from_fields(colors=[COLORS["velocity"]], radii=[0.03], draw_order=[42.0])),
         ("world/goal", rr.Points2D.from_fields(colors=[COLORS["goal"]], radii=[0.15], draw_order=[30.0])),
         ("world/lidar", rr.Points2D.from_fields(colors=[COLORS["lidar"]], radii=[0.04], draw_order=[10.0])),
-        ("world/obstacles/circles", rr.Ellipses2D.from_fields(line_radii=[0.03], draw_order=[20.0])),
-        ("world/obstacles/boxes", rr.LineStrips2D.from_fields(radii=[0.03], draw_order=[20.0])),
-        ("world/obstacles/polygons", rr.LineStrips2D.from_fields(radii=[0.03], draw_order=[20.0])),
+        *((info.layer, _kind_style(info)) for info in KINDS.values() if info.draw),
         ("world/obstacles/velocity", rr.Arrows2D.from_fields(colors=[COLORS["dynamic"]], radii=[0.025], draw_order=[21.0])),
-        ("world/walls", rr.LineStrips2D.from_fields(colors=[COLORS["wall"]], radii=[0.05], draw_order=[19.0])),
         ("velocity/gt", rr.LineStrips2D.from_fields(colors=[COLORS["gt"]], draw_order=[10.0])),
         ("velocity/gt/boundary", rr.LineStrips2D.from_fields(colors=[COLORS["gt"]], radii=[-1.5], draw_order=[11.0])),
         ("velocity/pred", rr.LineStrips2D.from_fields(colors=[COLORS["pred_fill"]], draw_order=[20.0])),

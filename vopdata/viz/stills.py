@@ -103,20 +103,10 @@ def _world_panel(img, ep: Episode, i: int, cfg: StillConfig) -> None:
         cv2.polylines(img, [panel.px(path)], False, _bgr("path"), 2, cv2.LINE_AA)
     if ep.obstacles is not None:
         ob = ep.obstacles[i : i + 1]  # (1, M, F)
-        segs, _ = geo.wall_segments(ob)
-        for a, b in panel.px(segs):
-            cv2.line(img, tuple(a), tuple(b), _bgr("wall"), 4, cv2.LINE_AA)
-        centers, radii, dyn, _ = geo.circles(ob)
-        for c, r, d in zip(panel.px(centers), radii, dyn, strict=True):
-            color = _bgr("dynamic" if d else "static")
-            cv2.circle(img, tuple(c), max(int(round(r * panel.scale)), 1), color, 2, cv2.LINE_AA)
-        strips, dyn, _ = geo.box_outlines(ob)
-        for poly, d in zip(panel.px(strips), dyn, strict=True):
-            cv2.polylines(img, [poly], True, _bgr("dynamic" if d else "static"), 2, cv2.LINE_AA)
         fp = None if ep.footprints is None else ep.footprints[i : i + 1]
-        strips, dyn, _ = geo.polygon_outlines(ob, fp)  # mesh pieces and other polygons
-        for poly, d in zip(panel.px(strips), dyn, strict=True):
-            cv2.polylines(img, [poly], True, _bgr("dynamic" if d else "static"), 2, cv2.LINE_AA)
+        # Every drawn kind of vopdata.kinds.KINDS; walls first, under the obstacles.
+        for shapes in sorted(geo.obstacle_shapes(ob, fp), key=lambda k: k.info.draw != "wall"):
+            _draw_kind(img, panel, shapes)
         origins, vectors, _ = geo.obstacle_velocity_arrows(ob)
         for o, v in zip(origins, vectors, strict=True):
             _arrow(img, panel, o, v, _bgr("dynamic"), 2)
@@ -147,6 +137,24 @@ def _world_panel(img, ep: Episode, i: int, cfg: StillConfig) -> None:
     cv2.rectangle(img, (0, 0), (s - 1, s - 1), GRID, 1)
     _text(img, still_title(ep, i), (10, 22))
     _text(img, "world (x right, y up, 1 m grid)", (10, s - 12), 0.45)
+
+
+def _draw_kind(img, panel: _Panel, shapes: geo.KindShapes) -> None:
+    """One kind's rows, as its ``KindInfo.draw`` says (the rerun view's styles, in pixels)."""
+    import cv2
+
+    draw = shapes.info.draw
+    if draw == "wall":
+        for line in panel.px(shapes.strips):
+            cv2.polylines(img, [line], False, _bgr("wall"), 4, cv2.LINE_AA)
+        return
+    colors = [_bgr("dynamic" if d else "static") for d in shapes.dynamic]
+    if draw == "disk":
+        for c, r, color in zip(panel.px(shapes.centers), shapes.radii, colors, strict=True):
+            cv2.circle(img, tuple(c), max(int(round(r * panel.scale)), 1), color, 2, cv2.LINE_AA)
+        return
+    for poly, color in zip(panel.px(shapes.strips), colors, strict=True):
+        cv2.polylines(img, [poly], True, color, 2, cv2.LINE_AA)
 
 
 def still_title(ep, i: int) -> str:
