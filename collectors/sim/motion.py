@@ -11,6 +11,16 @@ ObstacleField` owns where they are (placement, sizes, activation) and calls the 
   (E, ROBOT_FIELDS) world-frame robot state at ``t_k``, which a crowd model needs to avoid it;
 * ``get_state()`` / ``set_state(state)``: everything it keeps between steps, for resume.
 
+A model with parameters declares them on its class, so that the recipe loader
+(:mod:`~vopdata.collectors.sim.scenario`) needs no edit for it:
+
+* ``params_type``: a frozen dataclass whose field defaults are the model's defaults; a recipe
+  sets them in its ``motion.<name>`` section, and the model reads them as
+  ``scenario.motion.params`` (also ``scenario.motion.<name>``);
+* ``read_params(section)``: a static method that validates that section and returns a
+  ``params_type``; ``section`` (a :class:`~vopdata.collectors.sim.scenario.Section`) reads
+  each field against its default and names the file and the field on any error.
+
 Every draw comes from ``rng_world``, so a model stays deterministic for a seed and resumes
 byte-identically. A recipe picks a model with ``motion.model`` (default ``linear``), from
 :data:`MOTION_MODELS`. ``docs/extending.md`` walks through adding one.
@@ -18,6 +28,7 @@ byte-identically. A recipe picks a model with ``motion.model`` (default ``linear
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Protocol
 
@@ -28,9 +39,19 @@ from vopdata.kinds import orca_polygons
 if TYPE_CHECKING:  # the field and the recipe import this module, not the other way round
     from vopdata.collectors.sim.arena import SlotLayout
     from vopdata.collectors.sim.obstacles import ObstacleField
-    from vopdata.collectors.sim.scenario import Scenario
+    from vopdata.collectors.sim.scenario import Scenario, Section
 
-__all__ = ["MOTION_MODELS", "LinearMotion", "MotionModel", "make_motion", "speed_envelope"]
+__all__ = [
+    "MOTION_MODELS",
+    "LinearMotion",
+    "MotionModel",
+    "OrcaConfig",
+    "OrcaMotion",
+    "ReplayConfig",
+    "ReplayMotion",
+    "make_motion",
+    "speed_envelope",
+]
 
 
 class MotionModel(Protocol):
@@ -156,6 +177,20 @@ def _dynamic_slots(layout: SlotLayout) -> np.ndarray:
     return np.flatnonzero(layout.dynamic)
 
 
+@dataclass(frozen=True)
+class OrcaConfig:
+    """Parameters of the ``orca`` crowd model (RVO2's names; see ``vopdata.crowd``)."""
+
+    time_horizon: float = 3.0  # tau, s: how far ahead agents avoid each other (and the robot)
+    time_horizon_obst: float = 1.0  # tau_obst, s: the same for walls, boxes and posts
+    neighbor_dist: float = 5.0  # m: agents farther than this are ignored
+    max_neighbors: int = 10
+    pref_speed: tuple[float, float] = (1.0, 1.5)  # m/s, drawn per agent and episode
+    max_speed: float = 2.0  # m/s
+    r_react: float = 0.5  # fraction of agents that avoid the robot, drawn per episode
+    goal_radius: float = 0.3  # m: an agent this close to its goal gets a new one
+
+
 class OrcaMotion:
     """Crowds: dynamic obstacles are ORCA agents walking to goals (``motion.orca``).
 
@@ -181,9 +216,30 @@ class OrcaMotion:
         reactive: (E, S) bool, agents that avoid the robot.
     """
 
+    params_type = OrcaConfig
+
+    @staticmethod
+    def read_params(s: Section) -> OrcaConfig:
+        """Validate a recipe's ``motion.orca`` section."""
+        lo, hi = s.vec("pref_speed", 2, lo=0.0)
+        max_speed = s.num("max_speed", lo=0.0, lo_open=True)
+        if not lo <= hi <= max_speed:
+            raise s.fail("pref_speed", f"must be [lo, hi] with lo <= hi <= max_speed "
+                         f"({max_speed}), got {[lo, hi]}")  # fmt: skip
+        return OrcaConfig(
+            time_horizon=s.num("time_horizon", lo=0.0, lo_open=True),
+            time_horizon_obst=s.num("time_horizon_obst", lo=0.0, lo_open=True),
+            neighbor_dist=s.num("neighbor_dist", lo=0.0, lo_open=True),
+            max_neighbors=s.num("max_neighbors", lo=0, integer=True),
+            pref_speed=(lo, hi),
+            max_speed=max_speed,
+            r_react=s.num("r_react", lo=0.0, hi=1.0),
+            goal_radius=s.num("goal_radius", lo=0.0, lo_open=True),
+        )
+
     def __init__(self, scenario: Scenario, layout: SlotLayout, envs: int) -> None:
         self.sc = scenario
-        self.cfg = scenario.motion.orca
+        self.cfg: OrcaConfig = scenario.motion.params
         self.layout = layout
         S = layout.slots
         self.goal = np.zeros((envs, S, 2))
@@ -323,6 +379,22 @@ class OrcaMotion:
         field.advance(dt)
 
 
+@dataclass(frozen=True)
+class ReplayConfig:
+    """Parameters of the ``replay`` model: dynamic obstacles follow recorded pedestrians.
+
+    Each pedestrian is a disk of the dynamic cylinder group's ``radius``. ``data`` is a
+    4-column ETH/UCY file (``frame ped_id x y``), relative to the recipe's folder unless
+    absolute; ``vopdata collect sim --replay-data PATH`` replaces it.
+    """
+
+    data: str = ""
+    step_s: float = 0.4  # s between consecutive frame ids of the file's usual spacing
+    offset: tuple[float, float] = (0.0, 0.0)  # m: where the scene's centre goes in the arena
+    rotation_deg: float = 0.0  # the scene is turned by this about its centre
+    start_s: float | None = None  # the window's start in the file; None: drawn per episode
+
+
 class ReplayMotion:
     """Recorded pedestrians (ETH/UCY) as the dynamic obstacles (``motion.replay``).
 
@@ -338,12 +410,30 @@ class ReplayMotion:
             episode's :class:`vopdata.crowd.tracks.Replay`), -1 for none.
     """
 
+    params_type = ReplayConfig
+
+    @staticmethod
+    def read_params(s: Section) -> ReplayConfig:
+        """Validate a recipe's ``motion.replay`` section (the file's existence is checked when
+        the model is built, so that ``--replay-data`` can stand in for it)."""
+        data = s.raw.get("data", "")
+        if not isinstance(data, str) or not data:
+            raise s.fail("data", "must name an ETH/UCY track file (or pass --replay-data)")
+        start = s.raw.get("start_s")
+        return ReplayConfig(
+            data=s.resolve(data),
+            step_s=s.num("step_s", lo=0.0, lo_open=True),
+            offset=s.vec("offset", 2),
+            rotation_deg=s.num("rotation_deg"),
+            start_s=None if start is None else s.num("start_s", lo=0.0),
+        )
+
     def __init__(self, scenario: Scenario, layout: SlotLayout, envs: int) -> None:
         from vopdata.crowd.tracks import read_tracks
         from vopdata.errors import ScenarioError
 
         self.sc = scenario
-        self.cfg = scenario.motion.replay
+        self.cfg: ReplayConfig = scenario.motion.params
         self.layout = layout
         path = Path(self.cfg.data)
         if not path.is_file():
@@ -430,7 +520,8 @@ class ReplayMotion:
         self._show(field, idx, np.asarray(episode_step, np.int64))
 
 
-# ``motion.model`` of a recipe -> the class built with (scenario, layout, envs).
+# ``motion.model`` of a recipe -> the class built with (scenario, layout, envs); a class with
+# ``params_type`` and ``read_params`` takes parameters (see the module docstring).
 MOTION_MODELS: dict[str, type] = {
     "linear": LinearMotion,
     "orca": OrcaMotion,

@@ -32,6 +32,7 @@ __all__ = [
     "ArenaConfig",
     "ObstacleGroup",
     "MotionConfig",
+    "Section",
     "CurriculumConfig",
     "EpisodeConfig",
     "RobotConfig",
@@ -176,41 +177,17 @@ class ObstacleGroup:
         return max(self.radii) if self.radii else self.radius
 
 
-@dataclass(frozen=True)
-class OrcaConfig:
-    """Parameters of the ``orca`` crowd model (RVO2's names; see ``vopdata.crowd``)."""
-
-    time_horizon: float = 3.0  # tau, s: how far ahead agents avoid each other (and the robot)
-    time_horizon_obst: float = 1.0  # tau_obst, s: the same for walls, boxes and posts
-    neighbor_dist: float = 5.0  # m: agents farther than this are ignored
-    max_neighbors: int = 10
-    pref_speed: tuple[float, float] = (1.0, 1.5)  # m/s, drawn per agent and episode
-    max_speed: float = 2.0  # m/s
-    r_react: float = 0.5  # fraction of agents that avoid the robot, drawn per episode
-    goal_radius: float = 0.3  # m: an agent this close to its goal gets a new one
-
-
-@dataclass(frozen=True)
-class ReplayConfig:
-    """Parameters of the ``replay`` model: dynamic obstacles follow recorded pedestrians.
-
-    Each pedestrian is a disk of the dynamic cylinder group's ``radius``. ``data`` is a 4-column ETH/UCY file (``frame ped_id x y``), relative to the recipe's folder
-    unless absolute; ``vopdata collect sim --replay-data PATH`` replaces it.
-    """
-
-    data: str = ""
-    step_s: float = 0.4  # s between consecutive frame ids of the file's usual spacing
-    offset: tuple[float, float] = (0.0, 0.0)  # m: where the scene's centre goes in the arena
-    rotation_deg: float = 0.0  # the scene is turned by this about its centre
-    start_s: float | None = None  # the window's start in the file; None: drawn per episode
-
-
-@dataclass(frozen=True)
+@dataclass(frozen=True, init=False)
 class MotionConfig:
     """How dynamic obstacles move: ``model`` names an entry of ``motion.MOTION_MODELS``.
 
-    The flat fields parametrise the paper's ``linear`` curriculum motion (§V-D); ``orca`` and
-    ``replay`` hold the parameters of those models (None unless the recipe uses them).
+    The flat fields are the paper's curriculum motion (§V-D), read by the ``linear`` model and
+    :func:`~vopdata.collectors.sim.motion.speed_envelope`; they sit flat in a recipe's
+    ``motion`` section and are recorded for every model, as they were before models took
+    parameters. ``params`` holds the parameters of a model that declares them (its
+    ``params_type``, from the recipe's ``motion.<model>`` section), None otherwise; they may
+    also be given and read under the model's name, as the recipe spells them
+    (``MotionConfig(model=m, **{m: p})``, ``scenario.motion.<model>``).
     """
 
     model: str = "linear"
@@ -220,8 +197,29 @@ class MotionConfig:
     change_prob_per_level: float = 0.05  # p_change = this * level
     halt_prob: float = 0.1  # a change halts the obstacle with this probability (1 - f_a)
     halt_steps: int = 100  # a halted obstacle resumes at a random velocity this many steps later
-    orca: OrcaConfig | None = None
-    replay: ReplayConfig | None = None
+    params: Any = None
+
+    def __init__(self, **values: Any) -> None:
+        model = values.get("model", MotionConfig.model)
+        if model in values:  # under the model's name; wins over ``params`` (dataclasses.replace)
+            values["params"] = values.pop(model)
+        names = {f.name: f.default for f in fields(MotionConfig)}
+        unknown = sorted(set(values) - set(names))
+        if unknown:
+            raise TypeError(f"MotionConfig: unknown field {unknown[0]!r}")
+        for name, default in names.items():
+            object.__setattr__(self, name, values.get(name, default))
+
+    def __getattr__(self, name: str) -> Any:
+        """``motion.<model>``: the parameters of the model in use, None for another model."""
+        own = self.__dict__
+        if name.startswith("__") or "params" not in own:  # copy and pickle probe half-built
+            raise AttributeError(name)
+        if name == own["model"]:
+            return own["params"]
+        if name in MOTION_MODELS:
+            return None
+        raise AttributeError(f"'MotionConfig' object has no attribute {name!r}")
 
 
 @dataclass(frozen=True)
@@ -338,7 +336,11 @@ class Scenario:
         d["obstacles"] = [asdict(g) for g in self.obstacles]
         # Fields added since the first recipes are left out while at their defaults, so an older
         # recipe records the same config (and so writes the same shard bytes) as it did.
-        _drop_defaults(d["motion"], MotionConfig, ("model", "orca", "replay"))
+        motion = d["motion"]
+        params = motion.pop("params")
+        if params is not None:  # under the model's name, where the recipe wrote it
+            motion[self.motion.model] = params
+        _drop_defaults(motion, MotionConfig, ("model",))
         _drop_defaults(d["robot"], RobotConfig, ("height_band",))
         for g in d["obstacles"]:
             _drop_defaults(g, ObstacleGroup, ("radii", "placement", "grid", "jitter", "poses",
@@ -385,6 +387,44 @@ def _section(ctx: _Ctx, raw: Any, path: str, allowed: set[str]) -> dict:
             f"{path}.{unknown[0]}", f"unknown field (allowed: {', '.join(sorted(allowed))})"
         )
     return raw
+
+
+class Section:
+    """One mapping of a recipe under validation, for a reader that lives with what it reads (a
+    motion model's ``read_params``): each read takes its default from ``defaults`` and names
+    the file and the field on any error.
+
+    Attributes:
+        raw: the mapping as written (unknown keys already refused; {} when left out).
+        path: its dotted place in the recipe (``motion.<model>``).
+        defaults: the dataclass of its fields at their defaults.
+        base_dir: the recipe's folder, against which relative paths resolve.
+    """
+
+    def __init__(self, ctx: _Ctx, raw: Any, path: str, defaults: Any, base_dir: Path) -> None:
+        self._ctx = ctx
+        self.path = path
+        self.defaults = defaults
+        self.base_dir = base_dir
+        self.raw = _section(ctx, raw, path, {f.name for f in fields(defaults)})
+
+    def num(self, name: str, **kw: Any) -> Any:
+        """A number (``lo``, ``hi``, ``lo_open``, ``integer`` as for every recipe field)."""
+        return _num(self._ctx, self.raw, f"{self.path}.{name}", getattr(self.defaults, name), **kw)
+
+    def vec(self, name: str, n: int, *, lo: float | None = None) -> tuple:
+        """A list of ``n`` numbers, as a tuple."""
+        default = getattr(self.defaults, name)
+        return _vec(self._ctx, self.raw, f"{self.path}.{name}", default, n, lo=lo)
+
+    def resolve(self, path: str) -> str:
+        """A path from the recipe, relative to its folder unless absolute."""
+        p = Path(path).expanduser()
+        return str(p if p.is_absolute() else self.base_dir / p)
+
+    def fail(self, name: str, msg: str) -> ScenarioError:
+        """The error to raise for field ``name``: one line naming the file and the field."""
+        return self._ctx.fail(f"{self.path}.{name}", msg)
 
 
 def _num(ctx, raw, path, default, *, lo=None, hi=None, lo_open=False, integer=False):
@@ -624,56 +664,24 @@ def _box_size(ctx, v, path):
     return tuple(_num(ctx, x, f"{path}[{k}]", None, lo=0.0, lo_open=True) for k, x in enumerate(v))
 
 
-def _orca(ctx, raw) -> OrcaConfig:
-    d = OrcaConfig()
-    raw = _section(ctx, raw, "motion.orca", set(asdict(d)))
-    n = "motion.orca."
-    lo, hi = _vec(ctx, raw, n + "pref_speed", list(d.pref_speed), 2, lo=0.0)
-    max_speed = _num(ctx, raw, n + "max_speed", d.max_speed, lo=0.0, lo_open=True)
-    if not lo <= hi <= max_speed:
-        raise ctx.fail(n + "pref_speed", f"must be [lo, hi] with lo <= hi <= max_speed "
-                       f"({max_speed}), got {[lo, hi]}")  # fmt: skip
-    return OrcaConfig(
-        time_horizon=_num(ctx, raw, n + "time_horizon", d.time_horizon, lo=0.0, lo_open=True),
-        time_horizon_obst=_num(ctx, raw, n + "time_horizon_obst", d.time_horizon_obst, lo=0.0, lo_open=True),
-        neighbor_dist=_num(ctx, raw, n + "neighbor_dist", d.neighbor_dist, lo=0.0, lo_open=True),
-        max_neighbors=_num(ctx, raw, n + "max_neighbors", d.max_neighbors, lo=0, integer=True),
-        pref_speed=(lo, hi),
-        max_speed=max_speed,
-        r_react=_num(ctx, raw, n + "r_react", d.r_react, lo=0.0, hi=1.0),
-        goal_radius=_num(ctx, raw, n + "goal_radius", d.goal_radius, lo=0.0, lo_open=True),
-    )  # fmt: skip
-
-
-def _replay(ctx, raw, base_dir: Path) -> ReplayConfig:
-    d = ReplayConfig()
-    raw = _section(ctx, raw, "motion.replay", set(asdict(d)))
-    n = "motion.replay."
-    data = raw.get("data", "")
-    if not isinstance(data, str) or not data:
-        raise ctx.fail(n + "data", "must name an ETH/UCY track file (or pass --replay-data)")
-    path = Path(data).expanduser()
-    start = raw.get("start_s")
-    return ReplayConfig(
-        data=str(path if path.is_absolute() else (base_dir / path)),
-        step_s=_num(ctx, raw, n + "step_s", d.step_s, lo=0.0, lo_open=True),
-        offset=_vec(ctx, raw, n + "offset", list(d.offset), 2),
-        rotation_deg=_num(ctx, raw, n + "rotation_deg", d.rotation_deg),
-        start_s=None if start is None else _num(ctx, raw, n + "start_s", None, lo=0.0),
-    )
-
-
 def _motion(ctx, raw, base_dir: Path) -> MotionConfig:
     d = MotionConfig()
-    raw = _section(ctx, raw, "motion", set(asdict(d)))
+    flat = {f.name for f in fields(MotionConfig)} - {"params"}
+    sections = sorted(k for k, cls in MOTION_MODELS.items() if hasattr(cls, "params_type"))
+    raw = _section(ctx, raw, "motion", flat | set(sections))
     smin = _num(ctx, raw, "motion.speed_min", d.speed_min, lo=0.0)
     smax = _num(ctx, raw, "motion.speed_max", d.speed_max, lo=0.0, lo_open=True)
     if smin > smax:
         raise ctx.fail("motion.speed_min", f"must be <= motion.speed_max ({smax}), got {smin}")
     model = _choice(ctx, raw, "motion.model", d.model, tuple(MOTION_MODELS))
-    for key in ("orca", "replay"):
+    for key in sections:
         if key in raw and model != key:
             raise ctx.fail(f"motion.{key}", f"goes with motion.model: {key}, not {model}")
+    cls = MOTION_MODELS[model]
+    params = None
+    if hasattr(cls, "params_type"):  # the model reads its own section
+        params = cls.read_params(Section(ctx, raw.get(model), f"motion.{model}",
+                                         cls.params_type(), base_dir))  # fmt: skip
     return MotionConfig(
         model=model,
         speed_min=smin,
@@ -682,8 +690,7 @@ def _motion(ctx, raw, base_dir: Path) -> MotionConfig:
         change_prob_per_level=_num(ctx, raw, "motion.change_prob_per_level", d.change_prob_per_level, lo=0.0, hi=1.0),
         halt_prob=_num(ctx, raw, "motion.halt_prob", d.halt_prob, lo=0.0, hi=1.0),
         halt_steps=_num(ctx, raw, "motion.halt_steps", d.halt_steps, lo=1, integer=True),
-        orca=_orca(ctx, raw.get("orca")) if model == "orca" else None,
-        replay=_replay(ctx, raw.get("replay"), base_dir) if model == "replay" else None,
+        params=params,
     )  # fmt: skip
 
 
