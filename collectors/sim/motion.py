@@ -207,8 +207,9 @@ class OrcaMotion:
       ``KindInfo.orca`` gives (:data:`vopdata.kinds.KINDS`): boxes their 4-corner polygons,
       posts and trees the 8-sided polygons that circumscribe them
       (:func:`vopdata.crowd.circle_polygon`, so an agent never enters the true circle), meshes
-      their footprint's convex pieces; a kind without one is refused in one line. Agents keep to the obstacle zone as the linear
-      model does (reflection at its boundary, which ORCA's goals there rarely need).
+      their footprint's convex pieces; a kind without one is refused in one line. Agents keep
+      to the obstacle zone as the linear model does (reflection at its boundary, which ORCA's
+      goals there rarely need).
 
     Attributes:
         goal: (E, S, 2) world-frame goals, m.

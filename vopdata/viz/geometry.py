@@ -99,7 +99,7 @@ def kind_shapes(obstacles: np.ndarray, info: KindInfo, footprints: np.ndarray | 
     if info.vertices:
         verts = None if footprints is None else np.asarray(footprints)[mask]  # (K, Kv, 2)
         if verts is None and len(ob):
-            raise ConfigError(f"the viewer: obstacle kind {info.kind} ({info.name}) is drawn "
+            raise ConfigError(f"the viewer: obstacle kind {int(info.kind)} ({info.name}) is drawn "
                               "from its vertices, and these samples have no footprints")  # fmt: skip
     empty = np.zeros((0, 2), np.float32)
     if info.draw == "disk":
