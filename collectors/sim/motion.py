@@ -11,6 +11,16 @@ ObstacleField` owns where they are (placement, sizes, activation) and calls the 
   (E, ROBOT_FIELDS) world-frame robot state at ``t_k``, which a crowd model needs to avoid it;
 * ``get_state()`` / ``set_state(state)``: everything it keeps between steps, for resume.
 
+A model with parameters declares them on its class, so that the recipe loader
+(:mod:`~vopdata.collectors.sim.scenario`) needs no edit for it:
+
+* ``params_type``: a frozen dataclass whose field defaults are the model's defaults; a recipe
+  sets them in its ``motion.<name>`` section, and the model reads them as
+  ``scenario.motion.params`` (also ``scenario.motion.<name>``);
+* ``read_params(section)``: a static method that validates that section and returns a
+  ``params_type``; ``section`` (a :class:`~vopdata.collectors.sim.scenario.Section`) reads
+  each field against its default and names the file and the field on any error.
+
 Every draw comes from ``rng_world``, so a model stays deterministic for a seed and resumes
 byte-identically. A recipe picks a model with ``motion.model`` (default ``linear``), from
 :data:`MOTION_MODELS`. ``docs/extending.md`` walks through adding one.
@@ -18,17 +28,30 @@ byte-identically. A recipe picks a model with ``motion.model`` (default ``linear
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Protocol
 
 import numpy as np
 
+from vopdata.kinds import orca_polygons
+
 if TYPE_CHECKING:  # the field and the recipe import this module, not the other way round
     from vopdata.collectors.sim.arena import SlotLayout
     from vopdata.collectors.sim.obstacles import ObstacleField
-    from vopdata.collectors.sim.scenario import Scenario
+    from vopdata.collectors.sim.scenario import Scenario, Section
 
-__all__ = ["MOTION_MODELS", "LinearMotion", "MotionModel", "make_motion", "speed_envelope"]
+__all__ = [
+    "MOTION_MODELS",
+    "LinearMotion",
+    "MotionModel",
+    "OrcaConfig",
+    "OrcaMotion",
+    "ReplayConfig",
+    "ReplayMotion",
+    "make_motion",
+    "speed_envelope",
+]
 
 
 class MotionModel(Protocol):
@@ -154,6 +177,20 @@ def _dynamic_slots(layout: SlotLayout) -> np.ndarray:
     return np.flatnonzero(layout.dynamic)
 
 
+@dataclass(frozen=True)
+class OrcaConfig:
+    """Parameters of the ``orca`` crowd model (RVO2's names; see ``vopdata.crowd``)."""
+
+    time_horizon: float = 3.0  # tau, s: how far ahead agents avoid each other (and the robot)
+    time_horizon_obst: float = 1.0  # tau_obst, s: the same for walls, boxes and posts
+    neighbor_dist: float = 5.0  # m: agents farther than this are ignored
+    max_neighbors: int = 10
+    pref_speed: tuple[float, float] = (1.0, 1.5)  # m/s, drawn per agent and episode
+    max_speed: float = 2.0  # m/s
+    r_react: float = 0.5  # fraction of agents that avoid the robot, drawn per episode
+    goal_radius: float = 0.3  # m: an agent this close to its goal gets a new one
+
+
 class OrcaMotion:
     """Crowds: dynamic obstacles are ORCA agents walking to goals (``motion.orca``).
 
@@ -166,10 +203,13 @@ class OrcaMotion:
     * **The robot** never reciprocates. A fraction ``r_react`` of each episode's agents (drawn
       from ``rng_world``; the nearest integer count) is reactive: they take full responsibility
       for avoiding it; the others ignore it.
-    * **Static obstacles**: walls are ORCA segments, boxes their 4-corner polygons, and posts and
-      trees the 8-sided polygons that circumscribe them (:func:`vopdata.crowd.circle_polygon`),
-      so an agent never enters the true circle. Agents keep to the obstacle zone as the linear
-      model does (reflection at its boundary, which ORCA's goals there rarely need).
+    * **Static obstacles**: walls are ORCA segments, and each static slot is what its kind's
+      ``KindInfo.orca`` gives (:data:`vopdata.kinds.KINDS`): boxes their 4-corner polygons,
+      posts and trees the 8-sided polygons that circumscribe them
+      (:func:`vopdata.crowd.circle_polygon`, so an agent never enters the true circle), meshes
+      their footprint's convex pieces; a kind without one is refused in one line. Agents keep
+      to the obstacle zone as the linear model does (reflection at its boundary, which ORCA's
+      goals there rarely need).
 
     Attributes:
         goal: (E, S, 2) world-frame goals, m.
@@ -177,9 +217,30 @@ class OrcaMotion:
         reactive: (E, S) bool, agents that avoid the robot.
     """
 
+    params_type = OrcaConfig
+
+    @staticmethod
+    def read_params(s: Section) -> OrcaConfig:
+        """Validate a recipe's ``motion.orca`` section."""
+        lo, hi = s.vec("pref_speed", 2, lo=0.0)
+        max_speed = s.num("max_speed", lo=0.0, lo_open=True)
+        if not lo <= hi <= max_speed:
+            raise s.fail("pref_speed", f"must be [lo, hi] with lo <= hi <= max_speed "
+                         f"({max_speed}), got {[lo, hi]}")  # fmt: skip
+        return OrcaConfig(
+            time_horizon=s.num("time_horizon", lo=0.0, lo_open=True),
+            time_horizon_obst=s.num("time_horizon_obst", lo=0.0, lo_open=True),
+            neighbor_dist=s.num("neighbor_dist", lo=0.0, lo_open=True),
+            max_neighbors=s.num("max_neighbors", lo=0, integer=True),
+            pref_speed=(lo, hi),
+            max_speed=max_speed,
+            r_react=s.num("r_react", lo=0.0, hi=1.0),
+            goal_radius=s.num("goal_radius", lo=0.0, lo_open=True),
+        )
+
     def __init__(self, scenario: Scenario, layout: SlotLayout, envs: int) -> None:
         self.sc = scenario
-        self.cfg = scenario.motion.orca
+        self.cfg: OrcaConfig = scenario.motion.params
         self.layout = layout
         S = layout.slots
         self.goal = np.zeros((envs, S, 2))
@@ -207,21 +268,20 @@ class OrcaMotion:
         return np.stack([x0 + radius + u[:, 0] * (x1 - x0 - 2 * radius),
                          y0 + radius + u[:, 1] * (y1 - y0 - 2 * radius)], axis=-1)  # fmt: skip
 
-    def _static_polygons(self, field, e: int) -> list[np.ndarray]:
-        """World-frame CCW polygons (and wall segments) that env ``e``'s agents avoid."""
-        from vopdata.crowd import box_polygon, circle_polygon
+    def _static_polygons(self, field, e: int, rows: np.ndarray) -> list[np.ndarray]:
+        """World-frame CCW polygons (and wall segments) that env ``e``'s agents avoid: the
+        arena's walls, then each static slot as its kind's ``orca`` polygons
+        (:func:`vopdata.kinds.orca_polygons`; a mesh gives its footprint's convex pieces).
 
+        Args:
+            rows: (E, R, OBSTACLE_FIELDS) the field's rows (:meth:`ObstacleField.rows`).
+        """
         out = [np.array([[x0, y0], [x1, y1]], dtype=np.float64) for x0, y0, x1, y1 in
                self.layout.walls]  # fmt: skip
         static = np.flatnonzero(field.active[e] & ~self.layout.dynamic)
         for k in static.tolist():
-            x, y = field.pos[e, k]
-            if self.layout.is_box[k]:
-                out.append(box_polygon(x, y, field.yaw[e, k], *field.dims[e, k, :2]))
-            elif self.layout.is_mesh[k]:  # a mesh: its footprint's convex pieces
-                out.extend(field.mesh_polygons(e, k))
-            else:
-                out.append(circle_polygon(x, y, 0.5 * field.dims[e, k, 0]))
+            pieces = field.mesh_polygons(e, k) if self.layout.is_mesh[k] else None
+            out.extend(orca_polygons(rows[e, k], pieces))
         return out
 
     PLACE_TRIES = 24  # candidate spots per agent; the clearest one is kept if none is free
@@ -275,8 +335,9 @@ class OrcaMotion:
         self.reactive[idx] = dyn & (rank < count[:, None])
         self.goal[idx] = goals
         self.pref_speed[idx] = speed
+        rows = field.rows()
         for e in idx.tolist():
-            self._polygons[e] = self._static_polygons(field, e)
+            self._polygons[e] = self._static_polygons(field, e, rows)
         self._fresh.extend(idx.tolist())
         return self._preferred(field.pos[idx], goals, speed, self.sc.dt)
 
@@ -294,7 +355,8 @@ class OrcaMotion:
 
         cfg = self.cfg
         if self._packed is None:  # first step, or after set_state: every env from the field
-            self._polygons = [self._static_polygons(field, e) for e in range(field.pos.shape[0])]
+            rows = field.rows()
+            self._polygons = [self._static_polygons(field, e, rows) for e in range(len(rows))]
             self._packed = pack_obstacles(self._polygons)
             self._workspace = OrcaWorkspace()
         elif self._fresh:  # envs that started an episode since the last step
@@ -318,6 +380,22 @@ class OrcaMotion:
         field.advance(dt)
 
 
+@dataclass(frozen=True)
+class ReplayConfig:
+    """Parameters of the ``replay`` model: dynamic obstacles follow recorded pedestrians.
+
+    Each pedestrian is a disk of the dynamic cylinder group's ``radius``. ``data`` is a
+    4-column ETH/UCY file (``frame ped_id x y``), relative to the recipe's folder unless
+    absolute; ``vopdata collect sim --replay-data PATH`` replaces it.
+    """
+
+    data: str = ""
+    step_s: float = 0.4  # s between consecutive frame ids of the file's usual spacing
+    offset: tuple[float, float] = (0.0, 0.0)  # m: where the scene's centre goes in the arena
+    rotation_deg: float = 0.0  # the scene is turned by this about its centre
+    start_s: float | None = None  # the window's start in the file; None: drawn per episode
+
+
 class ReplayMotion:
     """Recorded pedestrians (ETH/UCY) as the dynamic obstacles (``motion.replay``).
 
@@ -333,12 +411,30 @@ class ReplayMotion:
             episode's :class:`vopdata.crowd.tracks.Replay`), -1 for none.
     """
 
+    params_type = ReplayConfig
+
+    @staticmethod
+    def read_params(s: Section) -> ReplayConfig:
+        """Validate a recipe's ``motion.replay`` section (the file's existence is checked when
+        the model is built, so that ``--replay-data`` can stand in for it)."""
+        data = s.raw.get("data", "")
+        if not isinstance(data, str) or not data:
+            raise s.fail("data", "must name an ETH/UCY track file (or pass --replay-data)")
+        start = s.raw.get("start_s")
+        return ReplayConfig(
+            data=s.resolve(data),
+            step_s=s.num("step_s", lo=0.0, lo_open=True),
+            offset=s.vec("offset", 2),
+            rotation_deg=s.num("rotation_deg"),
+            start_s=None if start is None else s.num("start_s", lo=0.0),
+        )
+
     def __init__(self, scenario: Scenario, layout: SlotLayout, envs: int) -> None:
         from vopdata.crowd.tracks import read_tracks
         from vopdata.errors import ScenarioError
 
         self.sc = scenario
-        self.cfg = scenario.motion.replay
+        self.cfg: ReplayConfig = scenario.motion.params
         self.layout = layout
         path = Path(self.cfg.data)
         if not path.is_file():
@@ -425,7 +521,8 @@ class ReplayMotion:
         self._show(field, idx, np.asarray(episode_step, np.int64))
 
 
-# ``motion.model`` of a recipe -> the class built with (scenario, layout, envs).
+# ``motion.model`` of a recipe -> the class built with (scenario, layout, envs); a class with
+# ``params_type`` and ``read_params`` takes parameters (see the module docstring).
 MOTION_MODELS: dict[str, type] = {
     "linear": LinearMotion,
     "orca": OrcaMotion,
