@@ -40,6 +40,9 @@ def register(sub) -> None:
                    "and People topic)")  # fmt: skip
     s.add_argument("--track-radius", type=float, default=0.3, metavar="R",
                    help="radius of a tracked obstacle's circle (default: 0.3 m)")  # fmt: skip
+    s.add_argument("--max-track-speed", type=float, default=5.0, metavar="V",
+                   help="track observations faster than V m/s are implausible: dropped and "
+                   "counted (default: 5.0)")  # fmt: skip
     s.add_argument("--static-obstacles", choices=("points", "none"), default="points",
                    help="with tracks: scan returns no track explains become static point "
                    "obstacles of the label (default: points)")  # fmt: skip
@@ -97,6 +100,7 @@ def run_bag(args) -> int:
         cloud_range_max=args.cloud_range_max,
         tracks_topics=tuple(args.tracks_topic or ()),
         track_radius=args.track_radius,
+        max_track_speed=args.max_track_speed,
         static_obstacles=args.static_obstacles,
         base_frame=args.base_frame,
         depth_topic=args.depth_topic,
@@ -112,9 +116,21 @@ def run_bag(args) -> int:
         for src in res.bags:
             sc = src["scans"]
             dropped = ", ".join(f"{v} {k}" for k, v in sc["dropped"].items()) or "none dropped"
+            tracks = f"; {_tracks_line(src['tracks'])}" if "tracks" in src else ""
             print(f"{src['path']}: {sc['used']}/{sc['messages']} scans used ({dropped}), "
-                  f"{src['episodes']} episodes, {src['samples']} samples")  # fmt: skip
+                  f"{src['episodes']} episodes, {src['samples']} samples{tracks}")  # fmt: skip
         kept = f" ({res.resumed} bags kept from an earlier run)" if res.resumed else ""
         print(f"converted {res.out}: {len(res.written)} shards, {res.samples} samples in "
               f"{res.seconds:.2f} s{kept}")  # fmt: skip
     return 0
+
+
+def _tracks_line(tr: dict) -> str:
+    """The tracks part of a bag's conversion line: used / found, and why the rest was dropped."""
+
+    def why(counts):
+        return ", ".join(f"{v} {k}" for k, v in counts.items()) or "none dropped"
+
+    return (f"{tr['tracks']}/{tr['tracks_found']} tracks used ({why(tr['tracks_dropped'])}), "
+            f"{tr['observations_used']}/{tr['observations']} track observations used "
+            f"({why(tr['observations_dropped'])})")  # fmt: skip

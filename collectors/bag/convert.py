@@ -100,6 +100,8 @@ class BagConfig:
         tracks_topics: obstacle track topics (PoseArray, People, or one PoseStamped per person);
             empty: every PoseArray and People topic (see :mod:`vopdata.collectors.bag.tracks`).
         track_radius: m, the circle radius of a tracked obstacle.
+        max_track_speed: m/s, track observations faster than this are implausible: dropped
+            and counted (see :func:`vopdata.collectors.bag.tracks.screen_tracks`).
         static_obstacles: ``"points"`` (scan returns no track explains become static point
             obstacles) or ``"none"``; only where there are tracks.
         base_frame: the robot's base frame, to which /tf and /tf_static relate the scan's frame
@@ -128,6 +130,7 @@ class BagConfig:
     cloud_range_max: float = 10.0
     tracks_topics: tuple[str, ...] = ()
     track_radius: float = 0.3
+    max_track_speed: float = 5.0
     static_obstacles: str = "points"
     base_frame: str | None = None
     depth_topic: str | None = None
@@ -146,6 +149,8 @@ class BagConfig:
             raise ConfigError(f"--rate {self.rate}: must be above 0 and at most 1000 Hz")
         if not self.track_radius > 0:
             raise ConfigError(f"--track-radius {self.track_radius}: must be above 0 m")
+        if not self.max_track_speed > 0:
+            raise ConfigError(f"--max-track-speed {self.max_track_speed}: must be above 0 m/s")
         if self.static_obstacles not in ("points", "none"):
             raise ConfigError(f"--static-obstacles {self.static_obstacles!r}: 'points' or 'none'")
         if not self.slice_height > 0:
@@ -403,8 +408,8 @@ def _read(reader, path: Path, cfg: BagConfig) -> tuple[dict, dict]:
     if track_c:
         from vopdata.collectors.bag.tracks import read_tracks
 
-        raw["tracks"] = [tr for cs in track_c.values() for tr in read_tracks(
-            reader, cs, cs[0].msgtype, msg.header.frame_id, cfg.time == "header")]  # fmt: skip
+        raw["tracks"] = [read_tracks(reader, cs, cs[0].msgtype, msg.header.frame_id,
+                                     cfg.time == "header") for cs in track_c.values()]  # fmt: skip
         raw["scan_frame"] = msg.header.frame_id
     return plan, raw
 
@@ -837,7 +842,7 @@ def convert_one(path: str | Path, cfg: BagConfig) -> tuple[dict, BagData | None]
         sector = scan_sector(a_min, inc, n_src)
     obstacles = track_info = None
     if "tracks" in raw:
-        from vopdata.collectors.bag.tracks import sample_obstacles, to_world
+        from vopdata.collectors.bag.tracks import sample_obstacles, screen_tracks, to_world
         from vopdata.schema import ROBOT_YAW, fov_beam_mask
 
         def world(tr):  # robot-frame observations moved by the robot's pose at their stamps
@@ -849,12 +854,25 @@ def convert_one(path: str | Path, cfg: BagConfig) -> tuple[dict, BagData | None]
             return to_world(tr, rows[:, [0, 1, ROBOT_YAW]])
 
         valid = None if sector is None else fov_beam_mask(*sector, cfg.beams)
-        tracks = [world(tr) for tr in raw["tracks"]]
+        for topic in raw["tracks"]:
+            _check_track_span(path, topic, times, cfg)
+        found = [tr for topic in raw["tracks"] for tr in topic.tracks]
+        tracks, screened = screen_tracks([world(tr) for tr in found], times, cfg.max_track_speed,
+                                         VELOCITY_HALF_WINDOW_NS)  # fmt: skip
+        repeated = sum(topic.repeated for topic in raw["tracks"])
+        o_drop = {**({"repeated stamp": repeated} if repeated else {}),
+                  **screened["observations_dropped"]}  # fmt: skip
         obstacles = sample_obstacles(tracks, times, robot, scans, valid, cfg.track_radius,
                                      cfg.static_obstacles == "points", VELOCITY_HALF_WINDOW_NS)  # fmt: skip
-        in_robot = any(tr.robot_frame for tr in raw["tracks"])
+        in_robot = any(tr.robot_frame for tr in found)
         track_info = {
-            "topics": plan["track_topics"], "tracks": len(raw["tracks"]),
+            "topics": plan["track_topics"],
+            "messages": int(sum(len(topic.stamps_ns) for topic in raw["tracks"])),
+            "tracks": screened["tracks_used"], "tracks_found": len(found),
+            "tracks_dropped": screened["tracks_dropped"],
+            "observations": int(sum(topic.observations for topic in raw["tracks"])),
+            "observations_used": screened["observations_used"], "observations_dropped": o_drop,
+            "max_speed": cfg.max_track_speed,
             "frame": f"robot ({raw['scan_frame']})" if in_robot else
             "world (taken as the odometry frame)",
             "radius": cfg.track_radius, "static_obstacles": cfg.static_obstacles,
@@ -896,6 +914,32 @@ def convert_one(path: str | Path, cfg: BagConfig) -> tuple[dict, BagData | None]
             info["cloud"]["attitude_note"] = plan["attitude_note"]
     return plan, BagData(str(path), times, scans, robot, episode, step, r_min, r_max, info,
                          obstacles, depth, raw.get("depth_geometry"))  # fmt: skip
+
+
+def _check_track_span(path, topic, times: np.ndarray, cfg: BagConfig) -> None:
+    """Refuse a tracks topic none of whose messages falls inside the samples' time span."""
+    st = topic.stamps_ns
+    if not len(st) or ((st >= times[0]) & (st <= times[-1])).any():
+        return
+    fix = (
+        "its header stamps are unset or on another clock: convert with --time record (the "
+        "bag's record time), or name the right topic with --tracks-topic"
+        if cfg.time == "header"
+        else "it was recorded at other times than the scans: name the right topic with "
+        "--tracks-topic, or try --time header"
+    )
+    raise DatasetError(
+        f"{path}: tracks topic {topic.topic}: none of its {len(st)} messages falls inside the "
+        f"scans' time span ({cfg.time} stamps: tracks {_secs(st.min())} to {_secs(st.max())} s, "
+        f"scans {_secs(times[0])} to {_secs(times[-1])} s); {fix}"
+    )
+
+
+def _secs(ns) -> str:
+    """Int ns as seconds with millisecond digits, exactly (no float rounding of 1e18 ns)."""
+    ns = int(ns)
+    sign, ns = ("-" if ns < 0 else ""), abs(ns)
+    return f"{sign}{ns // 10**9}.{ns % 10**9 // 10**6:03d}"
 
 
 def resample_mounted(ranges, angle_min, angle_increment, range_min, range_max, beams, mount):

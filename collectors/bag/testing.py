@@ -70,8 +70,10 @@ def people_at(t_s: float) -> tuple[tuple[float, float, float], ...]:
     return tuple((x0 + vx * t_s, y0 + vy * t_s, r) for x0, y0, vx, vy, r in PEOPLE)
 
 
-def _track_messages(store, ns: int, t_s: float, ros1: bool, kind: str, frame: str):
-    """(topic, type, message) of the people's tracks at ``t_s``, in ``frame``."""
+def _track_messages(store, ns: int, t_s: float, ros1: bool, kind: str, frame: str,
+                    stamp_ns: int | None = None):  # fmt: skip
+    """(topic, type, message) of the people's tracks at ``t_s``, in ``frame``; their header
+    stamp ``stamp_ns`` (None: ``ns``)."""
     T = store.types
     pts = []
     x, y, yaw = trajectory(t_s)
@@ -83,7 +85,7 @@ def _track_messages(store, ns: int, t_s: float, ros1: bool, kind: str, frame: st
             px, py = c * dx + s * dy, -s * dx + c * dy
             vx, vy = c * vx + s * vy, -s * vx + c * vy  # the robot's own motion left out
         pts.append((px, py, vx, vy))
-    h = _header(store, ns, frame, ros1)
+    h = _header(store, ns if stamp_ns is None else stamp_ns, frame, ros1)
     point, quat = T["geometry_msgs/msg/Point"], T["geometry_msgs/msg/Quaternion"]
 
     def pose(px, py):
@@ -193,6 +195,7 @@ def write_synth_bag(
     fov: float = 2.0 * math.pi,
     tracks: str | None = None,
     tracks_frame: str = "odom",
+    tracks_stamp_ns: int | None = None,
     mount: tuple[float, float, float] | None = None,
     tf: str = "tf_static",
     depth: str | None = None,
@@ -218,6 +221,8 @@ def write_synth_bag(
             as ``"pose_array"`` (``/people_poses``), ``"people"`` (``people_msgs/People`` on
             ``/people``) or ``"pose_stamped"`` (``/person_K/pose``); None: no people.
         tracks_frame: the tracks' frame: ``"odom"`` (world) or ``"base_link"`` (robot).
+        tracks_stamp_ns: every track message's header stamp (None: its true time; 0: unset,
+            as a leg tracker that leaves its PoseArray headers empty records them).
         mount: (x m, y m, yaw rad) of the scanner (frame ``laser``) on ``base_link``; its scans
             are cast from there. None: the scan frame is ``base_link``.
         tf: how the mount is recorded: ``"tf_static"`` (one tf2_msgs/TFMessage on /tf_static)
@@ -279,7 +284,7 @@ def write_synth_bag(
         track_t = t0_ns + 7_000_000 + np.arange(int(seconds * 10) + 1) * 100_000_000
         for ns in track_t.tolist():
             for topic, typ, m in _track_messages(store, ns, (ns - t0_ns) * 1e-9, ros1, tracks,
-                                                 tracks_frame):  # fmt: skip
+                                                 tracks_frame, tracks_stamp_ns):  # fmt: skip
                 types[topic] = typ
                 msgs.append((ns + 300_000, topic, ser(m, typ)))
     if depth:

@@ -16,6 +16,16 @@ the manifest records. At a sample's stamp a track is present when it has observa
 sides within ``MAX_TRACK_GAP_NS``; its position is interpolated linearly and its velocity is
 the message's (People) or the central difference over +-``VELOCITY_HALF_WINDOW_NS``.
 
+Screening (:func:`screen_tracks`; nothing is dropped without being counted): a topic none of
+whose messages falls inside the samples' time span is refused by the caller (unset header stamps,
+another clock). Then, per track, observations are dropped, counted by reason: a repeated stamp
+(the first kept), farther than ``MAX_TRACK_GAP_NS`` outside the samples' span (they can touch no
+sample), or an implausible speed: above ``max_speed`` (default :data:`MAX_TRACK_SPEED`, 5 m/s,
+faster than people run in a crowd; ``--max-track-speed``) on every segment to its neighbouring
+observations, or in its given velocity. A single jump (a detection glitch) so loses one
+observation, a track recorded too fast (a re-recorded bag) all of them. A track with nothing
+left, or present at no sample, is dropped and counted.
+
 Each present track is a dynamic CIRCLE of diameter ``2 * track_radius``. The static structure
 the scan shows enters the label as **static points**: every return (a finite range, seen beam)
 farther than ``track_radius + STATIC_MARGIN_M`` from every present track becomes a CIRCLE of
@@ -34,7 +44,10 @@ import numpy as np
 
 from vopdata.errors import DatasetError
 
-__all__ = ["PEOPLE_MSGS", "Track", "bag_typestore", "read_tracks", "sample_obstacles", "to_world"]
+__all__ = [
+    "MAX_TRACK_SPEED", "PEOPLE_MSGS", "Track", "TrackTopic", "bag_typestore", "read_tracks",
+    "sample_obstacles", "screen_tracks", "to_world",
+]  # fmt: skip
 
 POSE_ARRAY_TYPE = "geometry_msgs/msg/PoseArray"
 PEOPLE_TYPE = "people_msgs/msg/People"
@@ -43,6 +56,7 @@ ASSOCIATION_GATE_M = 1.0  # a PoseArray detection farther than this from every t
 MAX_TRACK_GAP_NS = 500_000_000  # a track is absent where its observations are farther apart
 STATIC_MARGIN_M = 0.1  # returns this close to a track's circle are the person, not structure
 STATIC_ID_BASE = 100_000  # static point ids: base + beam index (stable only within a sample)
+MAX_TRACK_SPEED = 5.0  # m/s: default bound of a plausible track (people in crowds walk 1-2 m/s)
 
 # people_msgs (ROS 1 ``people`` stack), as text: a tracker message registered from its definition.
 PEOPLE_MSGS = {
@@ -82,7 +96,18 @@ class Track:
     robot_frame: bool = False  # the observations are in the robot frame (moved by the caller)
 
 
-def read_tracks(reader, conns, msgtype: str, scan_frame: str, use_header: bool) -> list[Track]:
+@dataclass
+class TrackTopic:
+    """What one tracks topic holds: its tracks and the counts :func:`screen_tracks` reports."""
+
+    topic: str
+    stamps_ns: np.ndarray  # (M,) int64 every message's stamp (header or record time)
+    observations: int  # positions in all its messages
+    repeated: int  # of them dropped: a track's repeated stamp (the first observation kept)
+    tracks: list[Track]
+
+
+def read_tracks(reader, conns, msgtype: str, scan_frame: str, use_header: bool) -> TrackTopic:
     """The tracks of one topic (its connections ``conns`` of type ``msgtype``)."""
     from vopdata.collectors.bag.stamps import stamp_ns
 
@@ -115,14 +140,88 @@ def read_tracks(reader, conns, msgtype: str, scan_frame: str, use_header: bool) 
         for t, xy, v, names in dets:
             for k, name in enumerate(names):
                 tracks.setdefault(name, []).append((t, xy[k], None if v is None else v[k]))
-    out = []
+    out, repeated = [], 0
     for name, obs in tracks.items():
         times = np.array([o[0] for o in obs], np.int64)
         keep = np.r_[True, np.diff(times) > 0]  # a repeated stamp keeps its first observation
+        repeated += int(np.count_nonzero(~keep))
         given = None if obs[0][2] is None else np.array([o[2] for o in obs])[keep]
         out.append(Track(f"{conns[0].topic}:{name}", times[keep],
                          np.array([o[1] for o in obs])[keep], given, robot_frame))  # fmt: skip
-    return out
+    stamps = np.array([d[0] for d in dets], np.int64)
+    observations = int(sum(len(d[1]) for d in dets))
+    return TrackTopic(conns[0].topic, stamps, observations, repeated, out)
+
+
+def _subset(track: Track, keep: np.ndarray) -> Track:
+    v = None if track.v is None else track.v[keep]
+    return Track(track.key, track.time_ns[keep], track.xy[keep], v, track.robot_frame)
+
+
+def _too_fast(track: Track, max_speed: float) -> np.ndarray:
+    """(K,) bool: observations faster than ``max_speed`` (m/s) on every segment to their
+    neighbours, or in their given velocity."""
+    n = len(track.time_ns)
+    fast = np.zeros(n, bool)
+    if n >= 2:
+        dt = np.diff(track.time_ns).astype(np.float64) * 1e-9  # s, > 0 (repeats removed)
+        over = np.hypot(*np.diff(track.xy, axis=0).T) / dt > max_speed  # (K-1,) segments
+        fast = np.r_[True, over] & np.r_[over, True]  # an end has one segment only
+    if track.v is not None:
+        fast |= np.hypot(track.v[:, 0], track.v[:, 1]) > max_speed
+    return fast
+
+
+def screen_tracks(tracks: list[Track], time_ns: np.ndarray, max_speed: float,
+                  half_window_ns: int) -> tuple[list[Track], dict]:  # fmt: skip
+    """The tracks a label can use, and the counts of what was dropped and why.
+
+    Args:
+        tracks: world-frame :class:`Track` list (:func:`to_world`).
+        time_ns: (S,) increasing sample stamps.
+        max_speed: m/s, the plausible bound (see the module docstring).
+        half_window_ns: the velocity half window of :func:`sample_obstacles`.
+
+    Returns:
+        ``(kept, info)``: the tracks present at some sample, and JSON-able counts:
+        ``tracks_used``, ``tracks_dropped`` and ``observations_used``, ``observations_dropped``
+        (reason -> count; repeated stamps are counted by :func:`read_tracks`).
+    """
+    lo = int(time_ns[0]) - MAX_TRACK_GAP_NS
+    hi = int(time_ns[-1]) + MAX_TRACK_GAP_NS
+    outside, fast_why = "outside the scans' time span", f"faster than {max_speed:g} m/s"
+    absent = "of tracks present at no sample"
+    kept, t_drop, o_drop = [], {}, {}
+
+    def drop(counts, why, n):
+        if n:
+            counts[why] = counts.get(why, 0) + int(n)
+
+    for tr in tracks:
+        inside = (tr.time_ns >= lo) & (tr.time_ns <= hi)
+        drop(o_drop, outside, np.count_nonzero(~inside))
+        tr = _subset(tr, inside)
+        if not len(tr.time_ns):
+            drop(t_drop, outside, 1)
+            continue
+        fast = _too_fast(tr, max_speed)
+        drop(o_drop, fast_why, np.count_nonzero(fast))
+        tr = _subset(tr, ~fast)
+        if not len(tr.time_ns):
+            drop(t_drop, fast_why, 1)
+            continue
+        if not _track_at(tr, time_ns, half_window_ns)[0].any():
+            drop(t_drop, "present at no sample (one observation, or gaps over "
+                 f"{MAX_TRACK_GAP_NS * 1e-9:g} s)", 1)  # fmt: skip
+            drop(o_drop, absent, len(tr.time_ns))
+            continue
+        kept.append(tr)
+    info = {
+        "tracks_used": len(kept), "tracks_dropped": t_drop,
+        "observations_used": int(sum(len(t.time_ns) for t in kept)),
+        "observations_dropped": o_drop,
+    }  # fmt: skip
+    return kept, info
 
 
 def _associate(dets):
