@@ -194,3 +194,44 @@ def test_a_retry_after_the_server_returns_fetches_the_whole_shard(tmp_path, monk
             s.stop()
     assert hashlib.sha256(got.read_bytes()).digest() == hashlib.sha256(shard.read_bytes()).digest()
     assert "read failed" in capsys.readouterr().err  # it was our retry that recovered
+
+
+def test_clear_cache_on_a_url_clears_that_url_s_entries(s3, capsys):
+    import os
+
+    import boto3
+
+    url, local = s3
+    client = boto3.client("s3", endpoint_url=os.environ["AWS_ENDPOINT_URL_S3"])
+    for f in sorted(local.glob("*.mcap")):  # a second dataset in the same bucket
+        client.upload_file(str(f), BUCKET, f"other/{f.name}")
+    other = f"s3://{BUCKET}/other"
+    assert _cli(capsys, "info", url, "--json")[0] == 0
+    assert _cli(capsys, "info", other, "--json")[0] == 0
+
+    def held():  # the URL each cache entry records
+        return sorted((e / remote.URL_FILE).read_text() for e in remote.cache_root().iterdir())
+
+    names = sorted(f.name for f in local.glob("*.mcap"))
+    assert held() == sorted([f"{other}/{n}" for n in names] + [f"{url}/{n}" for n in names])
+    entry = {(e / remote.URL_FILE).read_text(): e for e in remote.cache_root().iterdir()}
+    size = remote.tree_bytes(entry[f"{url}/{names[0]}"])  # the shard and its decoded arrays
+    assert size > local.joinpath(names[0]).stat().st_size
+    # One shard's URL: that entry only.
+    rc, out, _ = _cli(capsys, "info", f"{other}/{names[0]}", "--clear-cache")
+    assert rc == 0 and out.startswith("removed 1 cache entries (")
+    assert f"{other}/{names[0]}" not in held() and len(held()) == 2 * len(names) - 1
+    # The folder's URL (a trailing slash alike): its shards' entries, the other dataset's kept.
+    freed = sum(remote.tree_bytes(e) for u, e in entry.items() if u.startswith(url + "/"))
+    rc, out, _ = _cli(capsys, "info", url + "/", "--clear-cache")
+    assert rc == 0 and out.strip() == (
+        f"removed {len(names)} cache entries ({freed / 1e6:.1f} MB) from {remote.cache_root()}"
+        if freed >= 100_000 else
+        f"removed {len(names)} cache entries ({freed / 1e3:.0f} kB) from {remote.cache_root()}"
+    )  # fmt: skip
+    assert held() == [f"{other}/{n}" for n in names[1:]]
+    rc, out, _ = _cli(capsys, "info", url, "--clear-cache")
+    assert rc == 0 and out.strip() == "removed 0 cache entries (0 kB) from -"
+    # Read again, the URL is fetched afresh and still summarised.
+    rc, out, _ = _cli(capsys, "info", url, "--json")
+    assert rc == 0 and json.loads(out)["shards"] == len(names)

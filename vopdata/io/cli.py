@@ -28,7 +28,12 @@ def run_info(args: argparse.Namespace) -> int:
     from vopdata.io.info import clear_cache, dataset_info
 
     if args.clear_cache:
-        n, freed, where = clear_cache(args.path)
+        from vopdata.io import remote
+
+        if remote.is_remote(args.path):  # that URL's fetched shards, not a local path
+            n, freed, where = remote.clear_cache(args.path)
+        else:
+            n, freed, where = clear_cache(str(remote.localize(args.path)))
         print(f"removed {n} cache entries ({_size(freed)}) from {', '.join(where) or '-'}")
         return 0
     info = dataset_info(args.path)

@@ -43,9 +43,11 @@ __all__ = [
     "url_name",
     "url_parent",
     "cache_root",
+    "clear_cache",
 ]
 
 BLOCK = 4 << 20  # bytes per read while fetching
+URL_FILE = ".url"  # in each cache entry: the URL it holds (entries are keyed by a hash)
 
 
 def _protocol(p) -> str | None:
@@ -210,6 +212,7 @@ def fetch(url: str, *, progress: Callable[[int, int], None] | None = None) -> Pa
     local = entry / url_name(url)
     if local.is_file() and local.stat().st_size == size:
         os.utime(entry)  # most recently used
+        _record_url(entry, url)  # an entry fetched before entries recorded their URL
         return local
     entry.mkdir(parents=True, exist_ok=True)
     _make_room(root, size, keep=entry)
@@ -229,9 +232,44 @@ def fetch(url: str, *, progress: Callable[[int, int], None] | None = None) -> Pa
             if done != size:
                 raise OSError(f"got {done} of {size} bytes")
             os.replace(tmp, local)
+            _record_url(entry, url)  # only beside a complete shard
         finally:
             if os.path.exists(tmp):
                 os.unlink(tmp)
         return local
 
     return _retrying(url, download)
+
+
+def _record_url(entry: Path, url: str) -> None:
+    """Write ``url`` into the entry (temp file + rename: a reader never sees half of it)."""
+    dest = entry / URL_FILE
+    if dest.is_file():
+        return
+    fd, tmp = tempfile.mkstemp(prefix=f"{URL_FILE}.", dir=entry)
+    with os.fdopen(fd, "w", encoding="utf-8") as f:
+        f.write(str(url))
+    os.replace(tmp, dest)
+
+
+def clear_cache(url: str) -> tuple[int, int, list[str]]:
+    """Delete the cache entries of remote ``url``: the shard's, or those of the shards directly
+    under the folder (the ones :func:`shard_urls` lists). Other URLs' entries stay. Needs no
+    network: each entry records its URL when fetched.
+
+    Returns:
+        (entries removed, bytes freed, the cache folder if any was removed).
+    """
+    root = cache_root()
+    target = str(url).rstrip("/")
+    entries = []
+    for e in sorted(root.iterdir()) if root.is_dir() else ():
+        f = e / URL_FILE
+        if e.is_dir() and f.is_file():
+            held = f.read_text(encoding="utf-8").strip()
+            if held == target or url_parent(held) == target:
+                entries.append(e)
+    freed = sum(map(tree_bytes, entries))
+    for e in entries:
+        shutil.rmtree(e, ignore_errors=True)
+    return len(entries), freed, [str(root)] if entries else []
