@@ -153,3 +153,40 @@ def test_info_shows_the_cache_and_clears_it(capsys, synthetic_dataset, monkeypat
     monkeypatch.delenv("VOPDATA_CACHE")
     load_samples(synthetic_dataset)
     assert len(list((synthetic_dataset.parent / "elsewhere").iterdir())) == 2
+
+
+def test_validate_checks_sample_counts_and_label_sets_against_the_manifest(
+    capsys, synthetic_dataset
+):
+    man_path = synthetic_dataset / "manifest.json"
+    man = json.loads(man_path.read_text())
+    first, second = man["shards"][0], man["shards"][1]
+    n0 = first["samples"]
+    assert n0 > 0 and first["label_sets"] == second["label_sets"] == []
+    first["samples"] = n0 + 5  # a stale count
+    second["label_sets"] = ["0123abcd"]  # a label set the shard does not hold
+    man_path.write_text(json.dumps(man))
+    rc, out, _ = run_cli(capsys, "validate", str(synthetic_dataset))
+    fix = "run `vopdata label` or re-collect to rebuild it"
+    assert rc == 1
+    assert out.strip().splitlines() == [
+        f"shard-00000.mcap: manifest.json says {n0 + 5} samples, the shard holds {n0}; {fix}",
+        f"shard-00001.mcap: manifest.json lists label sets [0123abcd], the shard holds []; {fix}",
+        f"2 problem(s) found in {synthetic_dataset}",
+    ]
+    # Labelled for real, the rebuilt manifest agrees again: valid.
+    assert run_cli(capsys, "label", str(synthetic_dataset), "--directions", "8", "--quiet")[0] == 0
+    rc, out, _ = run_cli(capsys, "validate", str(synthetic_dataset))
+    assert rc == 0, out
+    # A shard labelled behind the manifest's back: its label set is named.
+    man = json.loads(man_path.read_text())
+    held = man["shards"][0]["label_sets"]
+    assert len(held) == 1
+    man["shards"][0]["label_sets"] = []
+    sha = man["shards"][0]["sha256"]
+    man_path.write_text(json.dumps(man))
+    rc, out, _ = run_cli(capsys, "validate", str(synthetic_dataset))
+    assert rc == 1 and man["shards"][0]["sha256"] == sha
+    assert out.strip().splitlines()[0] == (
+        f"shard-00000.mcap: manifest.json lists label sets [], the shard holds [{held[0]}]; {fix}"
+    )

@@ -106,7 +106,6 @@ def validate_shard(path: Path) -> list[str]:
 def validate(path: str) -> list[str]:
     """Problems of a shard or dataset folder (empty when valid)."""
     from vopdata.io import list_shards, read_manifest, remote
-    from vopdata.io.dataset import sha256_file
 
     url = remote.is_remote(path)
     root = path if url else Path(remote.localize(path))
@@ -126,8 +125,8 @@ def validate(path: str) -> list[str]:
             if entry is None:
                 out.append(f"{f.name}: not in manifest.json; run `vopdata label` or re-collect "
                            "to rebuild it")  # fmt: skip
-            elif sha256_file(_local(f)) != entry.get("sha256"):
-                out.append(f"{f.name}: sha256 differs from manifest.json (modified or damaged)")
+            else:
+                out.extend(_against_manifest(f.name, _local(f), entry))
         for missing in listed:
             out.append(f"{missing}: listed in manifest.json but missing from the folder")
     for f in files:
@@ -135,6 +134,30 @@ def validate(path: str) -> list[str]:
             out.extend(validate_shard(_local(f)))
         except VopdataError as exc:  # a fetch that failed after its retries
             out.append(str(exc))
+    return out
+
+
+def _against_manifest(name: str, path: Path, entry: dict) -> list[str]:
+    """One line per way a shard differs from its manifest entry: sha256, sample count, label
+    sets (the last two from the shard's MCAP summary; a shard without one, unfinalised or
+    damaged, is reported by :func:`validate_shard` instead)."""
+    from vopdata.io.dataset import shard_summary
+    from vopdata.io.mcapraw import read_summary
+
+    have = shard_summary(path)
+    out = []
+    if have["sha256"] != entry.get("sha256"):
+        out.append(f"{name}: sha256 differs from manifest.json (modified or damaged)")
+    if read_summary(path) is None:
+        return out
+    fix = "run `vopdata label` or re-collect to rebuild it"
+    if have["samples"] != entry.get("samples"):
+        out.append(f"{name}: manifest.json says {entry.get('samples')} samples, the shard holds "
+                   f"{have['samples']}; {fix}")  # fmt: skip
+    listed = sorted(entry.get("label_sets") or [])
+    if have["label_sets"] != listed:
+        out.append(f"{name}: manifest.json lists label sets [{', '.join(listed)}], the shard "
+                   f"holds [{', '.join(have['label_sets'])}]; {fix}")  # fmt: skip
     return out
 
 
