@@ -15,6 +15,10 @@ Runs ``datasets/cpu_recipe.yaml`` (or ``--recipe``) and prints the issue's accur
    (full against 50%), breakdowns per curriculum level, clearance and dominant obstacle, and the
    wall time of every stage. The same text goes to ``OUT/study.md``.
 
+SIGTERM (or Ctrl-C) ends the study and its jobs with it: each running job's process group
+gets the same signal (a training saves ``last.pt`` and exits), and whatever is left after
+``GRACE_S`` is killed; no training is left running. Rerun the same command to resume.
+
 Stages whose outputs exist are reused: collection resumes (the collector is resumable), a
 run whose ``log.jsonl`` has ended under the same budget is not retrained, and evaluations are
 recomputed only with ``--reeval``. ``--parallel N`` trains N runs at a time (give each
@@ -28,10 +32,12 @@ budget is wall clock, so runs that share cores see fewer samples.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import math
 import os
 import shlex
+import signal
 import subprocess
 import sys
 import time
@@ -53,6 +59,7 @@ BASELINE_LABELS = {
     "static": "Baseline 3: static world",
 }
 SPLITS = ("train", "val", "test")
+GRACE_S = 30.0  # s a job has after the study's SIGTERM (a training saves last.pt) before SIGKILL
 
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
@@ -85,6 +92,30 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     return args
 
 
+class Terminated(SystemExit):
+    """SIGTERM reached the study; it exits with status 128 + 15, as the signal would."""
+
+
+def _on_sigterm(signum, frame):
+    raise Terminated(128 + signum)
+
+
+def end_jobs(procs: list[subprocess.Popen], sig: int, grace_s: float) -> None:
+    """End jobs started in their own sessions: ``sig`` to each one's process group, up to
+    ``grace_s`` to exit, then SIGKILL to the groups (children they left included)."""
+    for p in procs:
+        with contextlib.suppress(ProcessLookupError):
+            os.killpg(p.pid, sig)
+    deadline = time.monotonic() + grace_s
+    for p in procs:
+        with contextlib.suppress(subprocess.TimeoutExpired):
+            p.wait(timeout=max(0.0, deadline - time.monotonic()))
+    for p in procs:
+        with contextlib.suppress(ProcessLookupError):
+            os.killpg(p.pid, signal.SIGKILL)
+        p.wait()
+
+
 class Stages:
     """Wall time of each stage, in the order run."""
 
@@ -111,9 +142,37 @@ class Stages:
 
         A job starts as soon as a running one ends, so a short run never waits for a long one
         to free its core (runs of unequal budgets would otherwise idle a core).
+
+        On SIGTERM or Ctrl-C the running jobs are ended with it (:func:`end_jobs`), then the
+        study exits (SIGTERM: :class:`Terminated`, status 143).
         """
         pending, running, outs, failed = list(enumerate(jobs)), [], {}, []
         tag = "ran" if parallel == 1 or len(jobs) == 1 else f"ran ({parallel} at a time)"
+        old = signal.signal(signal.SIGTERM, _on_sigterm)
+        try:
+            self._pool(pending, running, outs, failed, parallel, tag, on_done)
+        except BaseException as exc:  # the study goes away: its jobs go with it
+            ctrl_c = isinstance(exc, KeyboardInterrupt)
+            why = "SIGTERM" if isinstance(exc, Terminated) else "Ctrl-C" if ctrl_c else (
+                type(exc).__name__)  # fmt: skip
+            if running:
+                names = ", ".join(j[1] for j in running)
+                print(f"study: {why}: ending {names} (rerun to resume)", file=sys.stderr,
+                      flush=True)  # fmt: skip
+                end_jobs([j[5] for j in running], signal.SIGINT if ctrl_c else signal.SIGTERM,
+                         GRACE_S)  # fmt: skip
+            raise
+        finally:
+            signal.signal(signal.SIGTERM, old)
+            for job in running:
+                for f in job[4]:
+                    f.close()
+        if failed:
+            sys.exit("\n".join(failed))
+        return [outs[i] for i in range(len(jobs))]
+
+    def _pool(self, pending, running, outs, failed, parallel, tag, on_done) -> None:
+        """The loop of :meth:`run_pool`: ``running`` holds the jobs started and not ended."""
         while pending or running:
             while pending and len(running) < parallel:
                 i, (name, cmd, log) = pending.pop(0)
@@ -122,8 +181,15 @@ class Stages:
                 out = log.with_suffix(".stdout")
                 # Files, not pipes: a pipe nobody reads while another job runs could fill.
                 files = (open(log, "w"), open(out, "w"))  # noqa: SIM115 - closed when it ends
-                p = subprocess.Popen(cmd, stdout=files[1], stderr=files[0], text=True, cwd=REPO)
-                running.append((i, name, log, out, files, p, time.perf_counter()))
+                # Its own session: the study's signal reaches the job's whole process tree.
+                # Signals wait until the job is in `running`, so none is started and forgotten.
+                mask = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGTERM, signal.SIGINT})
+                try:
+                    p = subprocess.Popen(cmd, stdout=files[1], stderr=files[0], text=True,
+                                         cwd=REPO, start_new_session=True)  # fmt: skip
+                    running.append((i, name, log, out, files, p, time.perf_counter()))
+                finally:
+                    signal.pthread_sigmask(signal.SIG_SETMASK, mask)
             time.sleep(0.5)
             for job in [j for j in running if j[5].poll() is not None]:
                 running.remove(job)
@@ -144,9 +210,6 @@ class Stages:
                 outs[i] = out.read_text()
                 if on_done is not None:
                     on_done(i, outs[i])
-        if failed:
-            sys.exit("\n".join(failed))
-        return [outs[i] for i in range(len(jobs))]
 
     def skip(self, name: str) -> None:
         self.rows.append((name, 0.0, "reused"))
