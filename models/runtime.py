@@ -162,6 +162,11 @@ class Predictor:
                 "beams; use data from the same LiDAR layout"
             )
 
+    def __call__(self, scans, odom=None) -> np.ndarray:
+        """:meth:`predict`; arrays or torch tensors (any device, with grad or not) in."""
+        arrays = [x.detach().cpu().numpy() if torch.is_tensor(x) else x for x in (scans, odom)]
+        return self.predict(*arrays)
+
     def predict(self, scans: np.ndarray, odom: np.ndarray | None = None) -> np.ndarray:
         """(n, T, N) ranges [+ (n, T, 3) poses] -> (n, d, 2) float32 (v_lo, v_hi)."""
         outs = []

@@ -120,3 +120,40 @@ def test_load_predictor_runs_an_export_without_the_training_code(tmp_path):
         ref = net(torch.from_numpy(scans)).numpy()
     assert out.shape == (4, 24, 2)
     np.testing.assert_allclose(out, ref, atol=1e-5)
+
+
+@pytest.mark.parametrize("ego_motion", [False, True])
+def test_the_predictor_is_callable_like_predict(tmp_path, capsys, ego_motion):
+    """What ``load_predictor`` returns, for a checkpoint and for its export through the CLI, is
+    callable: arrays or tensors (with grad too) in, ``.predict``'s output out."""
+    from vopdata.cli import main
+    from vopdata.models import CHECKPOINT_FORMAT, CHECKPOINT_VERSION, vopnet
+
+    torch.manual_seed(0)
+    net = vopnet(beams=36, history=3, directions=24, arch=((1, 8, 1, 2),), hidden=16,
+                 ego_motion=ego_motion).eval()  # fmt: skip
+    ckpt = tmp_path / "best.pt"
+    torch.save({"format": CHECKPOINT_FORMAT, "format_version": CHECKPOINT_VERSION,
+                "model_config": net.config.to_dict(), "model_state": net.state_dict(),
+                "train_config": {}, "label_config": None, "schema_version": "1.0.0",
+                "metrics": {}, "step": 1}, ckpt)  # fmt: skip
+    assert main(["export", str(ckpt), "--out", str(tmp_path / "net.ts")]) == 0
+    capsys.readouterr()
+    rng = np.random.default_rng(0)
+    scans = rng.uniform(0.2, 9.0, (5, 3, 36)).astype(np.float32)
+    odom = rng.normal(0.0, 0.1, (5, 3, 3)).astype(np.float32) if ego_motion else None
+    with torch.no_grad():
+        args = (torch.from_numpy(scans),) + ((torch.from_numpy(odom),) if ego_motion else ())
+        ref = net(*args).numpy()  # (5, 24, 2)
+    for path in (ckpt, tmp_path / "net.ts"):
+        pred = load_predictor(path)
+        assert callable(pred) and pred.ego_motion == ego_motion
+        want = pred.predict(scans, odom)
+        np.testing.assert_allclose(want, ref, atol=1e-5)
+        np.testing.assert_array_equal(pred(scans, odom), want)  # arrays
+        t_odom = None if odom is None else torch.from_numpy(odom)
+        np.testing.assert_array_equal(pred(torch.from_numpy(scans), t_odom), want)  # tensors
+        grad = torch.from_numpy(scans).requires_grad_()  # a policy's graph: no numpy() there
+        out = pred(grad, t_odom)
+        assert isinstance(out, np.ndarray) and out.dtype == np.float32
+        np.testing.assert_array_equal(out, want)
