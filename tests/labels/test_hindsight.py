@@ -1,0 +1,96 @@
+"""Hindsight obstacles from scans and poses alone, against the scene that cast the scans.
+
+A robot stands at the origin; one person walks past at constant velocity and a post stands
+still. The scans are cast analytically (``collectors/bag/testing.py``'s caster), so the true
+obstacle states and their exact labels are known.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from vopdata.collectors.bag.testing import cast
+from vopdata.errors import ConfigError
+from vopdata.labels import LabelConfig, labels_from_records
+from vopdata.labels.hindsight import HindsightConfig, hindsight_obstacles
+from vopdata.labels.metrics import region_metrics
+from vopdata.schema import (
+    OBS_DYNAMIC,
+    OBS_KIND,
+    OBS_SIZE_X,
+    OBS_SIZE_Y,
+    OBS_VISIBLE,
+    OBS_VX,
+    OBS_VY,
+    OBS_X,
+    OBS_Y,
+    OBSTACLE_FIELDS,
+    ROBOT_FIELDS,
+    ObstacleKind,
+    beam_angles,
+)  # fmt: skip
+
+FRAMES, DT = 150, 0.02  # 3 s at 50 Hz, the sim's rate
+PERSON = (-1.5, 1.6, 1.0, -0.3, 0.3)  # x0, y0 (m), vx, vy (m/s), radius (m)
+POST = (2.0, -1.0, 0.25)
+
+
+def _scene():
+    t = np.arange(FRAMES) * DT
+    px = PERSON[0] + PERSON[2] * t
+    py = PERSON[1] + PERSON[3] * t
+    ang = beam_angles(360)
+    scans = np.stack([cast(0.0, 0.0, 0.0, ang, posts=(POST, (px[f], py[f], PERSON[4])))
+                      for f in range(FRAMES)])  # fmt: skip
+    robot = np.zeros((FRAMES, ROBOT_FIELDS))
+    truth = np.full((FRAMES, 2, OBSTACLE_FIELDS), np.nan)
+    truth[:, :, [OBS_KIND, OBS_VISIBLE]] = (ObstacleKind.CIRCLE, 1.0)
+    truth[:, 0, [OBS_X, OBS_Y, OBS_VX, OBS_VY, OBS_DYNAMIC]] = np.stack(
+        [px, py, np.full(FRAMES, PERSON[2]), np.full(FRAMES, PERSON[3]), np.ones(FRAMES)], 1
+    )
+    truth[:, 0, [OBS_SIZE_X, OBS_SIZE_Y]] = 2 * PERSON[4]
+    truth[:, 1, [OBS_X, OBS_Y, OBS_VX, OBS_VY, OBS_DYNAMIC]] = (POST[0], POST[1], 0, 0, 0)
+    truth[:, 1, [OBS_SIZE_X, OBS_SIZE_Y]] = 2 * POST[2]
+    time_ns = 7 * 10**9 + np.arange(FRAMES, dtype=np.int64) * int(DT * 1e9)
+    return time_ns, scans, robot, truth
+
+
+def test_the_walking_person_is_tracked_and_the_post_is_static_points():
+    time_ns, scans, robot, truth = _scene()
+    rows, tracks = hindsight_obstacles(time_ns, scans, robot, range_max=10.0)
+    assert len(tracks) == 1  # the post is tracked too, but is no moving obstacle
+    (tr,) = tracks
+    assert tr.frames[0] <= 2 and tr.frames[-1] >= FRAMES - 3  # seen from start to end
+    inner = slice(10, len(tr.frames) - 10)
+    f = tr.frames[inner]
+    np.testing.assert_allclose(tr.v[inner], np.tile(PERSON[2:4], (len(f), 1)), atol=0.05)
+    err = np.hypot(*(tr.xy[inner] - truth[f, 0][:, [OBS_X, OBS_Y]]).T)
+    assert err.max() < 0.03 and abs(tr.radius - PERSON[4]) < 0.05
+    assert rows.shape[0] == FRAMES and rows.shape[2] == OBSTACLE_FIELDS
+    dyn = rows[:, :, OBS_DYNAMIC] == 1
+    assert dyn.sum(axis=1).max() == 1
+    static = (rows[:, :, OBS_DYNAMIC] == 0) & ~np.isnan(rows[:, :, OBS_X])
+    sx, sy = rows[..., OBS_X][static], rows[..., OBS_Y][static]
+    assert len(sx) > 10 * FRAMES and (rows[..., OBS_SIZE_X][static] == 0).all()
+    np.testing.assert_allclose(np.hypot(sx - POST[0], sy - POST[1]), POST[2], atol=1e-6)
+
+
+def test_hindsight_labels_are_close_to_the_exact_labels():
+    time_ns, scans, robot, truth = _scene()
+    rows, _ = hindsight_obstacles(time_ns, scans, robot, range_max=10.0)
+    cfg = LabelConfig(directions=72)
+    exact = labels_from_records(robot, truth, cfg)
+    est = labels_from_records(robot, rows, cfg)
+    still = truth.copy()
+    still[:, 0, [OBS_VX, OBS_VY]] = 0.0  # the same scene read as standing still
+    frozen = labels_from_records(robot, still, cfg)
+    got, naive = region_metrics(est, exact), region_metrics(frozen, exact)
+    assert got["iou"] > 0.99 and got["iou"] > naive["iou"] + 0.1  # measured: 0.999 and 0.834
+
+
+def test_bad_parameters_are_named():
+    with pytest.raises(ConfigError, match="HindsightConfig.gate_m must be > 0, got 0"):
+        HindsightConfig(gate_m=0)
+    with pytest.raises(ConfigError, match="min_frames must be >= 2"):
+        HindsightConfig(min_frames=1)
