@@ -17,6 +17,7 @@ from vopdata.labels.hindsight import HindsightConfig, hindsight_obstacles
 from vopdata.labels.metrics import region_metrics
 from vopdata.schema import (
     OBS_DYNAMIC,
+    OBS_ID,
     OBS_KIND,
     OBS_SIZE_X,
     OBS_SIZE_Y,
@@ -46,6 +47,7 @@ def _scene():
     robot = np.zeros((FRAMES, ROBOT_FIELDS))
     truth = np.full((FRAMES, 2, OBSTACLE_FIELDS), np.nan)
     truth[:, :, [OBS_KIND, OBS_VISIBLE]] = (ObstacleKind.CIRCLE, 1.0)
+    truth[:, :, OBS_ID] = (0, 1)
     truth[:, 0, [OBS_X, OBS_Y, OBS_VX, OBS_VY, OBS_DYNAMIC]] = np.stack(
         [px, py, np.full(FRAMES, PERSON[2]), np.full(FRAMES, PERSON[3]), np.ones(FRAMES)], 1
     )
@@ -94,3 +96,57 @@ def test_bad_parameters_are_named():
         HindsightConfig(gate_m=0)
     with pytest.raises(ConfigError, match="min_frames must be >= 2"):
         HindsightConfig(min_frames=1)
+
+
+def _write(folder, time_ns, scans, robot, obstacles):
+    """One shard (one env, one episode) of the scene, with or without its obstacle states."""
+    from vopdata.io import GeneratorInfo, ShardWriter, shard_name, write_manifest
+    from vopdata.records import ScanGeometry, StepBatch
+    from vopdata.schema import Termination
+
+    folder.mkdir(parents=True)
+    z = np.zeros(1, np.int64)
+    gen = GeneratorInfo(collector="test", config={}, seed=None)
+    with ShardWriter(folder / shard_name(0), scenario="hindsight-test", generator=gen,
+                     geometry=ScanGeometry(beams=360, range_min=0.05, range_max=10.0)) as w:  # fmt: skip
+        for f in range(FRAMES):
+            last = Termination.TIMEOUT if f == FRAMES - 1 else Termination.NONE
+            w.write_step(StepBatch(
+                time_ns=int(time_ns[f]), env_ids=z, episode_ids=z, steps=np.array([f]),
+                ranges=scans[f : f + 1].astype(np.float32), robot=robot[f : f + 1],
+                command=np.full((1, 3), np.nan), goal=np.full((1, 2), np.nan),
+                collision=np.zeros(1, bool), termination=np.array([last]), curriculum_level=z,
+                obstacles=None if obstacles is None else obstacles[f : f + 1],
+            ))  # fmt: skip
+    write_manifest(folder, generator=gen)
+    return folder
+
+
+def test_label_hindsight_through_the_cli_with_and_without_obstacle_states(tmp_path, capsys):
+    import json
+
+    from vopdata.cli import main
+    from vopdata.io import load_samples
+    from vopdata.io.validate import validate
+
+    time_ns, scans, robot, truth = _scene()
+    bare = _write(tmp_path / "bare", time_ns, scans, robot, None)  # a scan-and-odometry bag
+    sim = _write(tmp_path / "sim", time_ns, scans, robot, truth)  # with the truth logged
+    assert main(["label", str(bare), "--directions", "72", "--quiet"]) == 0
+    assert "1 unlabelled (no obstacle states)" in capsys.readouterr().out
+    cid = LabelConfig(directions=72).config_id
+    for d in (bare, sim):
+        assert main(["label", str(d), "--directions", "72", "--hindsight", "--quiet"]) == 0
+        assert capsys.readouterr().out.startswith(f"label set {cid}_hindsight: 1 shards labelled")
+        assert validate(str(d)) == []
+    assert main(["label", str(sim), "--directions", "72", "--quiet"]) == 0  # exact, beside it
+    a, b = load_samples(bare, cache=False), load_samples(sim, cache=False)
+    assert sorted(b.labels) == sorted([cid, f"{cid}_hindsight"])
+    # The logged obstacles are never read: the same labels with and without them.
+    np.testing.assert_array_equal(a.labels[f"{cid}_hindsight"], b.labels[f"{cid}_hindsight"])
+    got = region_metrics(b.labels[f"{cid}_hindsight"], b.labels[cid])
+    assert got["iou"] > 0.99
+    sets = json.loads((sim / "manifest.json").read_text())["label_sets"]
+    assert sets[f"{cid}_hindsight"]["source"] == "hindsight"
+    assert sets[f"{cid}_hindsight"]["parameters"]["gate_m"] == 0.5
+    assert "source" not in sets[cid]

@@ -25,6 +25,10 @@ def register(sub) -> None:
     p.add_argument("--ray", nargs="?", const="auto", default=None, metavar="ADDRESS",
                    help="run shards as Ray tasks on an existing cluster (default: auto)")  # fmt: skip
     p.add_argument("--replace", action="store_true", help="drop the other label sets")
+    p.add_argument("--hindsight", action="store_true",
+                   help="label obstacles estimated offline from the scans and robot poses alone "
+                   "(tracked forward and backward), not the stored ones: label set "
+                   "ID_hindsight; works without obstacle states (real bags)")  # fmt: skip
     # --quiet as on collect and train; --no-progress is the older spelling, kept working.
     p.add_argument("--quiet", "--no-progress", dest="quiet", action="store_true",
                    help="no progress bar")  # fmt: skip
@@ -58,6 +62,7 @@ def run(args: argparse.Namespace) -> int:
             ray_address=args.ray,
             replace=args.replace,
             progress=not args.quiet,
+            hindsight=_hindsight(args),
         )
     print(
         f"label set {report.config_id}: {report.count('labelled')} shards labelled, "
@@ -70,3 +75,12 @@ def run(args: argparse.Namespace) -> int:
         elif s.status == "damaged":
             print(f"  damaged, not labelled: {s.path} (run `vopdata validate` on it)")
     return 1 if report.count("damaged") else 0
+
+
+def _hindsight(args: argparse.Namespace):
+    """The hindsight tracker's config with ``--hindsight``, else None."""
+    if not args.hindsight:
+        return None
+    from vopdata.labels.hindsight import HindsightConfig
+
+    return HindsightConfig()

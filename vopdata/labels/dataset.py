@@ -48,13 +48,22 @@ class LabelReport:
         return sum(1 for s in self.shards if s.status == status)
 
 
-def label_shard(path: str, config, replace: bool = False) -> ShardLabelResult:
-    """Add (or replace) one label set in one shard, atomically."""
+def label_shard(path: str, config, replace: bool = False, hindsight=None) -> ShardLabelResult:
+    """Add (or replace) one label set in one shard, atomically.
+
+    With ``hindsight`` (a :class:`~vopdata.labels.hindsight.HindsightConfig`) the obstacles are
+    estimated from the scans and poses (:mod:`vopdata.labels.hindsight`), never read from the
+    shard, and the label set is ``<config id>_hindsight``.
+    """
 
     from vopdata.labels import labels_from_records
 
     path = Path(path)
     meta = config.to_meta()
+    if hindsight is not None:
+        from vopdata.labels.hindsight import hindsight_meta
+
+        meta = hindsight_meta(config)
     raw = open_raw(path)
     if raw.damage or not raw.complete:
         # Rewriting would turn a salvaged prefix into a shard that looks complete.
@@ -65,12 +74,17 @@ def label_shard(path: str, config, replace: bool = False) -> ShardLabelResult:
         return ShardLabelResult(str(path), "skipped", 0)
     cols = decode_shard(path, raw)
     n = cols.arrays["scans"].shape[0]
-    if not cols.has_obstacles:
+    if not cols.has_obstacles and hindsight is None:
         return ShardLabelResult(str(path), "unlabelled", n)
     robot = np.asarray(cols.arrays["robot"], dtype=np.float64)
-    obstacles = np.asarray(cols.arrays["obstacles"], dtype=np.float64)
+    if hindsight is not None:
+        from vopdata.labels.hindsight import shard_obstacles
+
+        obstacles = shard_obstacles(cols.arrays, cols.geometry.range_max, hindsight)
+    else:
+        obstacles = np.asarray(cols.arrays["obstacles"], dtype=np.float64)
     try:
-        fp = cols.arrays.get("footprints")  # POLYGON rows' vertices, if the shard has any
+        fp = None if hindsight is not None else cols.arrays.get("footprints")  # POLYGON rows
         labels = labels_from_records(robot, obstacles, config, footprints=fp)  # (n, d, 2)
     except ConfigError as exc:
         # The rows came from the file, not from the user's config: a data fault of this shard.
@@ -107,6 +121,7 @@ def label_dataset(
     ray_address: str | None = None,
     replace: bool = False,
     progress: bool = True,
+    hindsight=None,
 ) -> LabelReport:
     """Label every shard of a dataset folder (or one shard) with ``config``.
 
@@ -117,6 +132,8 @@ def label_dataset(
         ray_address: run shards as Ray tasks on this cluster (``"auto"`` or an address).
         replace: drop every other label set from the shards.
         progress: show a progress bar.
+        hindsight: a :class:`~vopdata.labels.hindsight.HindsightConfig`: label the obstacles
+            estimated from scans and poses instead (see :func:`label_shard`).
     """
     from tqdm import tqdm
 
@@ -132,6 +149,10 @@ def label_dataset(
     bar = tqdm(total=len(shards), desc=f"label {config.config_id}", disable=not progress)
     done: dict[str, ShardLabelResult] = {}
     configs = {config.config_id: config.to_dict()}
+    if hindsight is not None:
+        from vopdata.labels.hindsight import hindsight_meta, provenance
+
+        configs = {hindsight_meta(config).config_id: {**config.to_dict(), **provenance(hindsight)}}
 
     def finished(r: ShardLabelResult) -> None:
         # Each rewritten shard is recorded at once: a run stopped later (Ctrl-C, a crash)
@@ -143,14 +164,14 @@ def label_dataset(
 
     try:
         if ray_address is not None:
-            _run_ray(shards, config, replace, ray_address, finished)
+            _run_ray(shards, config, replace, ray_address, finished, hindsight)
         elif workers == 1 or len(shards) == 1:
             for s in shards:
-                finished(label_shard(s, config, replace))
+                finished(label_shard(s, config, replace, hindsight))
         else:
             ctx = get_context("spawn")
             with ProcessPoolExecutor(min(workers, len(shards)), mp_context=ctx) as ex:
-                futures = [ex.submit(label_shard, s, config, replace) for s in shards]
+                futures = [ex.submit(label_shard, s, config, replace, hindsight) for s in shards]
                 for fut in as_completed(futures):
                     finished(fut.result())
     except BaseException:
@@ -165,15 +186,15 @@ def label_dataset(
     results = [done[s] for s in shards]
     if root.is_dir():
         write_manifest(root, label_configs=configs)
-    return LabelReport(config.config_id, tuple(results))
+    return LabelReport(next(iter(configs)), tuple(results))
 
 
-def _run_ray(shards, config, replace, address, finished) -> None:
+def _run_ray(shards, config, replace, address, finished, hindsight=None) -> None:
     from vopdata.ray_init import init_ray
 
     ray = init_ray(address)
     task = ray.remote(label_shard)
-    pending = {task.remote(s, config, replace): s for s in shards}
+    pending = {task.remote(s, config, replace, hindsight): s for s in shards}
     while pending:
         ready, _ = ray.wait(list(pending), num_returns=1)
         for ref in ready:

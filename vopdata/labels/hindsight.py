@@ -34,9 +34,13 @@ import numpy as np
 
 from vopdata.errors import ConfigError
 
-__all__ = ["HindsightConfig", "HindsightTrack", "hindsight_obstacles", "track_detections"]
+__all__ = [
+    "HindsightConfig", "HindsightTrack", "hindsight_meta", "hindsight_obstacles",
+    "provenance", "shard_obstacles", "track_detections",
+]  # fmt: skip
 
 STATIC_ID_BASE = 100_000  # static point ids: base + beam index, as the bag collector's
+SUFFIX = "_hindsight"  # a hindsight label set's id: the label config's id and this
 
 
 def _cluster_config():
@@ -275,3 +279,53 @@ def hindsight_obstacles(time_ns, scans, robot, range_max: float,
     for f, p in enumerate(per):
         out[f, : len(p)] = p
     return out, tracks
+
+
+def hindsight_meta(config):
+    """The :class:`~vopdata.records.LabelMeta` of ``config``'s hindsight label set: its id is the
+    config's with ``_hindsight`` appended, so it sits beside the exact set of the same config."""
+    from dataclasses import replace
+
+    meta = config.to_meta()
+    return replace(meta, config_id=meta.config_id + SUFFIX)
+
+
+def provenance(cfg: HindsightConfig) -> dict:
+    """JSON-able record of how a hindsight label set was made (kept in the manifest)."""
+    from dataclasses import asdict
+
+    return {"source": "hindsight", "parameters": asdict(cfg)}
+
+
+def shard_obstacles(arrays, range_max: float, cfg: HindsightConfig | None = None):
+    """Hindsight obstacle rows of every sample of a decoded shard (its logged ones unread).
+
+    Each (env, episode) run is tracked on its own, in time order.
+
+    Args:
+        arrays: a decoded shard's columns (``env``, ``episode``, ``time_ns``, ``scans``,
+            ``robot``).
+        range_max: m, the shard's scan range limit.
+        cfg: the :class:`HindsightConfig`.
+
+    Returns:
+        (n, M, OBSTACLE_FIELDS) float64 world-frame rows in the shard's row order, NaN-padded.
+    """
+    from vopdata.schema import OBSTACLE_FIELDS
+
+    env = np.asarray(arrays["env"], np.int64)
+    ep = np.asarray(arrays["episode"], np.int64)
+    t = np.asarray(arrays["time_ns"], np.int64)
+    key = env << 32 | ep
+    parts = []
+    for k in np.unique(key):
+        rows = np.flatnonzero(key == k)
+        rows = rows[np.argsort(t[rows], kind="stable")]
+        ob, _ = hindsight_obstacles(t[rows], np.asarray(arrays["scans"])[rows],
+                                    np.asarray(arrays["robot"])[rows], range_max, cfg)  # fmt: skip
+        parts.append((rows, ob))
+    m = max((ob.shape[1] for _, ob in parts), default=1)
+    out = np.full((len(t), m, OBSTACLE_FIELDS), np.nan)
+    for rows, ob in parts:
+        out[rows, : ob.shape[1]] = ob
+    return out
