@@ -30,7 +30,7 @@ from vopdata.schema import (
     ROBOT_FIELDS,
     ObstacleKind,
     beam_angles,
-)  # fmt: skip
+)
 
 FRAMES, DT = 150, 0.02  # 3 s at 50 Hz, the sim's rate
 PERSON = (-1.5, 1.6, 1.0, -0.3, 0.3)  # x0, y0 (m), vx, vy (m/s), radius (m)
@@ -150,3 +150,19 @@ def test_label_hindsight_through_the_cli_with_and_without_obstacle_states(tmp_pa
     assert sets[f"{cid}_hindsight"]["source"] == "hindsight"
     assert sets[f"{cid}_hindsight"]["parameters"]["gate_m"] == 0.5
     assert "source" not in sets[cid]
+
+
+def test_the_compiled_smoother_equals_the_dense_reference():
+    from vopdata.labels.hindsight import _smooth, _smooth_reference
+
+    rng = np.random.default_rng(3)
+    t_s = np.cumsum(rng.uniform(0.015, 0.03, 80))  # uneven frame times
+    frames = np.sort(rng.choice(80, 50, replace=False))  # gaps: frames without a detection
+    xy = np.stack([0.8 * t_s[frames], 2.0 - 0.5 * t_s[frames]], 1) + rng.normal(0, 0.03, (50, 2))
+    obs = [(int(f), x, y, 0.3) for f, (x, y) in zip(frames, xy, strict=True)]
+    fast, ref = _smooth(t_s, obs, HindsightConfig()), _smooth_reference(t_s, obs, HindsightConfig())
+    np.testing.assert_array_equal(fast.frames, ref.frames)
+    np.testing.assert_allclose(fast.xy, ref.xy, atol=1e-9)
+    np.testing.assert_allclose(fast.v, ref.v, atol=1e-9)
+    assert fast.radius == ref.radius == 0.3 and fast.detections == ref.detections == 50
+    assert abs(np.median(fast.v[:, 0]) - 0.8) < 0.1  # and it is a velocity, not noise

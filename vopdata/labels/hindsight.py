@@ -30,6 +30,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+import numba
 import numpy as np
 
 from vopdata.errors import ConfigError
@@ -134,8 +135,78 @@ def _associate(t_s: np.ndarray, dets: list[np.ndarray], cfg: HindsightConfig) ->
     return done + [tr["obs"] for tr in live]
 
 
+@numba.njit(cache=True)
+def _kf_rts_axis(t, z, has, accel_var, meas_var, v_var, out):  # pragma: no cover - compiled
+    """One axis of the constant-velocity Kalman filter and RTS smoother (the axes decouple:
+    block-diagonal model and noise). t (L,) s, z (L,) m, has (L,) a detection; out (L, 2)
+    smoothed position, velocity. Scalar 2 x 2 algebra of :func:`_smooth_reference`."""
+    n = t.shape[0]
+    xf = np.empty((n, 2))  # filtered
+    pf = np.empty((n, 3))  # filtered covariance p00, p01, p11
+    xp = np.empty((n, 2))  # predicted
+    pp = np.empty((n, 3))
+    dts = np.zeros(n)
+    x0, x1 = z[0], 0.0
+    p00, p01, p11 = meas_var, 0.0, v_var
+    for k in range(n):
+        if k:
+            dt = t[k] - t[k - 1]
+            dts[k] = dt
+            x0 = x0 + dt * x1
+            p00, p01 = p00 + 2 * dt * p01 + dt * dt * p11, p01 + dt * p11
+            p00 += accel_var * dt**3 / 3
+            p01 += accel_var * dt**2 / 2
+            p11 += accel_var * dt
+        xp[k, 0], xp[k, 1] = x0, x1
+        pp[k, 0], pp[k, 1], pp[k, 2] = p00, p01, p11
+        if has[k]:
+            s = p00 + meas_var
+            k0, k1 = p00 / s, p01 / s
+            e = z[k] - x0
+            x0, x1 = x0 + k0 * e, x1 + k1 * e
+            p00, p01, p11 = p00 - k0 * p00, p01 - k0 * p01, p11 - k1 * p01
+        xf[k, 0], xf[k, 1] = x0, x1
+        pf[k, 0], pf[k, 1], pf[k, 2] = p00, p01, p11
+    out[n - 1, 0], out[n - 1, 1] = xf[n - 1, 0], xf[n - 1, 1]
+    for k in range(n - 2, -1, -1):
+        dt = dts[k + 1]
+        # C = P_k F^T inv(Pp_{k+1}), F = [[1, dt], [0, 1]]
+        a00 = pf[k, 0] + dt * pf[k, 1]
+        a01 = pf[k, 1]
+        a10 = pf[k, 1] + dt * pf[k, 2]
+        a11 = pf[k, 2]
+        q00, q01, q11 = pp[k + 1, 0], pp[k + 1, 1], pp[k + 1, 2]
+        det = q00 * q11 - q01 * q01
+        i00, i01, i11 = q11 / det, -q01 / det, q00 / det
+        c00, c01 = a00 * i00 + a01 * i01, a00 * i01 + a01 * i11
+        c10, c11 = a10 * i00 + a11 * i01, a10 * i01 + a11 * i11
+        d0, d1 = out[k + 1, 0] - xp[k + 1, 0], out[k + 1, 1] - xp[k + 1, 1]
+        out[k, 0] = xf[k, 0] + c00 * d0 + c01 * d1
+        out[k, 1] = xf[k, 1] + c10 * d0 + c11 * d1
+
+
 def _smooth(t_s: np.ndarray, obs: list, cfg: HindsightConfig) -> HindsightTrack:
-    """Constant-velocity Kalman filter over the track's span, then the RTS smoother."""
+    """The track's smoothed states over its span (compiled, per axis)."""
+    f0, f1 = obs[0][0], obs[-1][0]
+    frames = np.arange(f0, f1 + 1)
+    o = np.asarray(obs, np.float64)  # (K, 4) frame, x, y, r
+    has = np.zeros(len(frames), np.bool_)
+    z = np.zeros((len(frames), 2))
+    idx = o[:, 0].astype(np.int64) - f0
+    has[idx], z[idx] = True, o[:, 1:3]
+    t = np.ascontiguousarray(np.asarray(t_s, np.float64)[frames])
+    out = np.empty((2, len(frames), 2))
+    for ax in range(2):
+        _kf_rts_axis(t, np.ascontiguousarray(z[:, ax]), has, cfg.accel_sigma**2,
+                     cfg.meas_sigma**2, 1.0, out[ax])  # fmt: skip
+    xy = np.stack([out[0, :, 0], out[1, :, 0]], axis=1)
+    v = np.stack([out[0, :, 1], out[1, :, 1]], axis=1)
+    return HindsightTrack(frames, xy, v, float(np.median(o[:, 3])), len(obs))
+
+
+def _smooth_reference(t_s: np.ndarray, obs: list, cfg: HindsightConfig) -> HindsightTrack:
+    """Constant-velocity Kalman filter over the track's span, then the RTS smoother: the dense
+    4-state reference of :func:`_smooth` (numpy matrices, as the textbook writes them)."""
     f0, f1 = obs[0][0], obs[-1][0]
     frames = np.arange(f0, f1 + 1)
     z = {o[0]: (o[1], o[2]) for o in obs}
@@ -240,7 +311,7 @@ def hindsight_obstacles(time_ns, scans, robot, range_max: float,
         ROBOT_YAW,
         ObstacleKind,
         beam_angles,
-    )  # fmt: skip
+    )
 
     cfg = cfg or HindsightConfig()
     time_ns = np.asarray(time_ns, np.int64)
@@ -248,36 +319,34 @@ def hindsight_obstacles(time_ns, scans, robot, range_max: float,
     poses = np.asarray(robot, np.float64)[:, [ROBOT_X, ROBOT_Y, ROBOT_YAW]]
     dets = _detect(scans, poses, range_max, cfg)
     tracks = [t for t in track_detections(t_s, dets, cfg) if t.speed >= cfg.moving_speed]
-    f_n = len(time_ns)
-    ang = beam_angles(scans.shape[1])
-    per: list[np.ndarray] = []
-    for f in range(f_n):
-        rows = []
-        for k, tr in enumerate(tracks):
-            i = f - int(tr.frames[0])
-            if 0 <= i < len(tr.frames):
-                row = np.zeros(OBSTACLE_FIELDS)
-                row[[OBS_ID, OBS_KIND, OBS_X, OBS_Y]] = (k, ObstacleKind.CIRCLE, *tr.xy[i])
-                row[[OBS_SIZE_X, OBS_SIZE_Y]] = 2.0 * tr.radius
-                row[[OBS_VX, OBS_VY, OBS_DYNAMIC, OBS_VISIBLE]] = (*tr.v[i], 1, np.nan)
-                rows.append(row)
-        r = np.asarray(scans[f], np.float64)
-        j = np.flatnonzero(np.isfinite(r) & (r < range_max))
-        a = poses[f, 2] + ang[j]  # world-frame beam directions
-        px, py = poses[f, 0] + r[j] * np.cos(a), poses[f, 1] + r[j] * np.sin(a)
-        if rows:
-            dyn = np.array(rows)
-            d = np.hypot(px[:, None] - dyn[None, :, OBS_X], py[:, None] - dyn[None, :, OBS_Y])
-            far = (d > dyn[None, :, OBS_SIZE_X] / 2 + cfg.static_margin).all(axis=1)
-            j, px, py = j[far], px[far], py[far]
-        st = np.zeros((len(j), OBSTACLE_FIELDS))
-        st[:, OBS_ID], st[:, OBS_KIND] = STATIC_ID_BASE + j, ObstacleKind.CIRCLE
-        st[:, OBS_X], st[:, OBS_Y], st[:, OBS_VISIBLE] = px, py, 1.0
-        per.append(np.concatenate([np.array(rows).reshape(-1, OBSTACLE_FIELDS), st]))
-    m = max((len(p) for p in per), default=0)
-    out = np.full((f_n, max(m, 1), OBSTACLE_FIELDS), np.nan)
-    for f, p in enumerate(per):
-        out[f, : len(p)] = p
+    f_n, n_beams = len(time_ns), scans.shape[1]
+    dyn = np.full((f_n, len(tracks), OBSTACLE_FIELDS), np.nan)  # (F, K, fields)
+    r = np.asarray(scans, np.float64)
+    a = poses[:, 2:3] + beam_angles(n_beams)[None, :]  # (F, N) world-frame beam directions
+    with np.errstate(invalid="ignore"):
+        px, py = poses[:, 0:1] + r * np.cos(a), poses[:, 1:2] + r * np.sin(a)  # (F, N)
+    static = np.isfinite(r) & (r < range_max)  # (F, N) returns
+    for k, tr in enumerate(tracks):  # the track's rows, and the returns that are this obstacle
+        f = tr.frames
+        dyn[f, k] = 0.0  # fields a circle does not use (yaw) are 0, as in the bag's rows
+        dyn[f, k, OBS_ID], dyn[f, k, OBS_KIND] = k, ObstacleKind.CIRCLE
+        dyn[f, k, OBS_X], dyn[f, k, OBS_Y] = tr.xy[:, 0], tr.xy[:, 1]
+        dyn[f, k, OBS_SIZE_X] = dyn[f, k, OBS_SIZE_Y] = 2.0 * tr.radius
+        dyn[f, k, OBS_VX], dyn[f, k, OBS_VY], dyn[f, k, OBS_DYNAMIC] = tr.v[:, 0], tr.v[:, 1], 1
+        dyn[f, k, OBS_VISIBLE] = np.nan  # not judged
+        near = np.hypot(px[f] - tr.xy[:, :1], py[f] - tr.xy[:, 1:]) <= tr.radius + cfg.static_margin
+        static[f] &= ~near
+    st = np.full((f_n, n_beams, OBSTACLE_FIELDS), np.nan)  # (F, N, fields) static points
+    fi, j = np.nonzero(static)
+    st[fi, j] = 0.0  # a still point: size, velocity, yaw 0
+    st[fi, j, OBS_ID], st[fi, j, OBS_KIND] = STATIC_ID_BASE + j, ObstacleKind.CIRCLE
+    st[fi, j, OBS_X], st[fi, j, OBS_Y], st[fi, j, OBS_VISIBLE] = px[fi, j], py[fi, j], 1.0
+    rows = np.concatenate([dyn, st], axis=1)  # (F, K + N, fields)
+    absent = np.isnan(rows[:, :, OBS_X])
+    order = np.argsort(absent, axis=1, kind="stable")  # present rows first, in their order
+    rows = np.take_along_axis(rows, order[:, :, None], axis=1)
+    m = int((~absent).sum(axis=1).max()) if f_n else 0
+    out = rows[:, : max(m, 1)]
     return out, tracks
 
 
