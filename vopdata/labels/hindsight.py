@@ -320,33 +320,39 @@ def hindsight_obstacles(time_ns, scans, robot, range_max: float,
     dets = _detect(scans, poses, range_max, cfg)
     tracks = [t for t in track_detections(t_s, dets, cfg) if t.speed >= cfg.moving_speed]
     f_n, n_beams = len(time_ns), scans.shape[1]
-    dyn = np.full((f_n, len(tracks), OBSTACLE_FIELDS), np.nan)  # (F, K, fields)
     r = np.asarray(scans, np.float64)
     a = poses[:, 2:3] + beam_angles(n_beams)[None, :]  # (F, N) world-frame beam directions
     with np.errstate(invalid="ignore"):
         px, py = poses[:, 0:1] + r * np.cos(a), poses[:, 1:2] + r * np.sin(a)  # (F, N)
     static = np.isfinite(r) & (r < range_max)  # (F, N) returns
+    # Rows as flat (frame, rank) lists, never (frames x tracks): a long recording has many
+    # tracks, each present in few frames. Rank orders a frame's rows: tracks, then beams.
+    n_dyn = sum(len(tr.frames) for tr in tracks)
+    dyn = np.zeros((n_dyn, OBSTACLE_FIELDS))  # fields a circle does not use (yaw) are 0
+    d_frame, d_rank = np.zeros(n_dyn, np.int64), np.zeros(n_dyn, np.int64)
+    at = 0
     for k, tr in enumerate(tracks):  # the track's rows, and the returns that are this obstacle
-        f = tr.frames
-        dyn[f, k] = 0.0  # fields a circle does not use (yaw) are 0, as in the bag's rows
-        dyn[f, k, OBS_ID], dyn[f, k, OBS_KIND] = k, ObstacleKind.CIRCLE
-        dyn[f, k, OBS_X], dyn[f, k, OBS_Y] = tr.xy[:, 0], tr.xy[:, 1]
-        dyn[f, k, OBS_SIZE_X] = dyn[f, k, OBS_SIZE_Y] = 2.0 * tr.radius
-        dyn[f, k, OBS_VX], dyn[f, k, OBS_VY], dyn[f, k, OBS_DYNAMIC] = tr.v[:, 0], tr.v[:, 1], 1
-        dyn[f, k, OBS_VISIBLE] = np.nan  # not judged
+        f, sl = tr.frames, slice(at, at + len(tr.frames))
+        d_frame[sl], d_rank[sl] = f, k
+        dyn[sl, OBS_ID], dyn[sl, OBS_KIND] = k, ObstacleKind.CIRCLE
+        dyn[sl, OBS_X], dyn[sl, OBS_Y] = tr.xy[:, 0], tr.xy[:, 1]
+        dyn[sl, OBS_SIZE_X] = dyn[sl, OBS_SIZE_Y] = 2.0 * tr.radius
+        dyn[sl, OBS_VX], dyn[sl, OBS_VY], dyn[sl, OBS_DYNAMIC] = tr.v[:, 0], tr.v[:, 1], 1
+        dyn[sl, OBS_VISIBLE] = np.nan  # not judged
+        at += len(f)
         near = np.hypot(px[f] - tr.xy[:, :1], py[f] - tr.xy[:, 1:]) <= tr.radius + cfg.static_margin
         static[f] &= ~near
-    st = np.full((f_n, n_beams, OBSTACLE_FIELDS), np.nan)  # (F, N, fields) static points
     fi, j = np.nonzero(static)
-    st[fi, j] = 0.0  # a still point: size, velocity, yaw 0
-    st[fi, j, OBS_ID], st[fi, j, OBS_KIND] = STATIC_ID_BASE + j, ObstacleKind.CIRCLE
-    st[fi, j, OBS_X], st[fi, j, OBS_Y], st[fi, j, OBS_VISIBLE] = px[fi, j], py[fi, j], 1.0
-    rows = np.concatenate([dyn, st], axis=1)  # (F, K + N, fields)
-    absent = np.isnan(rows[:, :, OBS_X])
-    order = np.argsort(absent, axis=1, kind="stable")  # present rows first, in their order
-    rows = np.take_along_axis(rows, order[:, :, None], axis=1)
-    m = int((~absent).sum(axis=1).max()) if f_n else 0
-    out = rows[:, : max(m, 1)]
+    st = np.zeros((len(fi), OBSTACLE_FIELDS))  # a still point: size, velocity, yaw 0
+    st[:, OBS_ID], st[:, OBS_KIND] = STATIC_ID_BASE + j, ObstacleKind.CIRCLE
+    st[:, OBS_X], st[:, OBS_Y], st[:, OBS_VISIBLE] = px[fi, j], py[fi, j], 1.0
+    frame = np.concatenate([d_frame, fi])
+    order = np.lexsort((np.concatenate([d_rank, len(tracks) + j]), frame))
+    frame = frame[order]
+    slot = np.arange(len(frame)) - np.searchsorted(frame, frame)  # place within its frame
+    m = int(slot.max()) + 1 if len(slot) else 1
+    out = np.full((f_n, m, OBSTACLE_FIELDS), np.nan)
+    out[frame, slot] = np.concatenate([dyn, st])[order]
     return out, tracks
 
 
