@@ -21,8 +21,9 @@ from pathlib import Path
 
 import torch
 
-from vopdata.export import export_model, load_exported
+from vopdata.export import export_model
 from vopdata.models import load_model_from_checkpoint, vopnet
+from vopdata.models.runtime import load_exported
 
 
 def _pct(values: list[float], q: float) -> float:

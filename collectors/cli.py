@@ -9,8 +9,8 @@ from __future__ import annotations
 
 import argparse
 import functools
-import importlib
 
+from vopdata.extras import register_verbs
 from vopdata.io.lock import add_lock_timeout, dataset_lock
 
 __all__ = ["COLLECTORS", "register"]
@@ -30,15 +30,8 @@ def register(subparsers) -> None:
         description="Produce a dataset folder of shards with one of the collectors.",
     )
     sub = p.add_subparsers(dest="collector", metavar="COLLECTOR")
-    for module in COLLECTORS.values():
-        try:
-            mod = importlib.import_module(module)
-        except ModuleNotFoundError as exc:
-            # A collector whose optional extra is missing simply is not offered.
-            if exc.name in {"mujoco", "torch", "ray", "rosbags"}:
-                continue
-            raise
-        mod.register(sub)
+    # A collector whose optional extra is missing simply is not offered (its REQUIRES).
+    register_verbs(sub, COLLECTORS.values())
     for name, collector in sub.choices.items():
         # One writer per dataset folder, for every collector: taken here, around its verb.
         add_lock_timeout(collector)

@@ -2,7 +2,8 @@
 and the checkpoint loader.
 
 :mod:`vopdata.models.runtime` (devices, AMP, batched prediction, one loader for checkpoints and
-exports) is imported on its own, since it needs :mod:`vopdata.export`.
+exports, :func:`~vopdata.models.runtime.load_exported`) is imported on its own. The models read
+exports; :mod:`vopdata.export` only writes them (it imports this package, never the reverse).
 """
 
 from .checkpoint import (

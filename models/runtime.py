@@ -8,8 +8,12 @@ evaluation share, and one loader for every file a model comes in.
 
 from __future__ import annotations
 
+import contextlib
+import json
 import os
+import warnings
 import zipfile
+from collections.abc import Iterator
 from contextlib import nullcontext
 from dataclasses import dataclass
 from pathlib import Path
@@ -21,13 +25,20 @@ import torch
 from vopdata.errors import CheckpointError, ConfigError
 
 __all__ = [
+    "METADATA_FILE",
     "PREDICT_BATCH",
     "Predictor",
     "amp_context",
+    "load_exported",
     "load_predictor",
     "predict",
+    "quiet_torchscript",
     "resolve_device",
 ]
+
+METADATA_FILE = "vopdata.json"  # an export's JSON in ``_extra_files`` / ``extra_files``
+# Matches PyTorch's "`torch.jit.script` is deprecated ..." family of warnings.
+_JIT_DEPRECATION = r"`torch\.jit\.[A-Za-z_]+` is deprecated"
 
 
 def resolve_device(name: str, local_rank: int = 0) -> torch.device:
@@ -180,6 +191,47 @@ class Predictor:
         return np.concatenate(outs)
 
 
+@contextlib.contextmanager
+def quiet_torchscript() -> Iterator[None]:
+    """Silences TorchScript's deprecation warnings (and only those): exporting and loading."""
+    with warnings.catch_warnings():
+        warnings.filterwarnings("ignore", message=_JIT_DEPRECATION, category=DeprecationWarning)
+        yield
+
+
+def load_exported(
+    path: str | Path, *, map_location: str | torch.device = "cpu"
+) -> tuple[torch.nn.Module, dict[str, Any]]:
+    """Loads an export written by :func:`vopdata.export.export_model`: ``(module, metadata)``.
+
+    A ``.pt2`` path is read with ``torch.export.load`` (the returned module is
+    ``program.module()``); anything else with ``torch.jit.load`` (its deprecation warning is
+    silenced).
+
+    Raises:
+        CheckpointError: the file is missing, unreadable, or carries no vopdata metadata.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise CheckpointError(f"{path}: no such exported model")
+    extra = {METADATA_FILE: ""}
+    try:
+        if path.suffix == ".pt2":
+            program = torch.export.load(path, extra_files=extra)
+            module = program.module()
+        else:
+            with quiet_torchscript():
+                module = torch.jit.load(str(path), map_location=map_location, _extra_files=extra)
+    except (RuntimeError, ValueError, OSError) as exc:
+        first = (str(exc).strip().splitlines() or [type(exc).__name__])[0]
+        raise CheckpointError(f"{path}: not a loadable exported model ({first[:200]})") from exc
+    raw = extra[METADATA_FILE]
+    if not raw:
+        raise CheckpointError(f"{path}: no {METADATA_FILE} metadata; not a vopdata export")
+    meta = json.loads(raw.decode() if isinstance(raw, bytes) else raw)
+    return module, meta
+
+
 def _is_torchscript(path: Path) -> bool:
     """TorchScript archives hold ``code/``; ``torch.save`` checkpoints hold only ``data.pkl``."""
     try:
@@ -211,8 +263,6 @@ def load_predictor(path: str | os.PathLike, *, map_location: Any = "cpu") -> Pre
             "written by `vopdata export`"
         )
     if path.suffix == ".pt2" or _is_torchscript(path):
-        from vopdata.export import load_exported
-
         if path.suffix == ".pt2":
             device = torch.device("cpu")
         module, meta = load_exported(path, map_location=device)

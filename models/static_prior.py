@@ -204,7 +204,7 @@ def static_prior(
             return static_prior_dense(scan, cos_b, sin_b, cos_u, sin_u, range_max, v_max,
                                       horizon, robot_radius)  # fmt: skip
         if torch.compiler.is_compiling():  # the near pairs' count varies: run it eagerly
-            return _outside_graph(scan, cos_b, sin_b, cos_u, sin_u, range_max, v_max, horizon,
+            return _outside_graph()(scan, cos_b, sin_b, cos_u, sin_u, range_max, v_max, horizon,
                                   robot_radius, window, chunk)  # fmt: skip
     b, n = scan.shape
     rho = scan.to(torch.float64)  # (B, N) metres
@@ -237,8 +237,16 @@ def static_prior(
     return _speeds(h, hit, rho, horizon, v_max, robot_radius)
 
 
-# torch.compile calls this: a graph break, then the windowed prior runs eagerly.
-_outside_graph = torch.compiler.disable(static_prior)
+_EAGER: list = []  # static_prior wrapped by torch.compiler.disable, made on first use
+
+
+def _outside_graph():
+    """:func:`static_prior` behind ``torch.compiler.disable``: under ``torch.compile``, a graph
+    break, then the windowed prior runs eagerly. Made on first use, since the wrapper imports
+    ``torch._dynamo`` (1.3 s), which only a compile needs."""
+    if not _EAGER:
+        _EAGER.append(torch.compiler.disable(static_prior))
+    return _EAGER[0]
 
 
 class StaticPriorVOPNet(VOPNet):

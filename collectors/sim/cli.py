@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
-__all__ = ["register", "run_sim"]
+__all__ = ["REQUIRES", "register", "run_sim"]
+
+REQUIRES = ("mujoco",)  # vopdata.extras: `collect sim` is offered only with it
 
 
 def register(sub) -> None:

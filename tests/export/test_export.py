@@ -14,9 +14,10 @@ from warncapture import captured
 
 from vopdata.cli import main as cli_main
 from vopdata.errors import CheckpointError, ConfigError
-from vopdata.export import METADATA_FILE, export_checkpoint, export_model, load_exported
+from vopdata.export import METADATA_FILE, export_checkpoint, export_model
 from vopdata.models import VOPNetConfig, vopnet
 from vopdata.models.checkpoint import CHECKPOINT_FORMAT, CHECKPOINT_VERSION
+from vopdata.models.runtime import load_exported
 
 BEAMS, HISTORY, DIRECTIONS = 64, 3, 16
 

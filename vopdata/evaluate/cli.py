@@ -6,8 +6,6 @@ import argparse
 import json
 import sys
 
-from vopdata.evaluate.core import BASELINES
-
 __all__ = ["register", "run"]
 
 
@@ -46,7 +44,6 @@ def register(subparsers) -> argparse.ArgumentParser:
         "--baseline",
         action="append",
         default=None,
-        choices=BASELINES,
         metavar="NAME",
         help="also evaluate this baseline (static or cluster); repeatable",
     )
@@ -67,13 +64,18 @@ def register(subparsers) -> argparse.ArgumentParser:
 
 def run(args: argparse.Namespace) -> int:
     from vopdata.errors import ConfigError
-    from vopdata.evaluate.core import evaluate, format_report
+    from vopdata.evaluate.core import BASELINES, evaluate, format_report
 
     if args.batch_size < 1:
         raise ConfigError(f"--batch-size: must be >= 1, got {args.batch_size}")
     if args.max_samples is not None and args.max_samples < 1:
         raise ConfigError(f"--max-samples: must be >= 1, got {args.max_samples}")
     picked = tuple(dict.fromkeys(args.baseline or ()))
+    for name in picked:  # checked here, not by argparse, so that the parser needs no core
+        if name not in BASELINES:
+            raise ConfigError(
+                f"--baseline: unknown baseline {name!r}; known: {', '.join(BASELINES)}"
+            )
     baselines = BASELINES if args.baselines else picked
     result = evaluate(
         args.ckpt,

@@ -4,7 +4,9 @@ from __future__ import annotations
 
 import argparse
 
-__all__ = ["register", "run"]
+__all__ = ["REQUIRES", "register", "run"]
+
+REQUIRES = ("torch",)  # vopdata.extras: `export` is offered only with it
 
 _HELP = """Export a trained VOP-Net checkpoint for deployment.
 

@@ -22,17 +22,15 @@ Deprecation warnings: PyTorch 2.13 marks ``torch.jit.*`` as deprecated in favour
 ``torch.export``. The exporter silences those warnings while it runs; TorchScript still works
 and is what libtorch on a Jetson loads. ``torch.jit.load`` itself warns in user code; wrap it in
 ``warnings.catch_warnings()`` with ``warnings.simplefilter("ignore", DeprecationWarning)``, or
-use :func:`load_exported`. ``format="export"`` additionally writes a ``torch.export`` program
+use :func:`vopdata.models.runtime.load_exported` (this stage only writes). ``format="export"`` additionally writes a ``torch.export`` program
 (``.pt2``, load with ``torch.export.load(path).module()``), the format PyTorch recommends.
 """
 
 from __future__ import annotations
 
-import contextlib
 import copy
 import io
 import json
-import warnings
 from pathlib import Path
 from typing import Any
 
@@ -40,8 +38,9 @@ import torch
 from torch import nn
 
 from vopdata import __version__
-from vopdata.errors import CheckpointError, ConfigError
+from vopdata.errors import ConfigError
 from vopdata.io.outputs import check_output, write_bytes_atomic
+from vopdata.models.runtime import METADATA_FILE, quiet_torchscript
 
 __all__ = [
     "EXPORT_FORMATS",
@@ -51,23 +50,10 @@ __all__ = [
     "export_checkpoint",
     "export_model",
     "fold_batchnorm",
-    "load_exported",
 ]
 
 EXPORT_FORMATS = ("torchscript", "export")
-METADATA_FILE = "vopdata.json"  # name of the JSON in ``_extra_files`` / ``extra_files``
 EXPORT_SCHEMA = "vopdata-vopnet-export/1"  # bumped when the metadata or I/O contract changes
-
-# Matches PyTorch's "`torch.jit.script` is deprecated ..." family of warnings.
-_JIT_DEPRECATION = r"`torch\.jit\.[A-Za-z_]+` is deprecated"
-
-
-@contextlib.contextmanager
-def _quiet_torchscript():
-    """Silences TorchScript's deprecation warnings (and only those) while exporting."""
-    with warnings.catch_warnings():
-        warnings.filterwarnings("ignore", message=_JIT_DEPRECATION, category=DeprecationWarning)
-        yield
 
 
 def fold_batchnorm(model: nn.Module) -> nn.Module:
@@ -223,7 +209,7 @@ def export_model(
         net = net.half()
     examples = _example_inputs(model)
 
-    with _quiet_torchscript():
+    with quiet_torchscript():
         scripted = torch.jit.freeze(torch.jit.script(net))
         _atomic_write(
             out_path,
@@ -262,36 +248,3 @@ def export_checkpoint(
         raise ConfigError(f"format: must be one of {', '.join(EXPORT_FORMATS)}, got {format!r}")
     model, ckpt = load_model_from_checkpoint(ckpt_path)
     return export_model(model, out_path, format=format, half=half, checkpoint=ckpt)
-
-
-def load_exported(
-    path: str | Path, *, map_location: str | torch.device = "cpu"
-) -> tuple[torch.nn.Module, dict[str, Any]]:
-    """Loads an export written by :func:`export_model`: ``(module, metadata)``.
-
-    A ``.pt2`` path is read with ``torch.export.load`` (the returned module is
-    ``program.module()``); anything else with ``torch.jit.load`` (its deprecation warning is
-    silenced).
-
-    Raises:
-        CheckpointError: the file is missing, unreadable, or carries no vopdata metadata.
-    """
-    path = Path(path)
-    if not path.is_file():
-        raise CheckpointError(f"{path}: no such exported model")
-    extra = {METADATA_FILE: ""}
-    try:
-        if path.suffix == ".pt2":
-            program = torch.export.load(path, extra_files=extra)
-            module = program.module()
-        else:
-            with _quiet_torchscript():
-                module = torch.jit.load(str(path), map_location=map_location, _extra_files=extra)
-    except (RuntimeError, ValueError, OSError) as exc:
-        first = (str(exc).strip().splitlines() or [type(exc).__name__])[0]
-        raise CheckpointError(f"{path}: not a loadable exported model ({first[:200]})") from exc
-    raw = extra[METADATA_FILE]
-    if not raw:
-        raise CheckpointError(f"{path}: no {METADATA_FILE} metadata; not a vopdata export")
-    meta = json.loads(raw.decode() if isinstance(raw, bytes) else raw)
-    return module, meta
