@@ -1,9 +1,15 @@
-"""No import circles between the package's modules, function-level imports included.
+"""No import circles between the package's modules or between its packages, function-level
+imports included.
 
 Circles hide easily behind imports inside functions, which work until the day a module is
 imported in another order. This reads every module of the installed tree (``vopdata/``,
-``collectors/``, ``models/``) with ``ast`` and fails on any circle, naming it. Imports under
-``if TYPE_CHECKING:`` run only for type checkers and do not count.
+``collectors/``, ``models/``) with ``ast`` and fails on any circle, naming it, at two levels:
+between modules, and between packages (``vopdata.io``, ``vopdata.models``, ...; a top-level
+module such as ``vopdata.schema`` is its own), where an import of ``vopdata.x.y`` anywhere in
+package ``a`` is a tie ``a -> vopdata.x``: two packages that import each other, even through
+different modules, are one circle (``vopdata.models`` <-> ``vopdata.export`` was one). Imports
+under ``if TYPE_CHECKING:`` run only for type checkers and do not count, except in a lazy
+package face (:mod:`vopdata.lazy`), which runs them on first use.
 """
 
 from __future__ import annotations
@@ -29,6 +35,8 @@ def _modules() -> dict[str, Path]:
 
 def _type_checking_lines(tree: ast.AST) -> set[int]:
     lines: set[int] = set()
+    if any(isinstance(n, ast.Name) and n.id == "lazy_face" for n in ast.walk(tree)):
+        return lines  # a lazy face: its TYPE_CHECKING imports run when a name is first read
     for node in ast.walk(tree):
         if isinstance(node, ast.If):
             t = node.test
@@ -77,6 +85,20 @@ def import_graph() -> dict[str, set[str]]:
                 deps |= _targets(mod, path.name == "__init__.py", node, mods)
         graph[mod] = deps
     return graph
+
+
+def package_of(module: str) -> str:
+    """``vopdata.io.shard`` -> ``vopdata.io``; a top-level module (``vopdata.schema``) is its own."""
+    return ".".join(module.split(".")[:2])
+
+
+def package_graph(graph: dict[str, set[str]]) -> dict[str, set[str]]:
+    """package -> the other packages that any of its modules imports (anywhere in its body)."""
+    out: dict[str, set[str]] = {}
+    for mod, deps in graph.items():
+        a = package_of(mod)
+        out.setdefault(a, set()).update(package_of(d) for d in deps if package_of(d) != a)
+    return out
 
 
 def find_cycles(graph: dict[str, set[str]]) -> list[list[str]]:
@@ -130,6 +152,40 @@ def test_the_package_has_no_import_circle():
     assert len(graph) > 60, "the walk found too few modules; is ROOTS right?"
     cycles = find_cycles(graph)
     assert not cycles, "import circles: " + "; ".join(" -> ".join(c) for c in cycles)
+
+
+def test_no_two_packages_import_each_other():
+    packages = package_graph(import_graph())
+    assert {"vopdata.io", "vopdata.models", "vopdata.export", "vopdata.collectors"} <= set(packages)
+    cycles = find_cycles(packages)
+    assert not cycles, "package circles: " + "; ".join(" -> ".join(c) for c in cycles)
+
+
+def test_package_ties_join_different_modules():
+    # models.runtime -> export.core and export.core -> models.vopnet: no circle between the
+    # modules, one between the packages (the tie this check was added for).
+    graph = {
+        "vopdata.models.runtime": {"vopdata.export.core"},
+        "vopdata.models.vopnet": set(),
+        "vopdata.export.core": {"vopdata.models.vopnet", "vopdata.schema"},
+        "vopdata.schema": set(),
+    }
+    assert find_cycles(graph) == []
+    assert package_graph(graph)["vopdata.export"] == {"vopdata.models", "vopdata.schema"}
+    assert find_cycles(package_graph(graph)) == [
+        ["vopdata.export", "vopdata.models", "vopdata.export"]
+    ]
+
+
+def test_a_lazy_face_counts_its_type_checking_imports():
+    face = ast.parse(
+        "from typing import TYPE_CHECKING\n"
+        "__getattr__, __dir__ = lazy_face(__name__, __file__)\n"
+        "if TYPE_CHECKING:\n    from vopdata.y import f\n"
+    )
+    assert _type_checking_lines(face) == set()
+    plain = ast.parse("from typing import TYPE_CHECKING\nif TYPE_CHECKING:\n    import vopdata.y\n")
+    assert _type_checking_lines(plain) == {3}
 
 
 def test_the_check_finds_a_circle_and_names_it():
