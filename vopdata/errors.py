@@ -6,6 +6,21 @@ line and exits non-zero, without a traceback. Messages name the file (or argumen
 
 from __future__ import annotations
 
+__all__ = [
+    "VopdataError",
+    "ConfigError",
+    "SchemaVersionError",
+    "ShardError",
+    "CdrError",
+    "DamagedShardError",
+    "DatasetError",
+    "DamagedDataError",
+    "OutputError",
+    "ScenarioError",
+    "CheckpointError",
+    "MeshError",
+]
+
 
 class VopdataError(Exception):
     """Base of every error vopdata raises on purpose."""
@@ -21,6 +36,14 @@ class SchemaVersionError(VopdataError):
 
 class ShardError(VopdataError):
     """A shard file is unreadable: wrong kind of file, truncated or corrupt."""
+
+
+class CdrError(ShardError, ValueError):
+    """Bytes that cannot be a CDR message of the given type (a length runs past the end).
+
+    Raised by :mod:`vopdata.io.cdr`, which does not know the file: the shard reader catches it
+    and names the shard. Still a ``ValueError``, as it was before it joined the hierarchy.
+    """
 
 
 class DamagedShardError(ShardError):

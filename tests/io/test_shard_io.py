@@ -464,3 +464,16 @@ def test_a_shard_too_long_to_join_is_named():
     env, t = np.zeros(2, np.int64), np.array([0, 5 * 3600 * 10**9], np.int64)  # 5 hours apart
     with pytest.raises(ShardError, match=r"^long\.mcap: spans more than 4\.8 hours"):
         _join(Path("long.mcap"), env, t, env[:1], t[:1], np.zeros(1, np.int64))
+
+
+def test_malformed_cdr_is_a_shard_error_of_the_one_hierarchy():
+    from vopdata.errors import CdrError, VopdataError
+    from vopdata.io import cdr
+
+    # A LaserScan whose frame_id length runs past the end of the message.
+    data = cdr.CDR_LE_HEADER + bytes(8) + (10_000).to_bytes(4, "little") + b"x"
+    with pytest.raises(CdrError, match="runs past") as info:
+        cdr.layout_of_message(schema.SCAN, data)
+    assert isinstance(info.value, ShardError) and isinstance(info.value, VopdataError)
+    assert isinstance(info.value, ValueError)  # what it was before it joined the hierarchy
+    assert cdr.CdrError is CdrError

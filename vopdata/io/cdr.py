@@ -17,12 +17,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from vopdata import schema
+from vopdata.errors import CdrError  # raised here; a ShardError of the one hierarchy
 
 CDR_LE_HEADER = b"\x00\x01\x00\x00"
-
-
-class CdrError(ValueError):
-    """Bytes that cannot be a message of the given type (a length runs past the end)."""
 
 
 _DTYPES = {
