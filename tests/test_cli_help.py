@@ -45,3 +45,23 @@ def test_every_verb_and_flag_is_described_with_its_default():
 def test_top_level_help_says_what_the_tool_does():
     text = build_parser().format_help()
     assert "``" not in text and "safe velocity region" in text
+
+
+def test_the_command_table_names_the_verbs_each_module_registers():
+    # `vopdata VERB` imports VERB's module alone through this table: a verb missing from it
+    # would still work (every module registers when none matches) but pay for all of them.
+    import importlib
+
+    from vopdata.cli import _COMMAND_MODULES
+
+    for module, verbs in _COMMAND_MODULES.items():
+        sub = argparse.ArgumentParser().add_subparsers()
+        importlib.import_module(module).register(sub)
+        assert tuple(sub.choices) == verbs, module
+    every = [v for verbs in _COMMAND_MODULES.values() for v in verbs]
+    assert len(every) == len(set(every))
+    assert set(build_parser().get_default("available_commands")) <= set(every)
+    # One verb's parser holds that module's verbs only, and still runs the same function.
+    only = build_parser("info")
+    assert only.get_default("available_commands") is None
+    assert only.parse_args(["info", "x"]).func is build_parser().parse_args(["info", "x"]).func
