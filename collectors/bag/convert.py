@@ -231,8 +231,8 @@ def _open_reader(path: Path):
 
     if not path.exists():
         raise ShardError(f"{path}: no such bag file or folder")
-    reader = AnyReader([path], default_typestore=bag_typestore())
-    try:
+    try:  # a folder without metadata.yaml fails in the constructor already
+        reader = AnyReader([path], default_typestore=bag_typestore())
         reader.open()
     except VopdataError:
         raise

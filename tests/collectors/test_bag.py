@@ -147,6 +147,11 @@ def test_truncated_bag_is_one_line(tmp_path, capsys):
     junk.write_bytes(b"not a bag at all" * 10)
     with pytest.raises(ShardError, match="junk.bag"):
         convert_bags(BagConfig(paths=(str(junk),), out=str(tmp_path / "x")))
+    # A folder that is no ROS 2 bag (no metadata.yaml): rosbags fails in its constructor.
+    folder = tmp_path / "not_a_bag"
+    folder.mkdir()
+    err = _one_line_error(capsys, [str(folder), "--out", str(tmp_path / "x")])
+    assert str(folder) in err and "not a readable ROS bag" in err
 
 
 # --- the shared real bags --------------------------------------------------------------------

@@ -17,7 +17,13 @@ from pathlib import Path
 import numpy as np
 
 from vopdata import schema
-from vopdata.errors import DamagedDataError, DamagedShardError, DatasetError, ShardError
+from vopdata.errors import (
+    ConfigError,
+    DamagedDataError,
+    DamagedShardError,
+    DatasetError,
+    ShardError,
+)
 from vopdata.io import cdr
 from vopdata.io.dataset import MANIFEST, list_shards, read_manifest, sha256_file
 from vopdata.io.footprints import align_footprints
@@ -592,11 +598,12 @@ def load_samples(
         skip_damaged: use the readable part of damaged shards instead of refusing them.
 
     Raises:
+        ConfigError: ``history`` < 1.
         DamagedDataError: a shard is damaged and ``skip_damaged`` is False.
         DatasetError: no shards, or the shards' scan geometries differ.
     """
     if history < 1:
-        raise ValueError(f"history: must be >= 1, got {history}")
+        raise ConfigError(f"history: must be >= 1, got {history}")
     files = [f for p in ([paths] if isinstance(paths, (str, os.PathLike)) else paths)
              for f in list_shards(p)]  # fmt: skip
     if not files:
