@@ -18,7 +18,6 @@ package's namespace. ``tests/test_cli_imports.py`` checks every face against its
 
 from __future__ import annotations
 
-import ast
 import importlib
 import importlib.util
 import sys
@@ -36,6 +35,8 @@ def face_names(package: str, init_file: str | Path) -> dict[str, str]:
         package: the package's ``__name__``.
         init_file: its ``__init__.py``.
     """
+    import ast  # here: a face's first use pays for it, not every import of the package
+
     tree = ast.parse(Path(init_file).read_text(encoding="utf-8"))
     names: dict[str, str] = {}
     for node in tree.body:
