@@ -88,7 +88,7 @@ def import_graph() -> dict[str, set[str]]:
 
 
 def package_of(module: str) -> str:
-    """``vopdata.io.shard`` -> ``vopdata.io``; a top-level module (``vopdata.schema``) is its own."""
+    """``vopdata.io.shard`` -> ``vopdata.io``; a top-level module (``vopdata.schema``) is one."""
     return ".".join(module.split(".")[:2])
 
 

@@ -22,8 +22,9 @@ Deprecation warnings: PyTorch 2.13 marks ``torch.jit.*`` as deprecated in favour
 ``torch.export``. The exporter silences those warnings while it runs; TorchScript still works
 and is what libtorch on a Jetson loads. ``torch.jit.load`` itself warns in user code; wrap it in
 ``warnings.catch_warnings()`` with ``warnings.simplefilter("ignore", DeprecationWarning)``, or
-use :func:`vopdata.models.runtime.load_exported` (this stage only writes). ``format="export"`` additionally writes a ``torch.export`` program
-(``.pt2``, load with ``torch.export.load(path).module()``), the format PyTorch recommends.
+use :func:`vopdata.models.runtime.load_exported` (this stage only writes). ``format="export"``
+additionally writes a ``torch.export`` program (``.pt2``, load with
+``torch.export.load(path).module()``), the format PyTorch recommends.
 """
 
 from __future__ import annotations
