@@ -69,11 +69,11 @@ def test_info_validate_and_label_import_no_torch(synthetic_dataset, capsys):
     assert len(json.loads(capsys.readouterr().out)["label_sets"]) == 1
 
 
-def test_every_verb_but_train_registers_without_heavy_imports():
-    # `train`'s parser (vopdata/train/cli.py) still imports torch; `vopdata --help` registers
-    # it too, so it is left out here until that module is light.
+def test_every_verb_registers_without_heavy_imports():
+    # `vopdata --help` registers all of them, train's parser included. `train --help` alone is
+    # left out: it lists each model's summary from vopdata.models, which is torch.
     verbs = ["info", "validate", "label", "collect", "eval", "export", "viz", "demo"]
-    argvs = [[v, "--help"] for v in verbs] + [["collect", "sim", "--help"]]
+    argvs = [["--help"]] + [[v, "--help"] for v in verbs] + [["collect", "sim", "--help"]]
     for r in _run(argvs):
         assert r["rc"] == 0, r
         assert r["heavy"] == [], f"vopdata {' '.join(r['argv'])} imported {r['heavy']}"

@@ -121,16 +121,12 @@ def test_selection_imports_no_torch():
 
 
 def test_eval_baseline_static_through_its_command_line_imports_no_torch(chained):
-    # The eval verb as `vopdata` registers it; vopdata.cli itself is left out here because it
-    # registers every verb, and those are made lazy elsewhere (issue 25, item 3).
+    # Through `vopdata`'s own entry point, as a user runs it.
     got = _python(
         """
-        import argparse, json, sys
-        from vopdata.evaluate import cli
-        parser = argparse.ArgumentParser(prog="vopdata")
-        cli.register(parser.add_subparsers(dest="command"))
-        args = parser.parse_args(["eval", "baseline:static", sys.argv[1], "--json"])
-        rc = args.func(args)
+        import json, sys
+        from vopdata import cli
+        rc = cli.main(["eval", "baseline:static", sys.argv[1], "--json"])
         loaded = [m for m in sys.modules if m == "torch" or m.startswith("torch.")]
         print(json.dumps({"rc": rc, "torch": loaded}))
         """,

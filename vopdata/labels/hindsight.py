@@ -5,7 +5,7 @@ frames before it. Offline the whole episode is there, so each moving obstacle is
 *and backward*:
 
 1. **Detect**: every scan is cut into clusters at range jumps and a circle is fitted to each
-   small cluster (baseline 2's detection step, :func:`~vopdata.evaluate.baselines.cluster_scan`,
+   small cluster (baseline 2's detection step, :func:`~vopdata.detect.cluster_scan`,
    compiled and batched), moved into the world frame by the robot pose of its frame.
 2. **Associate** over the episode, frame by frame: each live track's constant-velocity
    prediction takes its nearest detection within ``gate_m`` (greedy, nearest pairs first); an
@@ -45,7 +45,7 @@ SUFFIX = "_hindsight"  # a hindsight label set's id: the label config's id and t
 
 
 def _cluster_config():
-    from vopdata.evaluate.baselines import ClusterTrackConfig
+    from vopdata.detect import ClusterTrackConfig
 
     return ClusterTrackConfig()
 
@@ -263,7 +263,7 @@ def track_detections(t_s: np.ndarray, dets: list[np.ndarray],
 
 def _detect(scans, poses, range_max: float, cfg: HindsightConfig) -> list[np.ndarray]:
     """Per frame (k, 3) world-frame circles (baseline 2's detection, batched)."""
-    from vopdata.evaluate.baselines import _beam_trig, _cluster_rows
+    from vopdata.detect import _beam_trig, _cluster_rows
 
     c = cfg.cluster
     u = len(scans)

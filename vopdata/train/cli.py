@@ -18,7 +18,9 @@ import signal
 
 from vopdata.train.config import STREAM_ABOVE_BYTES, StreamConfig
 
-__all__ = ["add_arguments", "register", "run", "config_from_args"]
+__all__ = ["REQUIRES", "add_arguments", "register", "run", "config_from_args"]
+
+REQUIRES = ("torch",)  # vopdata.extras: `train` is offered only with it
 
 
 class _ModelFlag(argparse.Action):
