@@ -59,13 +59,14 @@ class CollectConfig:
         depth: overrides ``depth.enabled`` (record the recipe's depth camera).
         ray_address: run chains as Ray tasks on this cluster (``auto``, an address, ``local``).
         label: label the dataset after collecting.
-        driver: overrides the recipe's driver: ``basic``, a ``.pt`` TorchScript file, or
-            ``module:function``.
+        driver: overrides the recipe's driver: ``basic``, ``vo`` (with ``predictor``), a
+            ``.pt`` TorchScript file, or ``module:function``.
         chain_shards, warmup_steps: see the module docstring.
         initial_level: overrides ``curriculum.initial_level`` (a level or ``"uniform"``).
         replay_data: overrides ``motion.replay.data``, the track file of a ``replay`` scenario.
         predictor: with a TorchScript ``driver``, the VOP-Net export whose prediction the policy
-            reads (a ``policy`` driver: see ``collectors/sim/drivers.py``).
+            reads (a ``policy`` driver: see ``collectors/sim/drivers.py``); with ``vo``, the
+            region source (a checkpoint, an export, ``gt``, ``baseline:static|cluster``).
         progress: show progress bars.
     """
 
@@ -169,7 +170,9 @@ def plan_run(cfg: CollectConfig) -> RunPlan:
     if cfg.driver is not None:
         sc = replace(sc, driver=_driver_override(cfg.driver, sc, cfg.predictor))
     elif cfg.predictor is not None:
-        raise ConfigError("--predictor: goes with --driver POLICY.pt, the policy that reads it")
+        raise ConfigError(
+            "--predictor: goes with --driver POLICY.pt (the policy that reads it) or --driver vo"
+        )
     if cfg.initial_level is not None:
         lv = cfg.initial_level
         if lv != "uniform":
@@ -218,6 +221,8 @@ def plan_run(cfg: CollectConfig) -> RunPlan:
 def _driver_override(spec: str, sc: Scenario, predictor: str | None = None):
     from vopdata.collectors.sim.scenario import DriverConfig
 
+    if spec == "vo":
+        return _vo_override(sc, predictor)
     if predictor is not None:
         if not spec.endswith((".pt", ".pth", ".ts", ".jit")) or not Path(spec).is_file():
             raise ConfigError(
@@ -242,6 +247,27 @@ def _driver_override(spec: str, sc: Scenario, predictor: str | None = None):
     raise ConfigError(
         f"--driver: expected basic, a TorchScript .pt file or module:function, got {spec!r}"
     )
+
+
+def _vo_override(sc: Scenario, predictor: str | None):
+    """``--driver vo --predictor P``; the recipe's own vo params (speed, ...) are kept."""
+    from vopdata.collectors.sim.drivers import VO_SOURCES
+    from vopdata.collectors.sim.scenario import DriverConfig
+
+    if predictor is None:
+        raise ConfigError(
+            "--driver vo: needs --predictor P (a checkpoint, an export, gt, baseline:static or "
+            "baseline:cluster)"
+        )
+    if predictor not in VO_SOURCES:
+        if predictor.startswith("baseline:"):
+            raise ConfigError(f"--predictor {predictor}: unknown; known: {', '.join(VO_SOURCES)}")
+        if not Path(predictor).is_file():
+            raise ConfigError(f"--predictor {predictor}: no such file (or gt, baseline:static, "
+                              "baseline:cluster)")  # fmt: skip
+        predictor = str(Path(predictor).resolve())
+    params = dict(sc.driver.params) if sc.driver.kind == "vo" else {}
+    return DriverConfig("vo", None, params | {"predictor": predictor})
 
 
 def _make_driver(plan: RunPlan):

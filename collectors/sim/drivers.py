@@ -55,6 +55,10 @@ __all__ = [
     "BasicDriver",
     "CallableDriver",
     "TorchScriptDriver",
+    "PolicyDriver",
+    "VODriver",
+    "VODriverParams",
+    "nearest_safe_velocity",
     "make_driver",
     "observation_size",
 ]
@@ -69,13 +73,26 @@ def observation_size(beams: int) -> int:
 class Observation:
     """What every driver sees at one instant, for ``E`` envs.
 
+    The sim also hands over its privileged state of the instant (None when a caller builds an
+    observation by hand): predictor-guided drivers read the logged scans and poses, as
+    training does, and the ``gt`` region reads the obstacles.
+
     Attributes:
         vector: (E, B + 5) float32, the documented layout above.
         range_max: the LiDAR's max range (missing returns are written as this in ``vector``).
+        scans: (E, B) float32 ranges as logged, m, robot frame; +inf = no return.
+        robot: (E, ROBOT_FIELDS) world-frame robot rows (x, y, yaw, vx, vy, wz).
+        obstacles: (E, M, OBSTACLE_FIELDS) world-frame obstacle rows.
+        footprints: (E, M, K, 2) vertices of the POLYGON rows; filled only for a driver whose
+            ``wants_footprints`` is True (None otherwise, and without mesh obstacles).
     """
 
     vector: np.ndarray
     range_max: float
+    scans: np.ndarray | None = None
+    robot: np.ndarray | None = None
+    obstacles: np.ndarray | None = None
+    footprints: np.ndarray | None = None
 
     @property
     def beams(self) -> int:
@@ -96,6 +113,8 @@ class Observation:
 
 class Driver:
     """Base class: ``act`` maps an observation to commands; ``reset`` starts new episodes."""
+
+    wants_footprints = False  # the sim fills Observation.footprints (mesh pieces) if True
 
     def reset(self, mask: np.ndarray, rng: np.random.Generator) -> None:
         """Episodes start in the envs where ``mask`` (E,) is True."""
@@ -347,9 +366,9 @@ class PolicyDriver(Driver):
     input is the wrapped observation of ``vopdata.envs.VOPNetWrapper`` (the table in
     :mod:`vopdata.policy`): the sim's observation vector, then the predictor's (d, 2) region,
     row-major. The driver keeps each env's scan history (a :class:`vopdata.policy.HistoryBuffer`
-    whose first frame repeats at an episode's start, as in training) and runs the predictor
-    batched over the envs every step. Its history is part of its state, so collection resumes
-    exactly.
+    whose first frame repeats at an episode's start, as in training; with the robot's
+    world-frame poses for an ego-motion predictor) and runs the predictor batched over the envs
+    every step. Its history is part of its state, so collection resumes exactly.
 
     Args:
         path: the policy's TorchScript file.
@@ -358,35 +377,343 @@ class PolicyDriver(Driver):
     """
 
     def __init__(self, path: str | Path, predictor: str | Path, envs: int) -> None:
-        from vopdata.policy import HistoryBuffer, load_predictor
-
         self.policy = TorchScriptDriver(path)
-        self.predictor = load_predictor(predictor)
-        if self.predictor.ego_motion:
-            raise ConfigError(
-                f"driver.params.predictor: {predictor} warps scans by odometry (ego-motion), "
-                "which a driver's observation does not carry; export a model without --ego-motion"
-            )
-        self.history = HistoryBuffer(envs, self.predictor.history, self.predictor.beams)
+        self.source = _ModelRegions(str(predictor), envs)
+        self.predictor = self.source.predictor
+        self.history = self.source.history
         self._new = np.ones(envs, dtype=bool)  # envs whose next frame starts an episode
 
     def reset(self, mask, rng) -> None:
         self._new |= np.asarray(mask, bool)
 
     def act(self, obs: Observation, rng) -> np.ndarray:
-        self.predictor.require_beams(obs.beams, "the scenario's LiDAR")
-        # Misses are range_max in the observation; the model reads >= range_max as no return.
-        self.history.step(obs.ranges, self._new)
+        # Scans as logged (+inf = no return), as training reads them.
+        region = self.source.regions(obs, self._new)  # (E, d, 2) m/s
         self._new[:] = False
-        region = self.predictor.predict(self.history.scans)  # (E, d, 2) m/s
         wrapped = np.concatenate([obs.vector, region.reshape(len(region), -1)], axis=1)
         return self.policy.act(Observation(wrapped.astype(np.float32), obs.range_max), rng)
 
     def get_state(self) -> dict:
-        return {"scans": self.history.scans.copy(), "new": self._new.copy()}
+        return {"source": self.source.get_state(), "new": self._new.copy()}
+
+    def set_state(self, state: dict) -> None:
+        self.source.set_state(state["source"])
+        self._new[...] = state["new"]
+
+
+# -- the predictor-guided driver ---------------------------------------------------------------
+
+VO_SOURCES = ("gt", "baseline:static", "baseline:cluster")  # predictors that are not files
+CLUSTER_HISTORY = 5  # frames the tracking baseline associates over, as `vopdata eval`'s
+
+
+@dataclass(frozen=True)
+class VODriverParams:
+    """Knobs of the ``vo`` driver (a recipe's ``driver.params``).
+
+    Attributes:
+        predictor: a checkpoint or export path, ``gt``, ``baseline:static`` or
+            ``baseline:cluster``.
+        speed: preferred speed towards the goal, m/s (slowed to ``1.5 x`` the goal distance
+            near the goal, as the basic driver does).
+        yaw_gain: wz = yaw_gain * heading error of the commanded motion, 1/s.
+        margin_deg: angular margin, degrees: direction j keeps only the speeds that every
+            direction within this angle of it allows (:func:`erode_region`), so the command
+            keeps off the edges of the obstacles' cones instead of grazing them; 0 is the bare
+            rule.
+    """
+
+    predictor: str
+    speed: float = 2.0
+    yaw_gain: float = 3.0
+    margin_deg: float = 10.0
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.predictor, str) or not self.predictor:
+            raise ValueError("predictor: needs a checkpoint, an export, gt or baseline:NAME")
+        for k in ("speed", "yaw_gain"):
+            v = getattr(self, k)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not (0 < v < np.inf):
+                raise ValueError(f"{k} must be a finite number > 0, got {v!r}")
+        m = self.margin_deg
+        if isinstance(m, bool) or not isinstance(m, (int, float)) or not (0 <= m < 180):
+            raise ValueError(f"margin_deg must be a number in [0, 180), got {m!r}")
+        if self.speed > 4.5 + 1e-9:
+            raise ValueError(f"speed must be <= 4.5 m/s, got {self.speed}")
+
+
+def nearest_safe_velocity(region: np.ndarray, preferred: np.ndarray) -> np.ndarray:
+    """The safe velocity nearest the preferred one, for each of ``E`` regions.
+
+    Direction ``j`` of ``d`` points at ``lambda_j = -pi + j * 2*pi/d`` (the label convention,
+    robot frame) with unit vector ``u_j``; its safe speeds are the segment
+    ``{s * u_j : v_lo_j <= s <= v_hi_j}``. Per direction the nearest point of that segment to
+    the preferred velocity ``p`` is ``clip(p . u_j, v_lo_j, v_hi_j) * u_j``; the answer is the
+    nearest of those over all non-empty directions (the first on a tie). A direction with
+    ``v_hi <= v_lo`` is empty (the metrics' convention); an empty region gives (0, 0), a stop.
+
+    Args:
+        region: (E, d, 2) (v_lo, v_hi) per direction, m/s.
+        preferred: (E, 2) preferred velocity (vx, vy), robot frame, m/s.
+
+    Returns:
+        (E, 2) float64 commanded velocity, robot frame, m/s.
+    """
+    region = np.asarray(region, np.float64)
+    pref = np.asarray(preferred, np.float64)
+    E, d, _ = region.shape
+    lam = -np.pi + np.arange(d) * (2.0 * np.pi / d)  # (d,) robot frame, rad
+    u = np.stack([np.cos(lam), np.sin(lam)], axis=1)  # (d, 2)
+    lo, hi = region[..., 0], region[..., 1]  # (E, d) m/s
+    ok = hi > lo  # (E, d) non-empty directions
+    s = np.clip(pref @ u.T, lo, hi)  # (E, d) speed of the nearest point along each direction
+    pts = s[..., None] * u[None]  # (E, d, 2)
+    dist = np.sum((pts - pref[:, None, :]) ** 2, axis=2)  # (E, d) squared, (m/s)^2
+    dist[~ok] = np.inf
+    j = np.argmin(dist, axis=1)  # (E,)
+    out = pts[np.arange(E), j]  # (E, 2)
+    out[~ok.any(axis=1)] = 0.0
+    return out
+
+
+def erode_region(region: np.ndarray, half: int) -> np.ndarray:
+    """Each direction's interval intersected with those of its ``half`` neighbours each side.
+
+    ``v_lo_j' = max v_lo_i`` and ``v_hi_j' = min v_hi_i`` over ``|i - j| <= half`` (indices
+    wrapping round the circle): a speed survives in direction j only if every direction
+    within ``half`` steps of it allows it too.
+
+    Args:
+        region: (E, d, 2) (v_lo, v_hi), m/s.
+        half: neighbours each side, >= 0.
+
+    Returns:
+        (E, d, 2) float64.
+    """
+    region = np.asarray(region, np.float64)
+    if half <= 0:
+        return region
+    d = region.shape[1]
+    half = min(int(half), d // 2)
+    idx = (np.arange(d)[:, None] + np.arange(-half, half + 1)[None, :]) % d  # (d, 2h+1)
+    lo = region[..., 0][:, idx].max(axis=2)  # (E, d)
+    hi = region[..., 1][:, idx].min(axis=2)
+    return np.stack([lo, hi], axis=2)
+
+
+class _ModelRegions:
+    """A VOP-Net's prediction from histories built as in training (poses for ego-motion)."""
+
+    def __init__(self, path: str, envs: int) -> None:
+        from vopdata.policy import HistoryBuffer, load_predictor
+
+        self.predictor = load_predictor(path)
+        p = self.predictor
+        self.history = HistoryBuffer(envs, p.history, p.beams, ego_motion=p.ego_motion)
+
+    def regions(self, obs: Observation, new: np.ndarray) -> np.ndarray:
+        self.predictor.require_beams(obs.beams, "the scenario's LiDAR")
+        h = self.history
+        h.step(_scans(obs), new, _poses(obs) if h.poses is not None else None)
+        return self.predictor.predict(h.scans, h.poses)  # (E, d, 2) m/s
+
+    def get_state(self) -> dict:
+        h = self.history
+        return {"scans": h.scans.copy(), "poses": None if h.poses is None else h.poses.copy()}
 
     def set_state(self, state: dict) -> None:
         self.history.scans[...] = state["scans"]
+        if self.history.poses is not None:
+            self.history.poses[...] = state["poses"]
+
+
+class _StaticRegions:
+    """Baseline 3 on the current scan (every return a static point)."""
+
+    def __init__(self, config) -> None:
+        self.config = config
+
+    def regions(self, obs: Observation, new: np.ndarray) -> np.ndarray:
+        from vopdata.evaluate.baselines import static_world_regions
+        from vopdata.records import ScanGeometry
+
+        geo = ScanGeometry(beams=obs.beams, range_max=obs.range_max)
+        return static_world_regions(_scans(obs), self.config, geo)
+
+    def get_state(self) -> dict:
+        return {}
+
+    def set_state(self, state: dict) -> None:
+        pass
+
+
+class _GroundTruthRegions:
+    """The exact label of the sim's state, as ``VOPNetWrapper(ground_truth=True)`` gives it."""
+
+    def __init__(self, config) -> None:
+        self.config = config
+
+    def regions(self, obs: Observation, new: np.ndarray) -> np.ndarray:
+        from vopdata.labels import labels_from_records
+
+        if obs.robot is None or obs.obstacles is None:
+            raise ConfigError("driver vo, predictor gt: needs the sim's state in the observation")
+        return labels_from_records(obs.robot, obs.obstacles, self.config, obs.footprints)
+
+    def get_state(self) -> dict:
+        return {}
+
+    def set_state(self, state: dict) -> None:
+        pass
+
+
+class _ClusterRegions:
+    """Baseline 2 online: each new scan is clustered once (world frame, with its own pose),
+    circles are tracked over the last :data:`CLUSTER_HISTORY` frames exactly as
+    :func:`vopdata.evaluate.baselines.estimate_scene` tracks a sample's history (an episode's
+    first frame repeats, as one frame), and the estimated scene is labelled exactly.
+
+    Per env, ``slots`` (E, T) names the buffer slot of each history frame, oldest first;
+    repeated frames share a slot, which is how the tracker sees a repeat.
+    """
+
+    def __init__(self, config, envs: int, dt: float, params=None) -> None:
+        from vopdata.evaluate.baselines import ClusterTrackConfig
+
+        self.config = config
+        self.params = params or ClusterTrackConfig()
+        self.dt = float(dt)
+        T, K = CLUSTER_HISTORY, self.params.max_circles
+        self.slots = np.zeros((envs, T), np.int64)
+        self.circ = np.full((envs, T, K, 3), np.nan)  # world x, y, radius per slot
+        self.ncirc = np.zeros((envs, T), np.int64)
+        self.t_s = np.zeros((envs, T))  # s, the slot's frame time (act calls x dt)
+        self.calls = 0
+
+    def regions(self, obs: Observation, new: np.ndarray) -> np.ndarray:
+        from vopdata.evaluate.baselines import _beam_trig, _cluster_rows, _track_kernel
+        from vopdata.labels import safe_velocity_regions
+
+        p = self.params
+        E, T = self.slots.shape
+        scans = np.ascontiguousarray(_scans(obs), np.float64)
+        poses = np.ascontiguousarray(_poses(obs), np.float64)
+        cos_b, sin_b = _beam_trig(scans.shape[1])
+        circ = np.full((E, p.max_circles, 3), np.nan)
+        segs = np.full((E, p.max_walls, 4), np.nan)
+        nc, ns = np.zeros(E, np.int64), np.zeros(E, np.int64)
+        _cluster_rows(scans, cos_b, sin_b, poses, float(obs.range_max), p.jump_abs, p.jump_rel,
+                      p.min_points, p.max_radius, p.min_radius, p.wall_points, circ, nc, segs,
+                      ns)  # fmt: skip
+        # The newest frame takes the lowest slot the kept T - 1 frames do not use.
+        used = np.zeros((E, T), bool)
+        np.put_along_axis(used, self.slots[:, 1:], True, axis=1)
+        free = np.argmin(used, axis=1)  # (E,)
+        rows = np.arange(E)
+        self.slots[:, :-1] = self.slots[:, 1:].copy()
+        self.slots[:, -1] = free
+        new = np.asarray(new, bool)
+        self.slots[new] = free[new, None]  # an episode's first frame fills the history
+        self.circ[rows, free] = circ
+        self.ncirc[rows, free] = nc
+        self.t_s[rows, free] = self.calls * self.dt
+        self.calls += 1
+        hist = self.slots + rows[:, None] * T  # (E, T) into the flattened slots
+        vel = np.zeros((E, p.max_circles, 2))
+        _track_kernel(hist, self.circ.reshape(E * T, -1, 3), self.ncirc.reshape(-1),
+                      self.t_s.reshape(-1), p.gate_abs, p.max_speed, p.static_speed, vel)  # fmt: skip
+        circles = np.concatenate([circ, vel], axis=-1)  # (E, K, 5) x, y, r, vx, vy
+        circles[np.isnan(circles[..., 0])] = np.nan
+        return safe_velocity_regions(poses, circles=circles, segments=segs, config=self.config)
+
+    def get_state(self) -> dict:
+        return {k: getattr(self, k).copy() for k in ("slots", "circ", "ncirc", "t_s")} | {
+            "calls": self.calls
+        }
+
+    def set_state(self, state: dict) -> None:
+        for k in ("slots", "circ", "ncirc", "t_s"):
+            getattr(self, k)[...] = state[k]
+        self.calls = int(state["calls"])
+
+
+def _scans(obs: Observation) -> np.ndarray:
+    """(E, N) ranges as logged (+inf = no return); the vector's copy when built by hand."""
+    return obs.scans if obs.scans is not None else obs.ranges
+
+
+def _poses(obs: Observation) -> np.ndarray:
+    """(E, 3) world-frame x, y (m), yaw (rad) of the robot, from the sim's state."""
+    from vopdata.schema import ROBOT_X, ROBOT_Y, ROBOT_YAW
+
+    if obs.robot is None:
+        raise ConfigError("driver: an ego-motion predictor needs the robot pose in the observation")
+    return obs.robot[:, [ROBOT_X, ROBOT_Y, ROBOT_YAW]]
+
+
+class VODriver(Driver):
+    """Drives each env at the safe velocity nearest the preferred one (``docs/closed_loop.md``).
+
+    Every step the region source gives the (E, d, 2) safe region of every env, batched: a
+    VOP-Net (checkpoint or export, its histories built as in training, with odometry for
+    ego-motion models), ``baseline:static``, ``baseline:cluster`` or ``gt`` (the exact label of
+    the sim's state). The preferred velocity points at the goal at ``speed`` (slowed to 1.5 x
+    the goal distance near it); the command is :func:`nearest_safe_velocity` of the two, and
+    the robot yaws towards its commanded motion (towards the goal when it stops). It draws no
+    random numbers; its histories are its state, so collection resumes exactly.
+
+    Args:
+        params: the :class:`VODriverParams`.
+        envs: E.
+        dt: control period, s.
+        radius: the robot disk's radius (labels of ``gt`` and the baselines), m.
+    """
+
+    def __init__(self, params: VODriverParams, envs: int, dt: float, radius: float) -> None:
+        from vopdata.labels import LabelConfig
+
+        self.p = params
+        src = params.predictor
+        config = LabelConfig(robot_radius=float(radius))
+        if src == "gt":
+            self.source = _GroundTruthRegions(config)
+            self.wants_footprints = True
+        elif src == "baseline:static":
+            self.source = _StaticRegions(config)
+        elif src == "baseline:cluster":
+            self.source = _ClusterRegions(config, envs, dt)
+        else:
+            self.source = _ModelRegions(src, envs)
+        self._new = np.ones(envs, dtype=bool)  # envs whose next frame starts an episode
+        self.region: np.ndarray | None = None  # (E, d, 2) of the last step, for inspection
+
+    def reset(self, mask, rng) -> None:
+        self._new |= np.asarray(mask, bool)
+
+    def act(self, obs: Observation, rng) -> np.ndarray:
+        region = self.source.regions(obs, self._new)
+        self._new[:] = False
+        goal = obs.goal.astype(np.float64)  # (E, 2) robot frame, m
+        gd = np.hypot(goal[:, 0], goal[:, 1])
+        speed = np.minimum(self.p.speed, 1.5 * gd)
+        pref = goal * (speed / np.maximum(gd, 1e-9))[:, None]  # (E, 2) m/s towards the goal
+        half = int(round(self.p.margin_deg / (360.0 / region.shape[1])))
+        eroded = erode_region(region, half)
+        v = nearest_safe_velocity(eroded, pref)  # (E, 2) m/s
+        # The margin is a preference: where it leaves nothing, the bare region decides.
+        bare = ~(eroded[..., 1] > eroded[..., 0]).any(axis=1)
+        if bare.any() and half > 0:
+            v[bare] = nearest_safe_velocity(region[bare], pref[bare])
+        moving = np.hypot(v[:, 0], v[:, 1]) > 1e-6
+        heading = np.where(moving, np.arctan2(v[:, 1], v[:, 0]), np.arctan2(goal[:, 1], goal[:, 0]))
+        self.region = region
+        return np.concatenate([v, (self.p.yaw_gain * heading)[:, None]], axis=1)
+
+    def get_state(self) -> dict:
+        return {"source": self.source.get_state(), "new": self._new.copy()}
+
+    def set_state(self, state: dict) -> None:
+        self.source.set_state(state["source"])
         self._new[...] = state["new"]
 
 
@@ -403,4 +730,10 @@ def make_driver(kind: str, path: str | None, params: dict, *, envs: int, dt: flo
         return CallableDriver(load_callable(path), name=path)
     if kind == "policy":
         return PolicyDriver(path, params["predictor"], envs)
+    if kind == "vo":
+        try:
+            p = VODriverParams(**params)
+        except (TypeError, ValueError) as exc:
+            raise ConfigError(f"driver.params: {exc}") from None
+        return VODriver(p, envs, dt, radius)
     raise ConfigError(f"driver.kind: unknown driver {kind!r}")

@@ -244,7 +244,13 @@ class SimEnvs:
         vec[:, B + 2] = c * vx + s * vy
         vec[:, B + 3] = -s * vx + c * vy
         vec[:, B + 4] = robot[:, ROBOT_WZ]
-        self._obs = Observation(vec, float(self.sc.lidar.range_max))
+        self._obs = self._observation(vec)
+
+    def _observation(self, vec: np.ndarray) -> Observation:
+        """The driver's view of the current instant: the vector and the sim's own state."""
+        fp = self.obstacles.footprints() if self.driver.wants_footprints else None
+        return Observation(vec, float(self.sc.lidar.range_max), self._ranges, self._robot,
+                           self._rows, fp)  # fmt: skip
 
     @property
     def observation(self) -> Observation:
@@ -363,7 +369,7 @@ class SimEnvs:
         o = s["obs"]
         self._ranges, self._clear = o["ranges"], o["clear"]
         self._robot, self._rows, self._depth = o["robot"], o["rows"], o.get("depth")
-        self._obs = Observation(o["vector"], float(self.sc.lidar.range_max))
+        self._obs = self._observation(o["vector"])
         self._sync_mocap()
 
     # -- accessors for RL environments (vopdata.envs) ---------------------------------------

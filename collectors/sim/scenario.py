@@ -287,8 +287,10 @@ class DepthConfig:
 @dataclass(frozen=True)
 class DriverConfig:
     """Who drives: ``basic``, a TorchScript file (``torchscript`` + path), ``module:function``
-    (``callable`` + path), or a policy that reads VOP-Net's prediction (``policy`` + path, with
-    ``params: {predictor: FILE}``). ``params`` go to the basic driver otherwise."""
+    (``callable`` + path), a policy that reads VOP-Net's prediction (``policy`` + path, with
+    ``params: {predictor: FILE}``), or the nearest safe velocity of a predicted region (``vo``,
+    no path, ``params: {predictor: FILE | gt | baseline:static | baseline:cluster, speed,
+    yaw_gain, margin_deg}``; see ``docs/closed_loop.md``). ``params`` go to the basic driver otherwise."""
 
     kind: str = "basic"
     path: str | None = None
@@ -784,11 +786,12 @@ def _depth(ctx, raw) -> DepthConfig:
 
 def _driver(ctx, raw, base_dir: Path) -> DriverConfig:
     raw = _section(ctx, raw, "driver", {"kind", "path", "params"})
-    kind = _choice(ctx, raw, "driver.kind", "basic", ("basic", "torchscript", "callable", "policy"))
+    kinds = ("basic", "torchscript", "callable", "policy", "vo")
+    kind = _choice(ctx, raw, "driver.kind", "basic", kinds)
     path = raw.get("path")
-    if kind == "basic" and path is not None:
-        raise ctx.fail("driver.path", "is for torchscript and callable drivers, not basic")
-    if kind != "basic":
+    if kind in ("basic", "vo") and path is not None:
+        raise ctx.fail("driver.path", f"is for torchscript and callable drivers, not {kind}")
+    if kind not in ("basic", "vo"):
         if not isinstance(path, str) or not path:
             raise ctx.fail("driver.path", f"a {kind} driver needs a path, got {path!r}")
         if kind in ("torchscript", "policy"):
@@ -808,6 +811,8 @@ def _driver(ctx, raw, base_dir: Path) -> DriverConfig:
             raise ctx.fail("driver.params.predictor", "a policy driver needs its VOP-Net export")
         p = Path(pred)
         params = {"predictor": str((p if p.is_absolute() else base_dir / p).resolve())}
+    if kind == "vo":
+        params = _vo_params(ctx, params, base_dir)
     if kind == "basic":
         from vopdata.collectors.sim.drivers import BasicDriverParams
 
@@ -823,6 +828,38 @@ def _driver(ctx, raw, base_dir: Path) -> DriverConfig:
         except ValueError as exc:
             raise ctx.fail("driver.params", str(exc)) from None
     return DriverConfig(kind, path, dict(params))
+
+
+def _vo_params(ctx, params: dict, base_dir: Path) -> dict:
+    """A ``vo`` driver's params, checked; a predictor file resolves against the recipe."""
+    from vopdata.collectors.sim.drivers import VO_SOURCES, VODriverParams
+
+    allowed = set(asdict(VODriverParams("gt")))
+    unknown = sorted(set(params) - allowed)
+    if unknown:
+        raise ctx.fail(
+            f"driver.params.{unknown[0]}", f"unknown field (allowed: {', '.join(sorted(allowed))})"
+        )
+    pred = params.get("predictor")
+    if not isinstance(pred, str) or not pred:
+        raise ctx.fail("driver.params.predictor", "a vo driver needs a checkpoint, an export, "
+                       f"or one of {', '.join(VO_SOURCES)}")  # fmt: skip
+    out = dict(params)
+    if pred not in VO_SOURCES:
+        if pred.startswith("baseline:"):
+            raise ctx.fail("driver.params.predictor",
+                           f"unknown baseline {pred!r}; known: baseline:static, baseline:cluster")  # fmt: skip
+        p = Path(pred)
+        out["predictor"] = str((p if p.is_absolute() else base_dir / p).resolve())
+    for k in ("speed", "yaw_gain", "margin_deg"):
+        if k in out:
+            out[k] = _num(ctx, out[k], f"driver.params.{k}", None, lo=0.0,
+                          lo_open=k != "margin_deg")  # fmt: skip
+    try:
+        VODriverParams(**out)
+    except ValueError as exc:
+        raise ctx.fail("driver.params", str(exc)) from None
+    return out
 
 
 def _collect(ctx, raw) -> CollectDefaults:
