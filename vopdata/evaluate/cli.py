@@ -18,7 +18,8 @@ def register(subparsers) -> argparse.ArgumentParser:
         description=(
             "Evaluate a VOP-Net (a checkpoint or an export) against the labels of DATA: IoU, MSE, FS, FU overall, "
             "per scenario, per curriculum level, by clearance to the nearest obstacle and by "
-            "whether the dominant (nearest) obstacle moves. CKPT may also be baseline:static "
+            "whether the dominant (nearest) obstacle moves, and the navigation outcomes of "
+            "DATA's whole episodes per scenario (success, collision, timeout, speeds). CKPT may also be baseline:static "
             "(every LiDAR point a static obstacle) or baseline:cluster (cluster, track, VO)."
         ),
     )
@@ -56,6 +57,12 @@ def register(subparsers) -> argparse.ArgumentParser:
         "--max-samples", type=int, default=None, help="evaluate at most N evenly spaced samples"
     )
     p.add_argument(
+        "--online",
+        action="store_true",
+        help="score only the paper's online states: those of successful whole episodes between "
+        "5%% and 95%% of their start-to-goal progress (docs/closed_loop.md)",
+    )
+    p.add_argument(
         "--skip-damaged",
         action="store_true",
         help="evaluate the readable part of shards that fail their checks, instead of refusing "
@@ -84,6 +91,7 @@ def run(args: argparse.Namespace) -> int:
         device=args.device,
         max_samples=args.max_samples,
         skip_damaged=args.skip_damaged,
+        online=args.online,
     )
     if result.get("damage_note"):
         print(result["damage_note"], file=sys.stderr)

@@ -174,6 +174,7 @@ def evaluate(
     device: str = "auto",
     max_samples: int | None = None,
     skip_damaged: bool = False,
+    online: bool = False,
 ) -> dict[str, Any]:
     """Evaluate a model, or a baseline (``"baseline:static"``, ``"baseline:cluster"``).
 
@@ -191,11 +192,15 @@ def evaluate(
         skip_damaged: evaluate the readable part of damaged shards instead of refusing them
             (the result's ``damaged`` then lists them, and ``damage_note`` says what was
             skipped in one line).
+        online: score only the paper's online states: those of successful whole episodes
+            between 5 % and 95 % of their start-to-goal progress
+            (:mod:`vopdata.evaluate.navigation`).
 
     Returns:
         A JSON-able dict with ``iou``, ``mse``, ``fs``, ``fu``, ``samples`` and the breakdowns
         (see the module docstring), plus ``model``, ``label_set``, ``dropped_unlabelled``,
-        ``shards`` and, if asked, ``baselines``.
+        ``shards``, ``navigation`` (per-scenario episode outcomes, :func:`navigation_report`),
+        with ``online`` the window's ``online`` summary and, if asked, ``baselines``.
 
     Raises:
         CheckpointError / DatasetError / ConfigError: one line naming the problem.
@@ -246,6 +251,7 @@ def evaluate(
     rows, dropped = _label_rows(arr, label_set)
     if rows.size == 0:
         raise DatasetError(f"DATA: no sample carries a label of set {label_set!r}")
+    navigation, rows, online_info = navigation_report(arr, rows, online)
     if max_samples is not None and rows.size > max_samples:
         rows = rows[np.linspace(0, rows.size - 1, max_samples).round().astype(np.int64)]
     gt = arr.labels[label_set][rows]
@@ -294,6 +300,9 @@ def evaluate(
 
         result["damaged"] = [asdict(d) | {"samples_lost": d.samples_lost} for d in arr.damage]
         result["damage_note"] = damage_summary(arr.damage)
+    result["navigation"] = navigation
+    if online_info is not None:
+        result["online"] = online_info
     result.update(evaluate_predictions(run_seen(main_name), gt, arr, rows, meta.robot_radius))
     if predictor is not None and predictor.step is not None:
         result["checkpoint_step"] = predictor.step
@@ -303,6 +312,65 @@ def evaluate(
             for b in baselines
         }
     return result
+
+
+def navigation_report(
+    arr: SampleArrays, rows: np.ndarray, online: bool
+) -> tuple[dict[str, dict], np.ndarray, dict | None]:
+    """Episode outcomes per scenario, and the rows to score (the online window's with
+    ``online``).
+
+    Returns:
+        (navigation, rows, online summary or None): ``navigation`` as
+        :func:`vopdata.evaluate.navigation.navigation_outcomes`; the summary holds the
+        ``window`` and the ``samples`` kept of ``labelled`` ones.
+
+    Raises:
+        DatasetError: ``online`` and no labelled state inside the window.
+    """
+    from vopdata.evaluate.navigation import (
+        ONLINE_WINDOW,
+        episode_table,
+        navigation_outcomes,
+        online_mask,
+    )
+    from vopdata.train.data import shard_groups
+
+    table = episode_table(arr, shard_groups(list(arr.shard_paths)) if arr.shard_paths else None)
+    nav = navigation_outcomes(table)
+    if not online:
+        return nav, rows, None
+    keep = rows[online_mask(arr, table)[rows]]
+    if keep.size == 0:
+        raise DatasetError(
+            f"DATA: --online: no labelled state of a successful whole episode lies within "
+            f"{ONLINE_WINDOW[0]:.0%}-{ONLINE_WINDOW[1]:.0%} of its progress to the goal "
+            f"({nav['all']['episodes']} whole episodes, {nav['all']['successful']} successful); "
+            "collect whole episodes (e.g. --chain-shards 1 --warmup-steps 0) or drop --online"
+        )
+    info = {"window": list(ONLINE_WINDOW), "samples": int(keep.size), "labelled": int(rows.size)}
+    return nav, keep, info
+
+
+def format_navigation(nav: dict[str, dict]) -> list[str]:
+    """Text rows of a ``navigation`` result (empty when no episode is whole)."""
+    if not nav or not nav.get("all", {}).get("episodes"):
+        cut = nav.get("all", {}).get("cut", 0) if nav else 0
+        return ["", f"navigation: no whole episode ({cut} cut)"]
+    lines = ["", f"{'navigation':<22} {'episodes':>8} {'cut':>6} {'success%':>9} "
+             f"{'collision%':>10} {'timeout%':>9} {'v_mean':>7} {'v_peak':>7}"]  # fmt: skip
+
+    def f(x, w, p):
+        return f"{x:>{w}.{p}f}" if x is not None else f"{'n/a':>{w}}"
+
+    for name, m in nav.items():
+        label = "all" if name == "all" else f"scenario {name}"
+        lines.append(
+            f"{label:<22} {m['episodes']:>8} {m['cut']:>6} {f(m['success'], 9, 2)} "
+            f"{f(m['collision'], 10, 2)} {f(m['timeout'], 9, 2)} {f(m['v_mean'], 7, 3)} "
+            f"{f(m['v_peak'], 7, 3)}"
+        )
+    return lines
 
 
 def format_report(result: dict[str, Any]) -> str:
@@ -333,7 +401,15 @@ def format_report(result: dict[str, Any]) -> str:
                 row(f"{label} {name}", m)
 
     lines += [f"WARNING: {w}" for w in result.get("warnings", ())]
+    if "online" in result:
+        o = result["online"]
+        lines.append(
+            f"online: {o['samples']} of {o['labelled']} labelled samples, states of successful "
+            f"whole episodes within {o['window'][0]:.0%}-{o['window'][1]:.0%} of their progress"
+        )
     table(result["model"], result)
     for name, res in result.get("baselines", {}).items():
         table(f"baseline:{name}", res)
+    if "navigation" in result:
+        lines += format_navigation(result["navigation"])
     return "\n".join(lines)
