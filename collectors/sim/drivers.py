@@ -24,6 +24,15 @@ Plug-ins:
 Plug-ins are stateless from the collector's point of view (their state is not checkpointed, so
 a resumed chain replays exactly only for stateless policies).
 
+The vo driver
+-------------
+``--driver vo --predictor P`` commands, every step and for all envs in one batch, the safe
+velocity nearest the preferred one (towards the goal) in a region that P gives: a VOP-Net
+(checkpoint or export; its histories built as in training, with the sim's poses for an
+ego-motion model), ``gt`` (the exact label of the sim's state), ``baseline:static`` or
+``baseline:cluster``. The rule and its margin: ``docs/closed_loop.md``. Drivers that need more
+than the vector read the sim's own state from ``Observation.scans / robot / obstacles``.
+
 The basic driver
 ----------------
 Goal seeking with LiDAR-reactive avoidance and exploration noise, with no learning, producing the
@@ -505,8 +514,13 @@ class _ModelRegions:
     """A VOP-Net's prediction from histories built as in training (poses for ego-motion)."""
 
     def __init__(self, path: str, envs: int) -> None:
+        import torch
+
         from vopdata.policy import HistoryBuffer, load_predictor
 
+        # One intra-op thread per worker, as for TorchScript drivers: a worker is one chain, and
+        # more threads than free cores make a small batch several times slower.
+        torch.set_num_threads(1)
         self.predictor = load_predictor(path)
         p = self.predictor
         self.history = HistoryBuffer(envs, p.history, p.beams, ego_motion=p.ego_motion)
