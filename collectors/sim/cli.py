@@ -37,7 +37,9 @@ def register(sub) -> None:
                    help="run shards as Ray tasks on a cluster (default address: auto)")  # fmt: skip
     s.add_argument("--no-label", action="store_true", help="skip labelling after collection")
     s.add_argument("--driver", default=None,
-                   help="basic, a TorchScript .pt policy, or module:function (recipe default)")  # fmt: skip
+                   help="basic, vo (the safe velocity nearest the goal's in --predictor's region; "
+                   "docs/closed_loop.md), a TorchScript .pt policy, or module:function "
+                   "(recipe default)")  # fmt: skip
     s.add_argument("--chain-shards", type=int, default=None,
                    help="consecutive shards that continue one rollout (recipe default)")  # fmt: skip
     s.add_argument("--warmup-steps", type=int, default=None,
@@ -45,8 +47,9 @@ def register(sub) -> None:
     s.add_argument("--initial-level", default=None, metavar="LEVEL",
                    help="curriculum level envs start at, or 'uniform' (recipe default)")  # fmt: skip
     s.add_argument("--predictor", default=None, metavar="FILE",
-                   help="VOP-Net export that a --driver POLICY.pt reads (its input: the wrapped "
-                   "observation, see vopdata.policy)")  # fmt: skip
+                   help="the region --driver vo steers by (a checkpoint, an export, gt, "
+                   "baseline:static or baseline:cluster), or the VOP-Net export that a "
+                   "--driver POLICY.pt reads (its input: the wrapped observation)")  # fmt: skip
     s.add_argument("--replay-data", default=None, metavar="PATH",
                    help="track file of a replay scenario (ETH/UCY `frame ped_id x y`)")  # fmt: skip
     s.add_argument("--quiet", action="store_true", help="no progress bars")

@@ -28,7 +28,7 @@ import numpy as np
 from vopdata.errors import CheckpointError, ConfigError, DatasetError
 from vopdata.evaluate.baselines import cluster_track_labels, static_world_labels
 from vopdata.io import load_samples
-from vopdata.io.select import choose_label_set, expand_paths, labelled_rows
+from vopdata.io.select import choose_label_set, expand_paths, labelled_rows, shard_groups
 from vopdata.kinds import clearance as surface_distance
 from vopdata.labels.metrics import region_metrics
 from vopdata.records import LabelMeta, SampleArrays
@@ -329,7 +329,6 @@ def navigation_report(
         navigation_outcomes,
         online_mask,
     )
-    from vopdata.train.data import shard_groups
 
     table = episode_table(arr, shard_groups(list(arr.shard_paths)) if arr.shard_paths else None)
     nav = navigation_outcomes(table)

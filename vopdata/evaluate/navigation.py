@@ -1,7 +1,7 @@
 """Navigation outcomes of logged episodes, and the paper's online window (torch-free).
 
 An **episode** is the samples of one (shard group, env, episode id), in time order; a shard
-group is the shards one sim chain wrote (:func:`vopdata.train.data.shard_groups`), so an
+group is the shards one sim chain wrote (:func:`vopdata.io.select.shard_groups`), so an
 episode that runs across shards is one episode. It is **whole** when its first sample has
 ``step == 0``, its steps run 0, 1, 2, ... without a gap and its last sample carries a
 termination code (GOAL, COLLISION or TIMEOUT); otherwise it is **cut** (it started before the
