@@ -224,7 +224,8 @@ class SimEnvs:
     def _observe(self) -> None:
         robot = self.robot_state()
         x, y, yaw = robot[:, ROBOT_X], robot[:, ROBOT_Y], robot[:, ROBOT_YAW]
-        dist, gid = self.lidar.cast(self.batch, x, y, yaw)
+        dist, gid = self.lidar.cast_envs(self.batch, self._models, self._qpos, self._mpos,
+                                         self._mquat, x, y, yaw)  # fmt: skip
         B = self.sc.lidar.beams
         vec = np.empty((self.E, B + 5), dtype=np.float32)
         near = np.empty(self.E)

@@ -8,9 +8,14 @@ frame, the LaserScan convention of :mod:`vopdata.records`), from the robot base 
 Two MuJoCo back ends give identical distances (both intersect every geom with
 ``mju_rayGeom``; tested):
 
-* ``batch`` (default): :meth:`mujoco.batch.Batch.ray`, every beam of every env in one C call;
-* ``multiray``: one ``mujoco.mj_multiRay`` call per env on a per-env ``MjData`` (the textbook
-  path; the tests check the two agree).
+* ``batch``: :meth:`mujoco.batch.Batch.ray`, every beam of every env in one C call;
+* ``multiray``: one ``mujoco.mj_multiRay`` call per env (:meth:`Lidar.cast_each` on one scratch
+  ``MjData``, :meth:`Lidar.cast_multiray` on per-env ones; the tests check they agree).
+
+:meth:`Lidar.cast_envs` picks by MuJoCo version, as measured (``docs/sim.md``): from 4.2
+``mj_multiRay`` is about 4x faster than in 4.0 (25 against 100 us per 360-beam scan, Python loop
+included) while ``Batch.ray``, which casts each ray alone, stayed at about 43 us, so 4.2 and later
+take ``multiray`` and older versions ``batch``.
 
 Noise model (all off with ``noise_sigma = dropout = 0``, e.g. ``--lidar-noise 0``): each beam
 that returns is dropped with probability ``dropout``, and a kept one gets Gaussian range noise
@@ -37,6 +42,14 @@ _BOX = int(ObstacleKind.BOX)
 _POLYGON = int(ObstacleKind.POLYGON)
 
 
+def _version(v: str) -> tuple[int, ...]:
+    return tuple(int(p) for p in v.split(".")[:2] if p.isdigit())
+
+
+#: True where one ``mj_multiRay`` per env beats ``Batch.ray`` (see the module docstring).
+MULTIRAY_FASTER = _version(mujoco.__version__) >= (4, 2)
+
+
 class Lidar:
     """Casts scans for ``E`` envs of a :class:`mujoco.batch.Batch` over ``arena.model``."""
 
@@ -49,6 +62,7 @@ class Lidar:
         self._pnt = np.zeros((envs, B, 3))
         self._vec = np.zeros((envs, B, 3))
         self._exclude = np.full((envs, B), arena.robot.base_body, dtype=np.int32)
+        self._scratch: mujoco.MjData | None = None  # cast_each's kinematics, made on first use
 
     def _fill(self, x, y, yaw):
         n = x.shape[0]
@@ -60,6 +74,43 @@ class Lidar:
         self._fill(x, y, yaw)
         return batch.ray(self._pnt, self._vec, geomgroup=RAY_GEOMGROUP, flg_static=True,
                          bodyexclude=self._exclude)  # fmt: skip
+
+    def cast_envs(self, batch, models, qpos, mocap_pos, mocap_quat, x, y, yaw):
+        """Raw hits as :meth:`cast`, through the back end that is faster on this MuJoCo.
+
+        ``models`` are the envs' models (those given to ``batch.set_models``), ``qpos``,
+        ``mocap_pos`` and ``mocap_quat`` the batch's bound state rows.
+        """
+        if MULTIRAY_FASTER:
+            return self.cast_each(models, qpos, mocap_pos, mocap_quat, x, y, yaw)
+        return self.cast(batch, x, y, yaw)
+
+    def cast_each(self, models, qpos, mocap_pos, mocap_quat, x, y, yaw):
+        """The scans of :meth:`cast` by one ``mj_multiRay`` per env on one scratch ``MjData``.
+
+        Each env's state rows are copied in and ``mj_kinematics`` places its geoms, as
+        ``Batch.ray`` does per simulation; the batch's own state is untouched. Hits beyond
+        ``range_max`` are cut off (-1, a miss), which every consumer of :meth:`cast` treats the
+        same as a hit there.
+        """
+        E, B = x.shape[0], self.cfg.beams
+        self._fill(x, y, yaw)
+        if self._scratch is None:
+            self._scratch = mujoco.MjData(self.arena.model)
+        d = self._scratch
+        dist = np.empty((E, B))
+        gid = np.empty((E, B), dtype=np.int32)
+        base, cut = self.arena.robot.base_body, self.cfg.range_max + 1.0
+        pnt, vec = self._pnt, self._vec.reshape(self._vec.shape[0], -1)
+        kin, ray = mujoco.mj_kinematics, mujoco.mj_multiRay
+        for e in range(E):
+            m = models[e]
+            d.qpos[:] = qpos[e]
+            d.mocap_pos[:] = mocap_pos[e]
+            d.mocap_quat[:] = mocap_quat[e]
+            kin(m, d)
+            ray(m, d, pnt[e, 0], vec[e], RAY_GEOMGROUP, 1, base, gid[e], dist[e], None, B, cut)
+        return dist, gid
 
     def cast_multiray(self, model, datas, x, y, yaw):
         """The same scans through ``mj_multiRay``, one call per env on ``datas[e]``."""
