@@ -293,28 +293,42 @@ class OrcaMotion:
 
         x0, x1, y0, y1 = field.zone
         slots = _dynamic_slots(self.layout)
+        n, T = idx.shape[0], self.PLACE_TRIES
         rows = field.rows()[idx]  # (n, S + W, F) world frame
-        static = rows.copy()
-        static[:, slots] = np.nan  # only the posts, boxes and walls
-        static_rep = np.repeat(static, self.PLACE_TRIES, axis=0)  # one row set per candidate
+        # Only the posts, boxes, walls and mesh pieces: the agents' rows would be NaN (absent),
+        # which leaves every minimum as it is, so they are left out rather than computed.
+        keep = np.setdiff1d(np.arange(rows.shape[1]), slots)
+        static_rep = np.repeat(rows[:, keep], T, axis=0)  # one row set per candidate
         fp = field.footprints()  # mesh pieces' vertices, None without meshes
-        fp_rep = None if fp is None else np.repeat(fp[idx], self.PLACE_TRIES, axis=0)
-        placed = np.full((idx.shape[0], 0, 2), np.nan)
-        placed_r = np.zeros((idx.shape[0], 0))
-        for k in slots.tolist():
-            r = 0.5 * field.dims[idx, k, 0]  # (n,)
-            u = rng.random((idx.shape[0], self.PLACE_TRIES, 2))
-            cand = np.stack([x0 + r[:, None] + u[..., 0] * (x1 - x0 - 2 * r[:, None]),
-                             y0 + r[:, None] + u[..., 1] * (y1 - y0 - 2 * r[:, None])], -1)  # fmt: skip
-            c = clearance(cand.reshape(-1, 2), static_rep, fp_rep)  # (n * tries, S + W) surfaces, m
-            free = np.where(np.isnan(c), np.inf, c).min(axis=1).reshape(cand.shape[:2])
-            free -= r[:, None]  # (n, tries) clearance to what is placed
+        fp_rep = None if fp is None else np.repeat(fp[idx][:, keep], T, axis=0)
+        # Every slot's candidates in one draw (the same numbers as one draw per slot, in slot
+        # order) and their clearances to the static rows in few calls: when one env restarts,
+        # clearance's cost is mostly per call. Chunks hold ~2M (point, row) pairs at most.
+        r_all = 0.5 * field.dims[idx][:, slots, 0].T  # (K, n) agent radii, m
+        u = rng.random((slots.shape[0], n, T, 2))
+        lo, span = r_all[..., None], 2 * r_all[..., None]
+        cand_all = np.stack([x0 + lo + u[..., 0] * (x1 - x0 - span),
+                             y0 + lo + u[..., 1] * (y1 - y0 - span)], -1)  # (K, n, T, 2)  # fmt: skip
+        free_all = np.full(cand_all.shape[:3], np.inf)  # (K, n, T) clearance to static rows, m
+        if keep.shape[0]:
+            step = max(1, 2_000_000 // (n * T * keep.shape[0]))
+            for k0 in range(0, slots.shape[0], step):
+                part = cand_all[k0 : k0 + step]
+                c = clearance(part.reshape(-1, 2), np.tile(static_rep, (part.shape[0], 1, 1)),
+                              None if fp_rep is None else np.tile(fp_rep, (part.shape[0], 1, 1, 1)))  # fmt: skip
+                c = np.where(np.isnan(c), np.inf, c).min(axis=1)
+                free_all[k0 : k0 + step] = c.reshape(part.shape[:3])
+        placed = np.full((n, 0, 2), np.nan)
+        placed_r = np.zeros((n, 0))
+        for i, k in enumerate(slots.tolist()):
+            r, cand = r_all[i], cand_all[i]  # (n,), (n, tries, 2)
+            free = free_all[i] - r[:, None]  # (n, tries) clearance to what is placed
             if placed.shape[1]:
                 d = np.linalg.norm(cand[:, :, None] - placed[:, None], axis=-1)  # (n, tries, k)
                 free = np.minimum(free, (d - r[:, None, None] - placed_r[:, None]).min(axis=2))
             ok = free >= 0.05  # 5 cm apart at least
             best = np.where(ok.any(axis=1), np.argmax(ok, axis=1), np.argmax(free, axis=1))
-            pos = cand[np.arange(idx.shape[0]), best]  # (n, 2)
+            pos = cand[np.arange(n), best]  # (n, 2)
             on = field.active[idx, k]
             field.pos[idx[on], k] = pos[on]
             placed = np.concatenate([placed, np.where(on[:, None], pos, np.nan)[:, None]], 1)
