@@ -17,7 +17,10 @@ barely disturbs; wall-clock rates are printed next to them. Scaling compares wal
 
 With ``--envs 256 1024`` (the default) every figure but the scaling is printed for each shard
 width; 1024 envs x 48 steps is the paper's shard. ``--depth`` adds the cost of the optional
-22 x 40 depth camera (sim only, same envs).
+22 x 40 depth camera (sim only, same envs). ``--compare-lidar`` adds the sim with the LiDAR's other
+MuJoCo back end (``Batch.ray`` where this MuJoCo takes ``mj_multiRay``, and the reverse), so
+the two are timed in the same run: the collection regression was MuJoCo 4.2's faster
+``mj_multiRay`` (the plain loop's call) next to an unchanged ``Batch.ray``.
 
     python bench/bench_sim.py                       # mixed curriculum levels
     python bench/bench_sim.py --level 9             # every obstacle active (worst case)
@@ -120,6 +123,18 @@ def sim_only(sc, envs: int, steps: int) -> tuple[float, float]:
     return envs * steps / t.cpu, envs * steps / t.wall
 
 
+def sim_other_lidar(sc, envs: int, steps: int) -> tuple[float, float]:
+    """:func:`sim_only` with the LiDAR back end that this MuJoCo does not pick."""
+    from vopdata.collectors.sim import lidar
+
+    picked = lidar.MULTIRAY_FASTER
+    lidar.MULTIRAY_FASTER = not picked
+    try:
+        return sim_only(sc, envs, steps)
+    finally:
+        lidar.MULTIRAY_FASTER = picked
+
+
 def writer_only(sc, envs: int, steps: int) -> tuple[float, float]:
     """``ShardWriter.write_step`` alone on StepBatches the sim made (samples/s)."""
     from vopdata.io import GeneratorInfo, ShardWriter
@@ -162,17 +177,21 @@ def main() -> None:
     ap.add_argument("--baseline-envs", type=int, default=16)
     ap.add_argument("--baseline-steps", type=int, default=100)
     ap.add_argument("--depth", action="store_true", help="also time the depth camera")
+    ap.add_argument("--compare-lidar", action="store_true",
+                    help="also time the sim with the LiDAR back end not picked")  # fmt: skip
     args = ap.parse_args()
     level = args.level if args.level == "uniform" else int(args.level)
     sc = _scenario(level)
     base = []
-    per_e = {E: {"sim": [], "e2e": [], "wr": [], "depth": []} for E in args.envs}
+    per_e = {E: {"sim": [], "e2e": [], "wr": [], "depth": [], "other": []} for E in args.envs}
     for _ in range(args.repeats):
         base.append(plain_loop(sc, args.baseline_envs, args.baseline_steps))
         for E, r in per_e.items():
             r["sim"].append(sim_only(sc, E, args.steps))
             if args.depth:
                 r["depth"].append(sim_only(with_depth(sc), E, args.steps))
+            if args.compare_lidar:
+                r["other"].append(sim_other_lidar(sc, E, args.steps))
             r["wr"].append(writer_only(sc, E, args.steps))
             shards = max(1, 512 // E)  # at least 512 x 48 env-steps per figure
             r["e2e"].append(end_to_end(level, E, args.steps, shards, 1, 0))  # every step written
@@ -180,16 +199,21 @@ def main() -> None:
     def med(xs, i):
         return statistics.median(x[i] for x in xs)
 
-    print(f"training arena, 360 beams, curriculum level {args.level}, median of {args.repeats}; "
+    print(f"mujoco {mujoco.__version__}; training arena, 360 beams, curriculum level {args.level}, median of {args.repeats}; "
           f"env-steps/s per core (CPU time) | wall clock:")  # fmt: skip
     print(f"  {'plain loop (4x mj_step + mj_multiRay, nothing written)':64s} "
           f"{med(base, 0):8.0f} | {med(base, 1):8.0f}")  # fmt: skip
     for E, r in per_e.items():
-        rows = [(f"E={E}: ours, sim only (1 substep, batched rays, no writing)", r["sim"]),
+        rows = [(f"E={E}: ours, sim only (1 substep, no writing)", r["sim"]),
                 (f"E={E}: ours, end to end (collect, MCAP writing)", r["e2e"]),
                 (f"E={E}:   of which: ShardWriter.write_step alone, samples/s", r["wr"])]  # fmt: skip
         if args.depth:
             rows.insert(1, (f"E={E}: ours, sim only with the 22 x 40 depth camera", r["depth"]))
+        if args.compare_lidar:
+            from vopdata.collectors.sim.lidar import MULTIRAY_FASTER
+
+            other = "Batch.ray" if MULTIRAY_FASTER else "mj_multiRay per env"
+            rows.insert(1, (f"E={E}: ours, sim only, LiDAR through {other}", r["other"]))
         for name, xs in rows:
             ratio = "" if xs is r["wr"] else f"  x{med(xs, 0) / med(base, 0):.2f}"
             print(f"  {name:64s} {med(xs, 0):8.0f} | {med(xs, 1):8.0f}{ratio}")
