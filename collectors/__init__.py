@@ -37,3 +37,5 @@ collector may call itself (``collect sim`` does, unless ``--no-label``). A new c
 package here plus one :data:`~vopdata.collectors.cli.COLLECTORS` entry; ``docs/extending.md``
 lists the files.
 """
+
+__all__: list[str] = []

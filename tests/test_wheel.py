@@ -26,6 +26,7 @@ def test_wheel_contents(tmp_path):
         "vopdata/schema_files/ros2/sensor_msgs/msg/LaserScan.msg",
         "vopdata/models/vopnet.py",
         "vopdata/collectors/sim/env.py",
+        "vopdata/py.typed",  # PEP 561 marker: checkers of code that imports vopdata read its types
     ):
         assert needed in names, needed
     # Every recipe ships, so scenario names resolve after a non-editable install too.

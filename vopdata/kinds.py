@@ -65,7 +65,7 @@ Distance = Callable[[np.ndarray, np.ndarray, "np.ndarray | None"], np.ndarray]
 # (K, F) rows of one kind, (K, Kv, 2) their vertices or None -> (K, P, 2) world polylines.
 Outline = Callable[[np.ndarray, "np.ndarray | None"], np.ndarray]
 # one (F,) row and its convex pieces ((k, 2) ccw, world) or None -> ORCA polygons / segments.
-OrcaPolygons = Callable[[np.ndarray, "list[np.ndarray] | None"], list]
+OrcaPolygons = Callable[[np.ndarray, "list[np.ndarray] | None"], "list[np.ndarray]"]
 
 
 @dataclass(frozen=True)
@@ -130,13 +130,13 @@ def _offsets(p: np.ndarray, ob: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 # -- per-kind geometry -----------------------------------------------------------------------
 
 
-def _circle_distance(p, ob, verts=None):
+def _circle_distance(p: np.ndarray, ob: np.ndarray, verts: np.ndarray | None = None) -> np.ndarray:
     """Centre distance minus radius (size_x is the diameter)."""
     dx, dy = _offsets(p, ob)
     return np.hypot(dx, dy) - 0.5 * ob[..., OBS_SIZE_X]
 
 
-def _box_distance(p, ob, verts=None):
+def _box_distance(p: np.ndarray, ob: np.ndarray, verts: np.ndarray | None = None) -> np.ndarray:
     """Signed distance to a rectangle, in the box's own frame."""
     lx, ly = _local(*_offsets(p, ob), ob[..., OBS_YAW])
     qx = np.abs(lx) - 0.5 * ob[..., OBS_SIZE_X]
@@ -144,7 +144,7 @@ def _box_distance(p, ob, verts=None):
     return np.hypot(np.maximum(qx, 0.0), np.maximum(qy, 0.0)) + np.minimum(np.maximum(qx, qy), 0.0)
 
 
-def _segment_distance(p, ob, verts=None):
+def _segment_distance(p: np.ndarray, ob: np.ndarray, verts: np.ndarray | None = None) -> np.ndarray:
     """Distance to the segment along the wall's own x."""
     lx, ly = _local(*_offsets(p, ob), ob[..., OBS_YAW])
     half = 0.5 * ob[..., OBS_SIZE_X]
@@ -185,7 +185,7 @@ def _box_radius(ob: np.ndarray) -> np.ndarray:
     return 0.5 * np.hypot(ob[..., OBS_SIZE_X], np.nan_to_num(ob[..., OBS_SIZE_Y]))
 
 
-def _circle_outline(ob: np.ndarray, verts=None) -> np.ndarray:
+def _circle_outline(ob: np.ndarray, verts: np.ndarray | None = None) -> np.ndarray:
     """(K, 33, 2) closed polygons."""
     x, y = ob[:, OBS_X, None], ob[:, OBS_Y, None]  # (K, 1)
     a = np.linspace(0.0, 2.0 * np.pi, CIRCLE_OUTLINE_POINTS)[None, :]  # (1, P)
@@ -193,7 +193,7 @@ def _circle_outline(ob: np.ndarray, verts=None) -> np.ndarray:
     return np.stack([x + r * np.cos(a), y + r * np.sin(a)], axis=-1)
 
 
-def _box_outline(ob: np.ndarray, verts=None) -> np.ndarray:
+def _box_outline(ob: np.ndarray, verts: np.ndarray | None = None) -> np.ndarray:
     """(K, 5, 2) the corners, closed."""
     x, y = ob[:, OBS_X, None], ob[:, OBS_Y, None]  # (K, 1)
     c, s = np.cos(ob[:, OBS_YAW, None]), np.sin(ob[:, OBS_YAW, None])  # (K, 1)
@@ -204,7 +204,7 @@ def _box_outline(ob: np.ndarray, verts=None) -> np.ndarray:
     return np.stack([x + c * lx - s * ly, y + s * lx + c * ly], axis=-1)
 
 
-def _segment_outline(ob: np.ndarray, verts=None) -> np.ndarray:
+def _segment_outline(ob: np.ndarray, verts: np.ndarray | None = None) -> np.ndarray:
     """(K, 2, 2) the two end points."""
     x, y = ob[:, OBS_X, None], ob[:, OBS_Y, None]  # (K, 1)
     c, s = np.cos(ob[:, OBS_YAW, None]), np.sin(ob[:, OBS_YAW, None])  # (K, 1)
@@ -223,20 +223,20 @@ def _polygon_outline(ob: np.ndarray, verts: np.ndarray | None) -> np.ndarray:
     return np.where(np.isnan(ring), first, ring)
 
 
-def _circle_orca(row: np.ndarray, pieces=None) -> list:
+def _circle_orca(row: np.ndarray, pieces: list[np.ndarray] | None = None) -> list[np.ndarray]:
     """The 8-sided polygon that circumscribes the disk, so an agent never enters it."""
     return [circle_polygon(row[OBS_X], row[OBS_Y], 0.5 * row[OBS_SIZE_X])]
 
 
-def _box_orca(row: np.ndarray, pieces=None) -> list:
+def _box_orca(row: np.ndarray, pieces: list[np.ndarray] | None = None) -> list[np.ndarray]:
     return [box_polygon(row[OBS_X], row[OBS_Y], row[OBS_YAW], row[OBS_SIZE_X], row[OBS_SIZE_Y])]
 
 
-def _segment_orca(row: np.ndarray, pieces=None) -> list:
+def _segment_orca(row: np.ndarray, pieces: list[np.ndarray] | None = None) -> list[np.ndarray]:
     return [_segment_outline(row[None])[0]]  # (2, 2): an ORCA segment
 
 
-def _polygon_orca(row: np.ndarray, pieces: list | None) -> list:
+def _polygon_orca(row: np.ndarray, pieces: list[np.ndarray] | None) -> list[np.ndarray]:
     if pieces is None:
         raise ConfigError("orca_polygons: polygon rows need their convex pieces")
     return list(pieces)
@@ -275,7 +275,7 @@ def _known() -> str:
     return ", ".join(f"{int(k)} {i.name}" for k, i in KINDS.items())
 
 
-def kind_info(code, needs: str | None = None, where: str = "obstacles") -> KindInfo:
+def kind_info(code: float, needs: str | None = None, where: str = "obstacles") -> KindInfo:
     """The :class:`KindInfo` of an ``OBS_KIND`` code, refusing what is not there.
 
     Args:
@@ -323,7 +323,7 @@ def _row_tables() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return codes, uses, sizes
 
 
-def _tables_key() -> tuple:
+def _tables_key() -> tuple[object, ...]:
     return tuple((int(k), i.uses, i.sizes) for k, i in KINDS.items())
 
 
@@ -341,7 +341,9 @@ def _current_tables() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 
 
 @numba.njit(cache=True)
-def _first_bad(rows, codes, uses, sizes):
+def _first_bad(
+    rows: np.ndarray, codes: np.ndarray, uses: np.ndarray, sizes: np.ndarray
+) -> np.ndarray:
     """First flat row index of each fault, -1 for none: (unknown kind, negative size, NaN in
     a used column, inf in a used column), over present rows (OBS_X not NaN); compiled, since
     the labeller checks every stored row."""
@@ -397,7 +399,9 @@ def check_rows(obstacles: np.ndarray, name: str = "obstacles") -> None:
         raise ConfigError(f"{name} hold inf values")
 
 
-def clearance(points: np.ndarray, obstacles: np.ndarray, footprints=None) -> np.ndarray:
+def clearance(
+    points: np.ndarray, obstacles: np.ndarray, footprints: np.ndarray | None = None
+) -> np.ndarray:
     """Distance from each point to each obstacle's true surface (negative inside).
 
     Args:
@@ -454,10 +458,11 @@ def outlines(rows: np.ndarray, kind: int, vertices: np.ndarray | None = None) ->
         ConfigError: the kind is unknown or has no outline (one line, naming it).
     """
     info = kind_info(kind, "outline", "outlines")
+    assert info.outline is not None  # kind_info refused a kind without one
     return info.outline(np.asarray(rows, dtype=np.float64), vertices)
 
 
-def orca_polygons(row: np.ndarray, pieces: list | None = None) -> list[np.ndarray]:
+def orca_polygons(row: np.ndarray, pieces: list[np.ndarray] | None = None) -> list[np.ndarray]:
     """What an ORCA crowd avoids for one static obstacle row: ccw world-frame polygons, or
     (2, 2) segments (walls).
 
@@ -468,4 +473,6 @@ def orca_polygons(row: np.ndarray, pieces: list | None = None) -> list[np.ndarra
     Raises:
         ConfigError: the kind is unknown or has no ORCA polygons (one line, naming it).
     """
-    return kind_info(row[OBS_KIND], "orca", "ORCA obstacles").orca(row, pieces)
+    orca = kind_info(row[OBS_KIND], "orca", "ORCA obstacles").orca
+    assert orca is not None  # kind_info refused a kind without one
+    return orca(row, pieces)

@@ -8,6 +8,8 @@ from __future__ import annotations
 
 from vopdata.errors import ConfigError
 
+__all__ = ["init_ray"]
+
 
 def init_ray(address: str, **init_kwargs):
     """``ray.init`` for ``--ray ADDRESS`` (``auto``, ``HOST:PORT`` or ``local``); returns ``ray``.

@@ -20,6 +20,8 @@ import numpy as np
 
 from vopdata.schema import ANGLE_MIN
 
+__all__ = ["DepthGeometry", "LabelMeta", "SampleArrays", "ScanGeometry", "ShardDamage", "StepBatch"]
+
 
 @dataclass(frozen=True)
 class ScanGeometry:

@@ -17,11 +17,76 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from enum import IntEnum
 from importlib import resources
-from typing import NamedTuple
+from typing import TYPE_CHECKING, Any, NamedTuple
 
 import numpy as np
 
 from vopdata.errors import SchemaVersionError
+
+if TYPE_CHECKING:
+    from importlib.resources.abc import Traversable
+
+    from rosbags.typesys.store import Typestore
+
+__all__ = [
+    "ANGLE_MIN",
+    "COMMAND_MSG_FIELDS",
+    "FOOTPRINTS",
+    "IMAGE",
+    "INFO",
+    "LABEL",
+    "MESSAGE_TYPES",
+    "METADATA_NAME",
+    "MIGRATIONS",
+    "Migration",
+    "OBSTACLES",
+    "OBSTACLE_FIELDS",
+    "OBSTACLE_MSG_FIELDS",
+    "OBS_DYNAMIC",
+    "OBS_ID",
+    "OBS_KIND",
+    "OBS_SIZE_X",
+    "OBS_SIZE_Y",
+    "OBS_VISIBLE",
+    "OBS_VX",
+    "OBS_VY",
+    "OBS_X",
+    "OBS_Y",
+    "OBS_YAW",
+    "ObstacleKind",
+    "ROBOT",
+    "ROBOT_FIELDS",
+    "ROBOT_MSG_FIELDS",
+    "ROBOT_VX",
+    "ROBOT_VY",
+    "ROBOT_WZ",
+    "ROBOT_X",
+    "ROBOT_Y",
+    "ROBOT_YAW",
+    "SAMPLE_PERIOD_KEY",
+    "SCAN",
+    "SCAN_FOV_KEY",
+    "SCHEMA_VERSION",
+    "TOPIC_RE",
+    "Termination",
+    "TopicParts",
+    "Version",
+    "beam_angles",
+    "check_readable",
+    "clear_unseen",
+    "dependencies",
+    "fields",
+    "fov_beam_mask",
+    "migrate",
+    "msg_text",
+    "parse_scan_fov",
+    "parse_topic",
+    "register_migration",
+    "ros2msg_schema",
+    "topic",
+    "typestore",
+    "unseen_directions",
+]
 
 SCAN = "sensor_msgs/msg/LaserScan"
 IMAGE = "sensor_msgs/msg/Image"  # the optional depth images (since 1.1.0)
@@ -88,10 +153,11 @@ def fov_beam_mask(angle_min: float, angle_max: float, n: int) -> np.ndarray:
     if width >= 2.0 * np.pi - 1e-9:
         return np.ones(n, bool)
     rel = np.mod(beam_angles(n) - float(angle_min), 2.0 * np.pi)  # (n,) ccw from the sector start
-    return rel <= width + 1e-9
+    inside: np.ndarray = rel <= width + 1e-9
+    return inside
 
 
-def parse_scan_fov(meta: dict) -> tuple[float, float] | None:
+def parse_scan_fov(meta: dict[str, Any]) -> tuple[float, float] | None:
     """The ``scan_fov`` sector (angle_min, angle_max) of a shard's metadata, None when absent.
 
     A shard without the key (every 1.0/1.1 shard, every 360-degree shard) sees every beam.
@@ -209,7 +275,7 @@ SCHEMA_VERSION = Version.parse(
 )
 
 
-def _msg_path(msgtype: str):
+def _msg_path(msgtype: str) -> Traversable:
     pkg, _, name = msgtype.split("/")
     root = resources.files("vopdata.schema_files")
     if pkg == "vopdata_msgs":
@@ -220,7 +286,8 @@ def _msg_path(msgtype: str):
 @functools.cache
 def msg_text(msgtype: str) -> str:
     """The ``.msg`` definition text of ``pkg/msg/Name``, as shipped in ``schema/``."""
-    return _msg_path(msgtype).read_text(encoding="utf-8")
+    text: str = _msg_path(msgtype).read_text(encoding="utf-8")
+    return text
 
 
 def _full_name(pkg: str, typ: str) -> str:
@@ -243,7 +310,9 @@ def fields(msgtype: str) -> list[tuple[str, str]]:
         if not line or "=" in line:
             continue
         typ, name = line.split()[:2]
-        base, arr = re.fullmatch(r"([\w/]+)(\[\d*\])?", typ).groups()
+        match = re.fullmatch(r"([\w/]+)(\[\d*\])?", typ)
+        assert match is not None, f"{msgtype}: unparsable field type {typ!r}"  # shipped .msg files
+        base, arr = match.groups()
         if base not in _PRIMITIVES:
             base = _full_name(pkg, base)
         out.append((base + (arr or ""), name))
@@ -276,7 +345,7 @@ def ros2msg_schema(msgtype: str) -> str:
 
 
 @functools.cache
-def typestore():
+def typestore() -> Typestore:
     """A ``rosbags`` typestore (ROS 2 Humble) with the ``vopdata_msgs`` types registered."""
     from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
@@ -293,7 +362,7 @@ def typestore():
 
 # A migration maps decoded columns written under an older major version to the current layout.
 # Keys are the major version it migrates *from*; it returns columns of major ``key + 1``.
-Migration = Callable[[dict], dict]
+Migration = Callable[[dict[str, Any]], dict[str, Any]]
 MIGRATIONS: dict[int, Migration] = {}
 
 
@@ -327,7 +396,7 @@ def check_readable(version: Version, source: str) -> None:
         )
 
 
-def migrate(columns: dict, version: Version) -> dict:
+def migrate(columns: dict[str, Any], version: Version) -> dict[str, Any]:
     """Apply the registered migrations from ``version.major`` up to the current major."""
     for major in range(version.major, SCHEMA_VERSION.major):
         columns = MIGRATIONS[major](columns)

@@ -435,7 +435,8 @@ def _read_depth(reader, conns, path: Path, cfg: BagConfig) -> dict:
                           pitch_deg=cfg.depth_pitch_deg)  # fmt: skip
         fov_source = f"CameraInfo {conn.topic}"
         break
-    times, images, dropped = [], [], {}
+    times, images = [], []
+    dropped: dict[str, int] = {}
     for conn, t_rec, data in reader.messages(connections=image_c):
         msg = reader.deserialize(data, conn.msgtype)
         z, why = decode_depth(msg)
@@ -527,7 +528,8 @@ def _read_clouds(reader, conns, decoder, attitude, cfg: BagConfig, mount=None) -
 
     att = Attitude(*attitude)
     use_header = cfg.time == "header"
-    times, ranges, dropped, lost = [], [], {}, []
+    times, ranges, lost = [], [], []
+    dropped: dict[str, int] = {}
     nonfinite = empty_slice = 0
     livox = conns[0].msgtype in LIVOX_TYPES
     for conn, t_rec, data in reader.messages(connections=conns):

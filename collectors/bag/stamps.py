@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+__all__ = ["stamp_ns"]
+
 
 def stamp_ns(stamp) -> int:
     """``builtin_interfaces/Time`` (sec, nanosec) as int ns."""

@@ -191,7 +191,9 @@ def screen_tracks(tracks: list[Track], time_ns: np.ndarray, max_speed: float,
     hi = int(time_ns[-1]) + MAX_TRACK_GAP_NS
     outside, fast_why = "outside the scans' time span", f"faster than {max_speed:g} m/s"
     absent = "of tracks present at no sample"
-    kept, t_drop, o_drop = [], {}, {}
+    kept: list[Track] = []
+    t_drop: dict[str, int] = {}
+    o_drop: dict[str, int] = {}
 
     def drop(counts, why, n):
         if n:

@@ -1,1 +1,3 @@
 """The MuJoCo sim collector (see ``collectors/sim/collect.py`` for ``vopdata collect sim``)."""
+
+__all__: list[str] = []

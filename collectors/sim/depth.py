@@ -22,6 +22,8 @@ from vopdata.collectors.sim.arena import DEPTH_GEOMGROUP, ArenaModel
 from vopdata.collectors.sim.lidar import fill_rays
 from vopdata.records import DepthGeometry
 
+__all__ = ["DepthCamera", "pixel_rays"]
+
 
 def pixel_rays(camera: DepthGeometry) -> tuple[np.ndarray, np.ndarray]:
     """Unit ray directions in the robot frame and their cosines to the optical axis.

@@ -40,6 +40,7 @@ if TYPE_CHECKING:  # the field and the recipe import this module, not the other 
     from vopdata.collectors.sim.arena import SlotLayout
     from vopdata.collectors.sim.obstacles import ObstacleField
     from vopdata.collectors.sim.scenario import Scenario, Section
+    from vopdata.crowd.orca import ObstacleSet, OrcaWorkspace
 
 __all__ = [
     "MOTION_MODELS",
@@ -247,9 +248,13 @@ class OrcaMotion:
         self.pref_speed = np.zeros((envs, S))
         self.reactive = np.zeros((envs, S), dtype=bool)
         self._polygons: list[list[np.ndarray]] = [[] for _ in range(envs)]
-        self._packed = None  # the ORCA obstacle set; envs are repacked as their episodes start
+        self._packed: ObstacleSet | None = (
+            None  # the ORCA obstacle set; envs are repacked as their episodes start
+        )
         self._fresh: list[int] = []  # envs whose polygons changed since the last step
-        self._workspace = None  # neighbour order kept between steps (speed only)
+        self._workspace: OrcaWorkspace | None = (
+            None  # neighbour order kept between steps (speed only)
+        )
 
     def get_state(self) -> dict:
         return {"goal": self.goal.copy(), "pref_speed": self.pref_speed.copy(),

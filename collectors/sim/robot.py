@@ -28,6 +28,15 @@ import numpy as np
 from vopdata.collectors.sim.scenario import RobotConfig
 from vopdata.errors import ScenarioError
 
+__all__ = [
+    "PREFIX",
+    "RobotHandles",
+    "SERVO_RATE",
+    "VelocityTracker",
+    "add_robot",
+    "builtin_robot_xml",
+]
+
 SERVO_RATE = 200.0  # 1/s: servo gain per unit effective mass (h * rate = 4 at 20 ms)
 _JOINTS = ("robot/planar_x", "robot/planar_y", "robot/planar_yaw")
 PREFIX = "robot/"

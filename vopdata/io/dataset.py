@@ -21,10 +21,21 @@ from vopdata.errors import DatasetError
 from vopdata.io.shard import GeneratorInfo
 from vopdata.schema import parse_topic
 
+__all__ = [
+    "MANIFEST",
+    "list_shards",
+    "manifest_groups",
+    "read_manifest",
+    "sha256_file",
+    "shard_summary",
+    "update_manifest_entry",
+    "write_manifest",
+]
+
 MANIFEST = "manifest.json"
 
 
-def sha256_file(path: str | os.PathLike) -> str:
+def sha256_file(path: str | os.PathLike[str]) -> str:
     """The hex sha256 of a file's bytes: the manifest's checksum and the decode cache's key."""
     h = hashlib.sha256()
     with open(path, "rb") as f:
@@ -33,7 +44,7 @@ def sha256_file(path: str | os.PathLike) -> str:
     return h.hexdigest()
 
 
-def list_shards(path: str | os.PathLike) -> list[Path]:
+def list_shards(path: str | os.PathLike[str]) -> list[Path]:
     """The complete shards at ``path``: a shard file itself, or a folder's ``*.mcap``, sorted.
 
     A remote URL (``s3://``, ``gs://``, ...) gives its shards' URLs as strings, nothing fetched
@@ -80,7 +91,7 @@ def shard_summary(path: Path) -> dict:
 
 
 def write_manifest(
-    folder: str | os.PathLike,
+    folder: str | os.PathLike[str],
     *,
     generator: GeneratorInfo | None = None,
     label_configs=None,
@@ -114,7 +125,7 @@ def write_manifest(
     return _write_json(folder / MANIFEST, manifest)
 
 
-def update_manifest_entry(shard: str | os.PathLike, *, label_configs=None) -> Path | None:
+def update_manifest_entry(shard: str | os.PathLike[str], *, label_configs=None) -> Path | None:
     """Refresh one shard's entry in its folder's ``manifest.json``, atomically.
 
     Labelling calls this as each shard is rewritten, so an interrupted run leaves a manifest that
@@ -176,7 +187,7 @@ def _write_json(path: Path, body: dict) -> Path:
     return write_bytes_atomic(path, (json.dumps(body, indent=2, sort_keys=True) + "\n").encode())
 
 
-def read_manifest(folder: str | os.PathLike) -> dict | None:
+def read_manifest(folder: str | os.PathLike[str]) -> dict | None:
     """The manifest of a dataset folder, or None when it has none.
 
     Raises:

@@ -12,6 +12,8 @@ from vopdata.io.reader import cache_entries
 from vopdata.io.remote import tree_bytes
 from vopdata.schema import Version, parse_topic
 
+__all__ = ["clear_cache", "dataset_info"]
+
 
 def dataset_info(path: str) -> dict:
     """Summary of a shard or dataset folder, with or without a manifest."""

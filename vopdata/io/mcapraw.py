@@ -18,6 +18,29 @@ import numpy as np
 
 from vopdata.errors import ShardError
 
+__all__ = [
+    "Channel",
+    "MAGIC",
+    "OP_CHANNEL",
+    "OP_CHUNK",
+    "OP_CHUNK_INDEX",
+    "OP_DATA_END",
+    "OP_FOOTER",
+    "OP_HEADER",
+    "OP_MESSAGE",
+    "OP_MESSAGE_INDEX",
+    "OP_METADATA",
+    "OP_METADATA_INDEX",
+    "OP_SCHEMA",
+    "OP_STATISTICS",
+    "OP_SUMMARY_OFFSET",
+    "RawMessages",
+    "Schema",
+    "gather_rows",
+    "read_raw",
+    "read_summary",
+]
+
 # MCAP magic and record opcodes (the writer imports them from here).
 MAGIC = b"\x89MCAP0\r\n"
 OP_HEADER, OP_FOOTER, OP_SCHEMA, OP_CHANNEL, OP_MESSAGE, OP_CHUNK = 1, 2, 3, 4, 5, 6

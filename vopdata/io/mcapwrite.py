@@ -33,6 +33,8 @@ from vopdata.io.mcapraw import (
     OP_SUMMARY_OFFSET,
 )
 
+__all__ = ["BatchMcapWriter"]
+
 _MSG_HEAD = 9 + 22  # opcode + length, then channel, sequence, log and publish time
 
 

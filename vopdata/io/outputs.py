@@ -13,6 +13,7 @@ import os
 import sys
 import tempfile
 from pathlib import Path
+from typing import IO
 
 from vopdata.errors import OutputError
 
@@ -30,7 +31,7 @@ def _file_ancestor(path: Path) -> Path | None:
     return None
 
 
-def explain_os_error(exc: OSError, path: str | os.PathLike | None = None) -> str:
+def explain_os_error(exc: OSError, path: str | os.PathLike[str] | None = None) -> str:
     """One line for a failed read or write: the file, what went wrong, what to do."""
     where = exc.filename if exc.filename is not None else path
     name = f"{where}: " if where is not None else ""
@@ -52,7 +53,7 @@ def explain_os_error(exc: OSError, path: str | os.PathLike | None = None) -> str
     return f"{name}{what}"
 
 
-def check_output(path: str | os.PathLike, *, flag: str, kind: str = "file") -> Path:
+def check_output(path: str | os.PathLike[str], *, flag: str, kind: str = "file") -> Path:
     """Refuse an output path that cannot be written, before any work starts.
 
     Nothing is created: a refused command leaves nothing behind.
@@ -87,7 +88,7 @@ def check_output(path: str | os.PathLike, *, flag: str, kind: str = "file") -> P
     return p
 
 
-def write_bytes_atomic(path: str | os.PathLike, data: bytes) -> Path:
+def write_bytes_atomic(path: str | os.PathLike[str], data: bytes) -> Path:
     """Write ``data`` to ``path`` through a temp file, fsync and rename.
 
     A failure (a full disk included) removes the temp file and leaves ``path`` as it was.
@@ -119,7 +120,7 @@ class NativeStderr:
 
     def __init__(self) -> None:
         self._saved: int | None = None
-        self._buf = None
+        self._buf: IO[bytes] | None = None
 
     def __enter__(self) -> NativeStderr:
         sys.stderr.flush()
@@ -135,6 +136,7 @@ class NativeStderr:
         os.dup2(self._saved, 2)
         os.close(self._saved)
         self._saved = None
+        assert self._buf is not None  # set with _saved in __enter__
         self._buf.seek(0)
         held = self._buf.read()
         self._buf.close()

@@ -34,6 +34,21 @@ from vopdata.schema import (
     parse_topic,
 )
 
+__all__ = [
+    "CACHE_VERSION",
+    "ShardColumns",
+    "cache_dir",
+    "cache_enabled",
+    "cache_entries",
+    "damage_message",
+    "damage_summary",
+    "decode_messages",
+    "decode_shard",
+    "history_indices",
+    "load_samples",
+    "load_shard",
+]
+
 CACHE_VERSION = 3  # 3: scan_fov and sample_period_ns (schema 1.2.0)
 
 
@@ -106,7 +121,7 @@ def decode_messages(raw: RawMessages, msgtype: str, rows: np.ndarray) -> dict[st
     return out
 
 
-def decode_shard(path: str | os.PathLike, raw: RawMessages | None = None) -> ShardColumns:
+def decode_shard(path: str | os.PathLike[str], raw: RawMessages | None = None) -> ShardColumns:
     """Decode a shard into per-sample columns (the slow-to-build half of :func:`load_samples`).
 
     Args:
@@ -364,7 +379,7 @@ def cache_enabled() -> bool:
     return os.environ.get("VOPDATA_CACHE", "on").strip().lower() not in {"off", "0", "no", "false"}
 
 
-def cache_entries(path: str | os.PathLike) -> list[Path]:
+def cache_entries(path: str | os.PathLike[str]) -> list[Path]:
     """The cache folders of one shard (every version and sha256 the cache has seen)."""
     path = Path(path)
     root = cache_dir(path)
@@ -372,7 +387,7 @@ def cache_entries(path: str | os.PathLike) -> list[Path]:
 
 
 def load_shard(
-    path: str | os.PathLike, *, cache: bool = True, digest: str | None = None
+    path: str | os.PathLike[str], *, cache: bool = True, digest: str | None = None
 ) -> ShardColumns:
     """Decode a shard, through the cache when possible (rebuilt when the shard's sha256 changes).
 

@@ -50,12 +50,12 @@ BLOCK = 4 << 20  # bytes per read while fetching
 URL_FILE = ".url"  # in each cache entry: the URL it holds (entries are keyed by a hash)
 
 
-def _protocol(p) -> str | None:
+def _protocol(p: object) -> str | None:
     s = str(p)
     return s.split("://", 1)[0].lower() if "://" in s else None
 
 
-def is_remote(p) -> bool:
+def is_remote(p: object) -> bool:
     """Whether ``p`` is a URL that fsspec reads (anything with a scheme but ``file://``)."""
     return _protocol(p) not in (None, "file")
 

@@ -20,6 +20,7 @@ from __future__ import annotations
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -111,7 +112,11 @@ def shard_groups(shards: Sequence[str]) -> list[str]:
             manifest = {}
         for name, group in manifest_groups(manifest, names).items():
             group_of[parent, name] = f"{parent}#{group}"
-    return [group_of.get(tuple(str(s).rpartition("/")[::2]), str(s)) for s in shards]
+    groups = []
+    for s in shards:
+        parent, _, name = str(s).rpartition("/")
+        groups.append(group_of.get((parent, name), str(s)))
+    return groups
 
 
 def split_shards(
@@ -200,7 +205,7 @@ def select_shards(
                         seed=seed, groups=shard_groups(shards))  # fmt: skip
 
 
-def choose_label_set(arr, wanted: str | None, what: str = "DATA") -> str:
+def choose_label_set(arr: Any, wanted: str | None, what: str = "DATA") -> str:
     """The label-set id to use: ``wanted`` if present, else the only one present.
 
     Args:
@@ -227,7 +232,7 @@ def choose_label_set(arr, wanted: str | None, what: str = "DATA") -> str:
     return present[0]
 
 
-def labelled_rows(arr, label_set: str) -> tuple[np.ndarray, int]:
+def labelled_rows(arr: Any, label_set: str) -> tuple[np.ndarray, int]:
     """(rows, dropped): the int64 rows of ``arr`` labelled in ``label_set``, and how many are not.
 
     A sample is unlabelled when any value of its (d, 2) label is NaN (the labeller writes NaN

@@ -40,6 +40,8 @@ from vopdata.schema import (
     ObstacleKind,
 )
 
+__all__ = ["CHUNK_SIZE", "GeneratorInfo", "ShardWriter", "open_raw", "shard_name"]
+
 CHUNK_SIZE = 4 * 1024 * 1024
 
 
@@ -82,7 +84,7 @@ class ShardWriter:
 
     def __init__(
         self,
-        path: str | os.PathLike,
+        path: str | os.PathLike[str],
         *,
         scenario: str,
         geometry: ScanGeometry,
@@ -420,7 +422,7 @@ class ShardWriter:
         return len(sel)
 
 
-def open_raw(path: str | os.PathLike) -> RawMessages:
+def open_raw(path: str | os.PathLike[str]) -> RawMessages:
     """Scan a shard, refusing files that are not vopdata shards or have an unreadable version.
 
     Raises:

@@ -8,6 +8,8 @@ import numpy as np
 
 from vopdata.errors import VopdataError
 
+__all__ = ["LABEL_TOLERANCE", "validate", "validate_shard"]
+
 LABEL_TOLERANCE = 1e-4  # m/s of slack on label bounds (float32 storage)
 
 

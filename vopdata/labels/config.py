@@ -5,9 +5,12 @@ from __future__ import annotations
 import math
 from dataclasses import asdict, dataclass
 from numbers import Integral, Real
+from typing import Any
 
 from vopdata.errors import ConfigError
 from vopdata.records import LabelMeta
+
+__all__ = ["BOX_MODELS", "LabelConfig"]
 
 BOX_MODELS = ("exact", "corners")
 
@@ -66,12 +69,12 @@ class LabelConfig:
             f"_r{self.robot_radius!r}_{self.box_model}"
         )
 
-    def to_dict(self) -> dict:
+    def to_dict(self) -> dict[str, Any]:
         """The fields as a plain dict (JSON/YAML friendly)."""
         return asdict(self)
 
     @classmethod
-    def from_dict(cls, data: dict) -> LabelConfig:
+    def from_dict(cls, data: dict[str, Any]) -> LabelConfig:
         """Inverse of :meth:`to_dict`; unknown keys raise :class:`ConfigError`."""
         unknown = set(data) - {"directions", "v_max", "horizon", "robot_radius", "box_model"}
         if unknown:

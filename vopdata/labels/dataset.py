@@ -10,10 +10,12 @@ from __future__ import annotations
 
 import contextlib
 import os
+from collections.abc import Callable
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass
 from multiprocessing import get_context
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -24,6 +26,12 @@ from vopdata.io.outputs import check_output
 from vopdata.io.reader import decode_shard
 from vopdata.io.shard import ShardWriter
 from vopdata.schema import METADATA_NAME, clear_unseen, fov_beam_mask, parse_topic
+
+if TYPE_CHECKING:
+    from vopdata.labels.config import LabelConfig
+    from vopdata.labels.hindsight import HindsightConfig
+
+__all__ = ["LabelReport", "ShardLabelResult", "label_dataset", "label_shard"]
 
 
 @dataclass(frozen=True)
@@ -48,7 +56,12 @@ class LabelReport:
         return sum(1 for s in self.shards if s.status == status)
 
 
-def label_shard(path: str, config, replace: bool = False, hindsight=None) -> ShardLabelResult:
+def label_shard(
+    path: str | os.PathLike[str],
+    config: LabelConfig,
+    replace: bool = False,
+    hindsight: HindsightConfig | None = None,
+) -> ShardLabelResult:
     """Add (or replace) one label set in one shard, atomically.
 
     With ``hindsight`` (a :class:`~vopdata.labels.hindsight.HindsightConfig`) the obstacles are
@@ -114,14 +127,14 @@ def label_shard(path: str, config, replace: bool = False, hindsight=None) -> Sha
 
 
 def label_dataset(
-    path: str | os.PathLike,
+    path: str | os.PathLike[str],
     *,
-    config,
+    config: LabelConfig,
     workers: int = 1,
     ray_address: str | None = None,
     replace: bool = False,
     progress: bool = True,
-    hindsight=None,
+    hindsight: HindsightConfig | None = None,
 ) -> LabelReport:
     """Label every shard of a dataset folder (or one shard) with ``config``.
 
@@ -189,7 +202,14 @@ def label_dataset(
     return LabelReport(next(iter(configs)), tuple(results))
 
 
-def _run_ray(shards, config, replace, address, finished, hindsight=None) -> None:
+def _run_ray(
+    shards: list[str],
+    config: LabelConfig,
+    replace: bool,
+    address: str,
+    finished: Callable[[ShardLabelResult], None],
+    hindsight: HindsightConfig | None = None,
+) -> None:
     from vopdata.ray_init import init_ray
 
     ray = init_ray(address)

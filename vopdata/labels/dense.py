@@ -9,6 +9,7 @@ it doubles as a cross-check of the kernel's pruning and static path. It is the b
 from __future__ import annotations
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from vopdata.labels._kernel import P_COS, P_HX, P_HY, P_R, P_SIN, P_WX, P_WY, P_X, P_Y
 from vopdata.labels.config import LabelConfig
@@ -26,7 +27,9 @@ __all__ = ["safe_velocity_regions_dense", "regions_dense_packed"]
 _PARALLEL = 1e-12
 
 
-def _line_disk(px, py, dx, dy, r):
+def _line_disk(
+    px: np.ndarray, py: np.ndarray, dx: np.ndarray, dy: np.ndarray, r: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Broadcast t-interval where |p + t*d| <= r: (hit, t0, t1)."""
     a = dx * dx + dy * dy
     bh = px * dx + py * dy
@@ -36,7 +39,15 @@ def _line_disk(px, py, dx, dy, r):
     return hit, (-bh - sq) / a, (-bh + sq) / a
 
 
-def _line_rrect(px, py, dx, dy, hx, hy, r):
+def _line_rrect(
+    px: np.ndarray,
+    py: np.ndarray,
+    dx: np.ndarray,
+    dy: np.ndarray,
+    hx: np.ndarray,
+    hy: np.ndarray,
+    r: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Broadcast t-interval where p + t*d is within r of the box [-hx,hx]x[-hy,hy]."""
     t0 = np.full(np.broadcast(px, dx).shape, -np.inf)
     t1 = np.full_like(t0, np.inf)
@@ -70,7 +81,14 @@ def _line_rrect(px, py, dx, dy, hx, hy, r):
     return hit, t0, t1
 
 
-def _fold(ob: np.ndarray, disk: bool, config: LabelConfig, ux, uy, force_zero):
+def _fold(
+    ob: np.ndarray,
+    disk: bool,
+    config: LabelConfig,
+    ux: np.ndarray,
+    uy: np.ndarray,
+    force_zero: np.ndarray | None,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Per-obstacle safe-interval bounds for packed rows ob (B, M, 9), all present.
 
     Returns (lo (B, M, d), hi (B, M, d), overlap (B, M)). ``disk`` says every row has
@@ -126,7 +144,7 @@ def _fold(ob: np.ndarray, disk: bool, config: LabelConfig, ux, uy, force_zero):
     d_w = np.hypot(np.maximum(np.abs(pwx) - hx, 0.0), np.maximum(np.abs(pwy) - hy, 0.0))
     zero_in = force_zero | (d_w <= r) | ((k1 >= 0) & (k2 >= 0) & (k3 >= 0))  # (B, M)
 
-    def e(a):  # (B, M) -> (B, M, 1) to broadcast against directions
+    def e(a: np.ndarray) -> np.ndarray:  # (B, M) -> (B, M, 1) to broadcast against directions
         return a[..., None]
 
     dx = e(c) * ux + e(s) * uy  # (B, M, d)
@@ -159,7 +177,10 @@ def _fold(ob: np.ndarray, disk: bool, config: LabelConfig, ux, uy, force_zero):
 
 
 def regions_dense_packed(
-    packed: np.ndarray, config: LabelConfig, force_zero=None, blocked=None
+    packed: np.ndarray,
+    config: LabelConfig,
+    force_zero: np.ndarray | None = None,
+    blocked: np.ndarray | None = None,
 ) -> np.ndarray:
     """Labels from packed robot-frame rows (B, M, 9), every triple evaluated.
 
@@ -204,7 +225,9 @@ def regions_dense_packed(
     return out.astype(np.float32)  # (B, d, 2)
 
 
-def _seg_dist(ax, ay, bx, by, px, py):
+def _seg_dist(
+    ax: np.ndarray, ay: np.ndarray, bx: np.ndarray, by: np.ndarray, px: np.ndarray, py: np.ndarray
+) -> np.ndarray:
     """Broadcast distance from points P to segments A-B."""
     dx, dy = bx - ax, by - ay
     ll = dx * dx + dy * dy
@@ -213,7 +236,9 @@ def _seg_dist(ax, ay, bx, by, px, py):
     return np.hypot(ax + t * dx - px, ay + t * dy - py)
 
 
-def _polygon_rules(robots, polygons, velocities, config: LabelConfig):
+def _polygon_rules(
+    robots: np.ndarray, polygons: np.ndarray, velocities: np.ndarray, config: LabelConfig
+) -> tuple[np.ndarray, np.ndarray]:
     """Per polygon (B, P): the robot inside it now, and the polygon reaching the standing robot.
 
     World frame. Reaching: the relative path from the robot's position p to p - tau*w comes
@@ -248,15 +273,15 @@ def _polygon_rules(robots, polygons, velocities, config: LabelConfig):
 
 
 def safe_velocity_regions_dense(
-    robots,
-    circles=None,
-    boxes=None,
-    segments=None,
+    robots: ArrayLike,
+    circles: ArrayLike | None = None,
+    boxes: ArrayLike | None = None,
+    segments: ArrayLike | None = None,
     config: LabelConfig | None = None,
     chunk: int = 64,
     *,
-    polygons=None,
-    polygon_velocities=None,
+    polygons: ArrayLike | None = None,
+    polygon_velocities: ArrayLike | None = None,
 ) -> np.ndarray:
     """Same contract as :func:`vopdata.labels.safe_velocity_regions`, dense numpy maths.
 
@@ -274,7 +299,7 @@ def safe_velocity_regions_dense(
     packed = np.concatenate([packed, edges], axis=1)
     force = np.zeros(packed.shape[:2], dtype=bool)
     force[:, packed.shape[1] - edges.shape[1] :] = np.repeat(reach, polys.shape[2], axis=1)
-    blocked = inside.any(axis=1)  # (B,)
+    blocked = np.asarray(inside.any(axis=1))  # (B,)
     out = np.empty((n, config.directions, 2), dtype=np.float32)  # (B, d, 2)
     for i in range(0, n, chunk):
         sl = slice(i, i + chunk)

@@ -28,12 +28,19 @@ two people walking close together (one cluster), and structure seen only in othe
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, Any
 
 import numba
 import numpy as np
 
 from vopdata.errors import ConfigError
+
+if TYPE_CHECKING:
+    from vopdata.evaluate.baselines import ClusterTrackConfig
+    from vopdata.labels.config import LabelConfig
+    from vopdata.records import LabelMeta
 
 __all__ = [
     "HindsightConfig", "HindsightTrack", "hindsight_meta", "hindsight_obstacles",
@@ -44,7 +51,7 @@ STATIC_ID_BASE = 100_000  # static point ids: base + beam index, as the bag coll
 SUFFIX = "_hindsight"  # a hindsight label set's id: the label config's id and this
 
 
-def _cluster_config():
+def _cluster_config() -> ClusterTrackConfig:
     from vopdata.evaluate.baselines import ClusterTrackConfig
 
     return ClusterTrackConfig()
@@ -73,7 +80,7 @@ class HindsightConfig:
     accel_sigma: float = 2.0
     meas_sigma: float = 0.05
     static_margin: float = 0.1
-    cluster: object = field(default_factory=_cluster_config)
+    cluster: ClusterTrackConfig = field(default_factory=_cluster_config)
 
     def __post_init__(self) -> None:
         for name in ("gate_m", "max_miss_s", "accel_sigma", "meas_sigma"):
@@ -102,10 +109,10 @@ class HindsightTrack:
         return float(np.median(np.hypot(self.v[:, 0], self.v[:, 1])))
 
 
-def _associate(t_s: np.ndarray, dets: list[np.ndarray], cfg: HindsightConfig) -> list[list]:
+def _associate(t_s: np.ndarray, dets: list[np.ndarray], cfg: HindsightConfig) -> list[list[Any]]:
     """Detections chained into tracks: lists of (frame, x, y, r)."""
-    live: list[dict] = []  # obs, position and velocity at its last detection, last time
-    done: list[list] = []
+    live: list[dict[str, Any]] = []  # obs, position and velocity at its last detection, last time
+    done: list[list[Any]] = []
     for f, z in enumerate(dets):
         t = t_s[f]
         done += [tr["obs"] for tr in live if t - tr["t"] > cfg.max_miss_s]
@@ -136,7 +143,15 @@ def _associate(t_s: np.ndarray, dets: list[np.ndarray], cfg: HindsightConfig) ->
 
 
 @numba.njit(cache=True)
-def _kf_rts_axis(t, z, has, accel_var, meas_var, v_var, out):  # pragma: no cover - compiled
+def _kf_rts_axis(
+    t: np.ndarray,
+    z: np.ndarray,
+    has: np.ndarray,
+    accel_var: float,
+    meas_var: float,
+    v_var: float,
+    out: np.ndarray,
+) -> None:  # pragma: no cover - compiled
     """One axis of the constant-velocity Kalman filter and RTS smoother (the axes decouple:
     block-diagonal model and noise). t (L,) s, z (L,) m, has (L,) a detection; out (L, 2)
     smoothed position, velocity. Scalar 2 x 2 algebra of :func:`_smooth_reference`."""
@@ -185,7 +200,7 @@ def _kf_rts_axis(t, z, has, accel_var, meas_var, v_var, out):  # pragma: no cove
         out[k, 1] = xf[k, 1] + c10 * d0 + c11 * d1
 
 
-def _smooth(t_s: np.ndarray, obs: list, cfg: HindsightConfig) -> HindsightTrack:
+def _smooth(t_s: np.ndarray, obs: list[Any], cfg: HindsightConfig) -> HindsightTrack:
     """The track's smoothed states over its span (compiled, per axis)."""
     f0, f1 = obs[0][0], obs[-1][0]
     frames = np.arange(f0, f1 + 1)
@@ -204,7 +219,7 @@ def _smooth(t_s: np.ndarray, obs: list, cfg: HindsightConfig) -> HindsightTrack:
     return HindsightTrack(frames, xy, v, float(np.median(o[:, 3])), len(obs))
 
 
-def _smooth_reference(t_s: np.ndarray, obs: list, cfg: HindsightConfig) -> HindsightTrack:
+def _smooth_reference(t_s: np.ndarray, obs: list[Any], cfg: HindsightConfig) -> HindsightTrack:
     """Constant-velocity Kalman filter over the track's span, then the RTS smoother: the dense
     4-state reference of :func:`_smooth` (numpy matrices, as the textbook writes them)."""
     f0, f1 = obs[0][0], obs[-1][0]
@@ -261,7 +276,9 @@ def track_detections(t_s: np.ndarray, dets: list[np.ndarray],
     return [_smooth(t_s, c, cfg) for c in chains if len(c) >= cfg.min_frames]
 
 
-def _detect(scans, poses, range_max: float, cfg: HindsightConfig) -> list[np.ndarray]:
+def _detect(
+    scans: np.ndarray, poses: np.ndarray, range_max: float, cfg: HindsightConfig
+) -> list[np.ndarray]:
     """Per frame (k, 3) world-frame circles (baseline 2's detection, batched)."""
     from vopdata.evaluate.baselines import _beam_trig, _cluster_rows
 
@@ -278,8 +295,13 @@ def _detect(scans, poses, range_max: float, cfg: HindsightConfig) -> list[np.nda
     return [circ[i, : nc[i]] for i in range(u)]
 
 
-def hindsight_obstacles(time_ns, scans, robot, range_max: float,
-                        cfg: HindsightConfig | None = None):  # fmt: skip
+def hindsight_obstacles(
+    time_ns: np.ndarray,
+    scans: np.ndarray,
+    robot: np.ndarray,
+    range_max: float,
+    cfg: HindsightConfig | None = None,
+) -> tuple[np.ndarray, list[HindsightTrack]]:
     """World-frame obstacle rows of one episode, estimated from its scans and poses alone.
 
     Args:
@@ -356,7 +378,7 @@ def hindsight_obstacles(time_ns, scans, robot, range_max: float,
     return out, tracks
 
 
-def hindsight_meta(config):
+def hindsight_meta(config: LabelConfig) -> LabelMeta:
     """The :class:`~vopdata.records.LabelMeta` of ``config``'s hindsight label set: its id is the
     config's with ``_hindsight`` appended, so it sits beside the exact set of the same config."""
     from dataclasses import replace
@@ -365,14 +387,16 @@ def hindsight_meta(config):
     return replace(meta, config_id=meta.config_id + SUFFIX)
 
 
-def provenance(cfg: HindsightConfig) -> dict:
+def provenance(cfg: HindsightConfig) -> dict[str, Any]:
     """JSON-able record of how a hindsight label set was made (kept in the manifest)."""
     from dataclasses import asdict
 
     return {"source": "hindsight", "parameters": asdict(cfg)}
 
 
-def shard_obstacles(arrays, range_max: float, cfg: HindsightConfig | None = None):
+def shard_obstacles(
+    arrays: Mapping[str, np.ndarray], range_max: float, cfg: HindsightConfig | None = None
+) -> np.ndarray:
     """Hindsight obstacle rows of every sample of a decoded shard (its logged ones unread).
 
     Each (env, episode) run is tracked on its own, in time order.

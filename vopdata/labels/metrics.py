@@ -40,14 +40,14 @@ __all__ = [
 ]
 
 
-def _check_pair(pred, gt) -> None:
+def _check_pair(pred: np.ndarray | torch.Tensor, gt: np.ndarray | torch.Tensor) -> None:
     if pred.shape != gt.shape:
         raise ValueError(f"pred and gt must have the same shape, got {pred.shape} and {gt.shape}")
     if pred.ndim < 1 or pred.shape[-1] != 2:
         raise ValueError(f"labels must have shape (..., d, 2), got {tuple(pred.shape)}")
 
 
-def _lengths_np(pred: np.ndarray, gt: np.ndarray):
+def _lengths_np(pred: np.ndarray, gt: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Returns l(pred), l(gt), l(pred ∩ gt), each of shape (..., d), float64."""
     pred = np.asarray(pred, dtype=np.float64)
     gt = np.asarray(gt, dtype=np.float64)
@@ -140,7 +140,9 @@ def per_sample_metrics(pred: np.ndarray, gt: np.ndarray) -> dict[str, np.ndarray
 # --------------------------------------------------------------------------- torch versions
 
 
-def _lengths_torch(pred: torch.Tensor, gt: torch.Tensor):
+def _lengths_torch(
+    pred: torch.Tensor, gt: torch.Tensor
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     import torch
 
     _check_pair(pred, gt)

@@ -5,6 +5,7 @@ from __future__ import annotations
 from collections.abc import Sequence
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from vopdata.errors import ConfigError
 from vopdata.kinds import check_rows
@@ -31,7 +32,9 @@ def direction_angles(directions: int) -> np.ndarray:
     return beam_angles(directions)
 
 
-def _as_array(name: str, value, batch: int, width: int, nonneg: tuple[int, ...] = ()) -> np.ndarray:
+def _as_array(
+    name: str, value: ArrayLike | None, batch: int, width: int, nonneg: tuple[int, ...] = ()
+) -> np.ndarray:
     """Validates an obstacle array argument of shape (B, N, width); None -> (B, 0, width).
 
     An all-NaN row is an absent obstacle; a partly NaN row, inf, or a negative value in one
@@ -57,11 +60,13 @@ def _as_array(name: str, value, batch: int, width: int, nonneg: tuple[int, ...] 
     return arr
 
 
-def _world_rows(circles, boxes, segments, box_model: str) -> np.ndarray:
+def _world_rows(
+    circles: np.ndarray, boxes: np.ndarray, segments: np.ndarray, box_model: str
+) -> np.ndarray:
     """Stacks all obstacles into world-frame rounded-rectangle rows (B, M, 8), NaN = absent."""
     parts = []
     if circles.shape[1]:
-        rows = np.full(circles.shape[:2] + (_W_FIELDS,), np.nan)  # (B, Nc, 8)
+        rows: np.ndarray = np.full(circles.shape[:2] + (_W_FIELDS,), np.nan)  # (B, Nc, 8)
         rows[..., 0:2] = circles[..., 0:2]
         rows[..., 2:5] = 0.0
         rows[..., 5] = circles[..., 2]
@@ -131,7 +136,7 @@ def _to_robot_frame(robots: np.ndarray, rows: np.ndarray, robot_radius: float) -
     return np.ascontiguousarray(out)
 
 
-def _check_robots(robots) -> np.ndarray:
+def _check_robots(robots: ArrayLike) -> np.ndarray:
     arr = np.ascontiguousarray(robots, dtype=np.float64)
     if arr.ndim != 2 or arr.shape[1] != 3:
         raise ConfigError(f"robots must have shape (B, 3) = x, y, yaw; got {tuple(arr.shape)}")
@@ -140,7 +145,12 @@ def _check_robots(robots) -> np.ndarray:
     return arr
 
 
-def _check_scene(robots, circles, boxes, segments):
+def _check_scene(
+    robots: ArrayLike,
+    circles: ArrayLike | None,
+    boxes: ArrayLike | None,
+    segments: ArrayLike | None,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """The validated (B, 3), (B, Nc, 5), (B, Nb, 7) and (B, Ns, 4) arrays of a batched scene."""
     robots = _check_robots(robots)
     n = robots.shape[0]
@@ -152,7 +162,9 @@ def _check_scene(robots, circles, boxes, segments):
     )
 
 
-def _check_polygons(polygons, velocities, batch: int) -> tuple[np.ndarray, np.ndarray]:
+def _check_polygons(
+    polygons: ArrayLike | None, velocities: ArrayLike | None, batch: int
+) -> tuple[np.ndarray, np.ndarray]:
     """The validated (B, P, K, 2) vertices and (B, P, 2) velocities; None -> no polygons."""
     if polygons is None:
         if velocities is not None:
@@ -200,7 +212,13 @@ def polygon_rows(polygons: np.ndarray, velocities: np.ndarray) -> np.ndarray:
     return rows.reshape(b, p * k, _W_FIELDS)
 
 
-def pack_scene(robots, circles=None, boxes=None, segments=None, config: LabelConfig | None = None):
+def pack_scene(
+    robots: ArrayLike,
+    circles: ArrayLike | None = None,
+    boxes: ArrayLike | None = None,
+    segments: ArrayLike | None = None,
+    config: LabelConfig | None = None,
+) -> np.ndarray:
     """Validates world-frame inputs and packs them into robot-frame rounded rectangles.
 
     Returns:
@@ -213,21 +231,21 @@ def pack_scene(robots, circles=None, boxes=None, segments=None, config: LabelCon
     return _to_robot_frame(robots, rows, config.robot_radius)
 
 
-def _direction_tables(config: LabelConfig):
+def _direction_tables(config: LabelConfig) -> tuple[np.ndarray, np.ndarray]:
     """(d,) robot-frame direction vectors scaled by the horizon, as the kernels take them."""
     ang = direction_angles(config.directions)
     return config.horizon * np.cos(ang), config.horizon * np.sin(ang)
 
 
 def safe_velocity_regions(
-    robots,
-    circles=None,
-    boxes=None,
-    segments=None,
+    robots: ArrayLike,
+    circles: ArrayLike | None = None,
+    boxes: ArrayLike | None = None,
+    segments: ArrayLike | None = None,
     config: LabelConfig | None = None,
     *,
-    polygons=None,
-    polygon_velocities=None,
+    polygons: ArrayLike | None = None,
+    polygon_velocities: ArrayLike | None = None,
 ) -> np.ndarray:
     """Exact safe velocity regions for a batch of world-frame scenes (Algorithm 1).
 
@@ -275,7 +293,10 @@ def safe_velocity_region(
     Returns:
         (d, 2) float32 (v_lo, v_hi) per robot-frame direction, as :func:`safe_velocity_regions`.
     """
-    circles, boxes, segments, polygons = [], [], [], []
+    circles: list[tuple[float, ...]] = []
+    boxes: list[tuple[float, ...]] = []
+    segments: list[tuple[float, ...]] = []
+    polygons: list[Polygon] = []
     for ob in obstacles:
         if isinstance(ob, Circle):
             circles.append((ob.x, ob.y, ob.radius, ob.vx, ob.vy))
@@ -290,11 +311,11 @@ def safe_velocity_region(
                 "obstacles must be Circle, Box, Segment or Polygon instances, got "
                 f"{type(ob).__name__}"
             )
-    robot = np.asarray(robot, dtype=np.float64)
-    if robot.shape != (3,):
-        raise ConfigError(f"robot must be (x, y, yaw), got shape {robot.shape}")
+    pose = np.asarray(robot, dtype=np.float64)
+    if pose.shape != (3,):
+        raise ConfigError(f"robot must be (x, y, yaw), got shape {pose.shape}")
 
-    def arr(rows, width):
+    def arr(rows: Sequence[tuple[float, ...]], width: int) -> np.ndarray:
         return np.asarray(rows, dtype=np.float64).reshape(1, len(rows), width)
 
     k = max((len(p.vertices) for p in polygons), default=3)
@@ -303,12 +324,12 @@ def safe_velocity_region(
         verts[0, i, : len(p.vertices)] = p.vertices
     vel = np.array([[(p.vx, p.vy) for p in polygons]], dtype=np.float64).reshape(1, -1, 2)
     return safe_velocity_regions(
-        robot[None], arr(circles, 5), arr(boxes, 7), arr(segments, 4), config=config,
+        pose[None], arr(circles, 5), arr(boxes, 7), arr(segments, 4), config=config,
         polygons=verts, polygon_velocities=vel,
     )[0]  # fmt: skip
 
 
-def _record_footprints(obstacles: np.ndarray, footprints) -> np.ndarray:
+def _record_footprints(obstacles: np.ndarray, footprints: ArrayLike | None) -> np.ndarray:
     """The validated (B, M, K, 2) float64 footprints of stored rows; (B, M, 0, 2) if unused."""
     poly = ~np.isnan(obstacles[..., OBS_X]) & (obstacles[..., OBS_KIND] == ObstacleKind.POLYGON)
     if footprints is None:
@@ -333,7 +354,10 @@ def _record_footprints(obstacles: np.ndarray, footprints) -> np.ndarray:
 
 
 def labels_from_records(
-    robot, obstacles, config: LabelConfig | None = None, footprints=None
+    robot: ArrayLike,
+    obstacles: ArrayLike,
+    config: LabelConfig | None = None,
+    footprints: ArrayLike | None = None,
 ) -> np.ndarray:
     """Labels for stored samples: robot rows and obstacle rows as in :mod:`vopdata.records`.
 

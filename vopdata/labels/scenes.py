@@ -10,7 +10,21 @@ scene has a non-trivial label; obstacles may overlap each other.
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import numpy as np
+
+__all__ = [
+    "ARENA_HALF_X",
+    "ARENA_HALF_Y",
+    "BOX_SIZES",
+    "PEDESTRIANS",
+    "PEDESTRIAN_MAX_SPEED",
+    "PEDESTRIAN_RADIUS",
+    "POSTS",
+    "POST_RADIUS",
+    "training_arena",
+]
 
 ARENA_HALF_X = 5.0
 ARENA_HALF_Y = 2.5
@@ -22,7 +36,9 @@ POST_RADIUS = 0.2
 BOX_SIZES = ((0.5, 0.5), (0.5, 0.5), (1.2, 0.6), (1.2, 0.6))
 
 
-def _rect_dist(px, py, yaw, hx, hy):
+def _rect_dist(
+    px: np.ndarray, py: np.ndarray, yaw: np.ndarray, hx: np.ndarray, hy: np.ndarray
+) -> np.ndarray:
     """Distance from the origin-relative points (px, py) to rectangles, all (B, N)."""
     c, s = np.cos(yaw), np.sin(yaw)
     lx = np.abs(c * px + s * py) - hx
@@ -30,7 +46,9 @@ def _rect_dist(px, py, yaw, hx, hy):
     return np.hypot(np.maximum(lx, 0.0), np.maximum(ly, 0.0))
 
 
-def training_arena(batch: int, rng: np.random.Generator, robot_radius: float = 0.35) -> dict:
+def training_arena(
+    batch: int, rng: np.random.Generator, robot_radius: float = 0.35
+) -> dict[str, np.ndarray]:
     """Draws ``batch`` independent training-arena scenes.
 
     Returns:
@@ -48,7 +66,7 @@ def training_arena(batch: int, rng: np.random.Generator, robot_radius: float = 0
     )  # (B, 3)
     clear = robot_radius + 0.05
 
-    def place(n, dist_fn):
+    def place(n: int, dist_fn: Callable[[np.ndarray, np.ndarray], np.ndarray]) -> np.ndarray:
         """Uniform positions (B, n, 2), redrawn where they come too close to the robot."""
         pos = np.stack([rng.uniform(-mx, mx, (batch, n)), rng.uniform(-my, my, (batch, n))], -1)
         for _ in range(1000):

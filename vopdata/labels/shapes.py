@@ -10,6 +10,8 @@ from numba import njit
 
 from vopdata.errors import ConfigError
 
+__all__ = ["Box", "Circle", "Polygon", "Segment", "check_polygons", "polygon_counts"]
+
 
 @dataclass(frozen=True)
 class Circle:
@@ -55,7 +57,7 @@ class Polygon:
     vx: float = 0.0
     vy: float = 0.0
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         arr = np.asarray(self.vertices, dtype=np.float64)
         if arr.ndim != 2 or arr.shape[1] != 2:
             raise ConfigError(f"Polygon vertices must be (k, 2) x, y pairs, got shape {arr.shape}")
@@ -85,7 +87,7 @@ _BAD_MESSAGES = {
 
 
 @njit(cache=True)
-def _check(flat, counts, tol):
+def _check(flat: np.ndarray, counts: np.ndarray, tol: float) -> tuple[int, int, int, int]:
     """First bad polygon of ``flat`` (n, K, 2): (index, code, count, vertex); code 0 if none.
 
     Codes as in ``_BAD_MESSAGES``. Convexity: no clockwise turn beyond ``tol`` times the

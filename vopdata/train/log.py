@@ -13,7 +13,7 @@ import json
 import math
 import time
 from pathlib import Path
-from typing import Any
+from typing import Any, TextIO
 
 __all__ = ["RunLog", "read_log"]
 
@@ -44,7 +44,7 @@ class RunLog:
     ):
         self.path = Path(path)
         self.enabled = enabled
-        self._fh = None
+        self._fh: TextIO | None = None
         self._rr = None
         if enabled:
             self.path.parent.mkdir(parents=True, exist_ok=True)
@@ -59,6 +59,7 @@ class RunLog:
         if not self.enabled:
             return
         rec = {"event": event, "time_ns": time.time_ns(), **fields}
+        assert self._fh is not None  # opened in __init__ when enabled
         self._fh.write(json.dumps(_clean(rec), sort_keys=False) + "\n")
         self._fh.flush()
         if self._rr is not None and event in ("train", "val") and "step" in fields:

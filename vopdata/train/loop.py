@@ -147,7 +147,8 @@ def build_model(config: TrainConfig, arrays: TrainArrays, geometry) -> torch.nn.
 
 def _param_groups(model: torch.nn.Module, weight_decay: float) -> list[dict]:
     # Decay only kernels and weight matrices; biases and norm scales are left free.
-    decay, free = [], []
+    decay: list[torch.nn.Parameter] = []
+    free: list[torch.nn.Parameter] = []
     for p in model.parameters():
         if p.requires_grad:
             (decay if p.ndim >= 2 else free).append(p)

@@ -482,7 +482,9 @@ def val_shards(val: Sequence[str], max_samples: int | None) -> list[str]:
 
 def _spread(n: int) -> list[int]:
     """0..n-1 in an order whose every prefix is spread evenly over the range."""
-    out, seen, k = [], set(), 1
+    out: list[int] = []
+    seen: set[int] = set()
+    k = 1
     while len(out) < n:
         for j in range(k):
             i = min(n - 1, (2 * j + 1) * n // (2 * k))

@@ -15,11 +15,13 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from vopdata.errors import CheckpointError, DamagedDataError, DatasetError
-from vopdata.records import LabelMeta, ScanGeometry
+from vopdata.records import LabelMeta, ScanGeometry, ShardDamage
 from vopdata.schema import ROBOT_X, ROBOT_Y, ROBOT_YAW, clear_unseen
 
 if TYPE_CHECKING:  # torch is imported only where a model runs
     from vopdata.models.runtime import Predictor
+
+__all__ = ["Episode", "describe", "load_episode", "with_predictions"]
 
 
 @dataclass(frozen=True)
@@ -164,7 +166,7 @@ def load_episode(
 
     shards = expand_paths([path], what="DATA")
     seen: list[str] = []
-    skipped = []
+    skipped: list[ShardDamage] = []
     for shard in shards:
         try:
             arr = load_samples(shard, history=history, skip_damaged=skip_damaged)

@@ -33,6 +33,23 @@ from vopdata.schema import (
     beam_angles,
 )
 
+__all__ = [
+    "KindShapes",
+    "MIN_ARROW_SPEED",
+    "VO_ARC_POINTS",
+    "interval_segments",
+    "kind_shapes",
+    "lidar_points_world",
+    "nearest_obstacle_distance",
+    "obstacle_shapes",
+    "obstacle_velocity_arrows",
+    "region_boundaries",
+    "ring",
+    "robot_velocity_in_robot_frame",
+    "vo_outlines",
+    "wedge_polygons",
+]
+
 # An obstacle slower than this (m/s) gets no velocity arrow.
 MIN_ARROW_SPEED = 0.02
 VO_ARC_POINTS = 17  # odd: the point nearest the apex is on the outline
@@ -55,7 +72,7 @@ def lidar_points_world(scans: np.ndarray, robot: np.ndarray, geometry: ScanGeome
     pose = np.asarray(robot[:, [ROBOT_X, ROBOT_Y, ROBOT_YAW]], dtype=np.float64)  # (n, 3)
     with np.errstate(invalid="ignore"):
         valid = np.isfinite(scans) & (scans >= geometry.range_min) & (scans < geometry.range_max)
-    valid &= np.isfinite(pose).all(axis=1)[:, None]  # (n, B)
+    valid &= np.asarray(np.isfinite(pose).all(axis=1))[:, None]  # (n, B)
     world_angle = pose[:, 2:3] + angles[None, :]  # (n, B) beam direction in the world frame
     px = pose[:, 0:1] + scans * np.cos(world_angle)  # (n, B)
     py = pose[:, 1:2] + scans * np.sin(world_angle)
@@ -108,6 +125,7 @@ def kind_shapes(obstacles: np.ndarray, info: KindInfo, footprints: np.ndarray | 
         strips = np.zeros((0, 2, 2), np.float32)
     else:
         centers, radii = empty, np.zeros(0, np.float32)
+        assert info.outline is not None  # a drawn kind has one (KindInfo.__post_init__)
         strips = info.outline(ob, verts).astype(np.float32)  # (K, P, 2) world
     return KindShapes(info, ob[:, OBS_DYNAMIC] > 0.5, mask.sum(axis=1).astype(np.int64),
                       centers, radii, strips)  # fmt: skip

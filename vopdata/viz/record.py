@@ -54,6 +54,22 @@ from vopdata.schema import ROBOT_VX, ROBOT_VY, ROBOT_X, ROBOT_Y, ROBOT_YAW
 from vopdata.viz import geometry as geo
 from vopdata.viz.episode import Episode, describe
 
+__all__ = [
+    "APPLICATION_ID",
+    "COLORS",
+    "Layer",
+    "RecordResult",
+    "TIMELINE_STEP",
+    "TIMELINE_TIME",
+    "build_blueprint",
+    "build_layers",
+    "record_episode",
+    "send_layers",
+    "static_entities",
+    "step_metrics",
+    "world_bounds",
+]
+
 APPLICATION_ID = "vopdata_viz"
 TIMELINE_STEP = "step"
 TIMELINE_TIME = "time"

@@ -16,6 +16,8 @@ import numpy as np
 
 from vopdata.errors import VopdataError
 
+__all__ = ["EntityData", "RecordingData", "SUPPORTED", "read_recording"]
+
 SUPPORTED = ">=0.41,<0.42"
 
 
@@ -76,7 +78,7 @@ def _version_ok() -> None:
 
 def _to_rows(col) -> list:
     """A chunk's list-typed component column -> one value per row."""
-    out = []
+    out: list[np.ndarray | None] = []
     for row in col.to_pylist():
         if row is None:
             out.append(None)

@@ -21,6 +21,19 @@ from vopdata.viz import geometry as geo
 from vopdata.viz.episode import Episode
 from vopdata.viz.record import COLORS
 
+__all__ = [
+    "BACKGROUND",
+    "GRID",
+    "StillConfig",
+    "TEXT",
+    "default_fps",
+    "default_still_steps",
+    "render_frame",
+    "still_title",
+    "write_mp4",
+    "write_pngs",
+]
+
 BACKGROUND = (250, 250, 250)
 GRID = (228, 228, 228)
 TEXT = (40, 40, 40)
@@ -320,9 +333,8 @@ def write_mp4(
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(f".{path.stem}.tmp{os.getpid()}.mp4")
     fps = default_fps(ep) if fps is None else float(fps)
-    writer = cv2.VideoWriter(
-        str(tmp), cv2.VideoWriter_fourcc(*"mp4v"), fps, (2 * cfg.size, cfg.size)
-    )
+    fourcc = cv2.VideoWriter_fourcc(*"mp4v")  # type: ignore[attr-defined]  # not in cv2's stubs
+    writer = cv2.VideoWriter(str(tmp), fourcc, fps, (2 * cfg.size, cfg.size))
     try:
         if not writer.isOpened():
             raise VopdataError(f"{path}: OpenCV could not open an mp4v video writer")
