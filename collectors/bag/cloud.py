@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import numba
 import numpy as np
+from numpy.typing import ArrayLike
 
 from vopdata.errors import DatasetError
 
@@ -215,7 +216,7 @@ def level_rotations(quat_xyzw: np.ndarray) -> np.ndarray:
     return rz_t @ r
 
 
-def quaternion_matrices(quat_xyzw: np.ndarray) -> np.ndarray:
+def quaternion_matrices(quat_xyzw: ArrayLike) -> np.ndarray:
     """(S, 3, 3) rotation matrices of (S, 4) ROS quaternions (x, y, z, w)."""
     quat_xyzw = np.asarray(quat_xyzw, np.float64).reshape(-1, 4)
     x, y, z, w = (quat_xyzw[:, k] for k in range(4))

@@ -57,7 +57,7 @@ def fill_and_downsample(z: np.ndarray, rows: int, cols: int, range_max: float) -
     holes = np.isnan(z)
     if holes.all():
         return np.full((rows, cols), np.inf, np.float32)
-    src = np.where(holes, 0.0, z).astype(np.float32)
+    src: np.ndarray = np.where(holes, 0.0, z).astype(np.float32)
     if holes.any():
         src = cv2.inpaint(src, holes.astype(np.uint8), INPAINT_RADIUS, cv2.INPAINT_NS)
     small = cv2.resize(src, (cols, rows), interpolation=cv2.INTER_AREA)  # (rows, cols)

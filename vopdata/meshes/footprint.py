@@ -319,7 +319,7 @@ def mesh_footprint(source: str | Path, *, z_lo: float, z_hi: float, scale=1.0,
     if hit is None:
         # A bare name (no suffix) means a built-in; builtin_mesh names the known ones.
         by_name = isinstance(source, str) and (source in BUILTIN or not Path(source).suffix)
-        mesh = builtin_mesh(source) if by_name else load_mesh(source)
+        mesh = builtin_mesh(str(source)) if by_name else load_mesh(source)  # by_name: a str
         hit = _CACHE[key] = footprint(
             mesh, z_lo=z_lo, z_hi=z_hi, scale=s, roll=roll, pitch=pitch, name=str(source)
         )
