@@ -42,15 +42,25 @@ PUBLIC = sorted(m for m in MODULES if not any(p.startswith("_") for p in m.split
 
 
 def _defined(tree: ast.Module) -> set[str]:
-    """Names bound at module level: defs, classes, assignments, imports, `if` branches."""
+    """Names bound at module level: defs, classes, assignments, imports, also inside top-level
+    ``if``/``try``/``with`` blocks (not inside functions or classes)."""
     names: set[str] = set()
-    for node in ast.walk(tree):
+    todo: list[ast.stmt] = list(tree.body)
+    while todo:
+        node = todo.pop()
         if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef, ast.ClassDef)):
             names.add(node.name)
-        elif isinstance(node, (ast.Import, ast.ImportFrom)):
+            continue
+        if isinstance(node, (ast.Import, ast.ImportFrom)):
             names.update((a.asname or a.name).split(".")[0] for a in node.names)
-        elif isinstance(node, ast.Name) and isinstance(node.ctx, ast.Store):
-            names.add(node.id)
+        for child in ast.iter_child_nodes(node):
+            if isinstance(child, ast.stmt):
+                todo.append(child)
+            elif isinstance(child, ast.excepthandler):
+                todo.extend(child.body)
+        for sub in ast.walk(node) if not isinstance(node, (ast.If, ast.Try, ast.With)) else ():
+            if isinstance(sub, ast.Name) and isinstance(sub.ctx, ast.Store):
+                names.add(sub.id)
     return names
 
 
