@@ -42,7 +42,7 @@ class ModelSpec:
     """
 
     name: str
-    config_cls: type
+    config_cls: type[Any]  # a frozen config dataclass with from_dict / to_dict
     module_cls: type
     label_fields: tuple[str, ...]
     summary: str
