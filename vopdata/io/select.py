@@ -17,6 +17,7 @@ starts without it.
 
 from __future__ import annotations
 
+import os
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -59,7 +60,7 @@ class ShardSplit:
         }
 
 
-def expand_paths(paths: Iterable[str | Path], what: str = "DATA") -> list[str]:
+def expand_paths(paths: Iterable[str | os.PathLike[str]], what: str = "DATA") -> list[str]:
     """Each path is a shard or a dataset folder; returns the sorted unique shard paths.
 
     Local shards become absolute paths; remote ones stay URLs (fetched when read).

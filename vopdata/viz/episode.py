@@ -132,7 +132,7 @@ def _pick_label_set(
 
 
 def load_episode(
-    path: str | os.PathLike,
+    path: str | os.PathLike[str],
     *,
     env: int | None = None,
     episode: int | None = None,
