@@ -145,3 +145,57 @@ def test_lock_in_process(tmp_path):
     with pytest.raises(ConfigError, match="--lock-timeout: must be >= 0"):
         with dataset_lock(tmp_path, timeout=-1):
             pass
+
+
+def _mountinfo(tmp_path, rows: list[tuple[str, str]]) -> str:
+    """A fabricated /proc/self/mountinfo with one row per (mount point, filesystem type)."""
+    lines = [f"{20 + k} 1 0:{k} / {point.replace(' ', chr(92) + '040')} rw,relatime shared:{k} "
+             f"- {fstype} server:/export rw" for k, (point, fstype) in enumerate(rows)]  # fmt: skip
+    path = tmp_path / "mountinfo"
+    path.write_text("\n".join(lines) + "\n")
+    return str(path)
+
+
+def test_network_filesystem_from_a_fabricated_mount_table(tmp_path):
+    from vopdata.io.lock import network_filesystem
+
+    ds = tmp_path / "my data" / "ds"
+    ds.mkdir(parents=True)
+    nested = str(tmp_path / "my data")
+    table = _mountinfo(tmp_path, [("/", "ext4"), (str(tmp_path), "nfs4"), (nested, "tmpfs")])
+    # The longest mount point above the folder wins (here a local tmpfs inside an NFS mount).
+    assert network_filesystem(ds, table) is None
+    assert network_filesystem(tmp_path, table) == "nfs4"
+    for fstype in ("nfs", "cifs", "smb3", "fuse.sshfs", "lustre", "gpfs", "ceph"):
+        table = _mountinfo(tmp_path, [("/", "ext4"), (nested, fstype)])
+        assert network_filesystem(ds, table) == fstype
+    # Mounted twice at one point: the last mount is the one seen.
+    table = _mountinfo(tmp_path, [("/", "ext4"), (nested, "nfs"), (nested, "xfs")])
+    assert network_filesystem(ds, table) is None
+    # A sibling whose name starts the same is not inside the mount.
+    table = _mountinfo(tmp_path, [("/", "ext4"), (str(tmp_path / "my"), "nfs")])
+    assert network_filesystem(ds, table) is None
+    # An unreadable or garbled table means "unknown": no warning.
+    assert network_filesystem(ds, tmp_path / "missing") is None
+    (tmp_path / "garbled").write_text("not a mount table\n\n1 2 3\n")
+    assert network_filesystem(ds, tmp_path / "garbled") is None
+    # This machine's own table: its test folder is local.
+    assert network_filesystem(tmp_path) is None
+
+
+def test_a_writer_on_a_network_filesystem_warns_in_one_line(tmp_path, ds):
+    table = _mountinfo(tmp_path, [("/", "ext4"), (str(tmp_path), "nfs4")])
+    p = subprocess.run([*CLI, "label", str(ds), "--quiet"],
+                       env={**_env(tmp_path), "VOPDATA_MOUNTINFO": table},
+                       capture_output=True, text=True, timeout=120)  # fmt: skip
+    assert p.returncode == 0, p.stderr
+    lines = p.stderr.strip().splitlines()
+    assert len(lines) == 1, p.stderr
+    assert lines[0].startswith(f"vopdata label: warning: {ds} is on nfs4, a network filesystem")
+    assert "writers on this host apart" in lines[0] and "one writer per folder" in lines[0]
+    assert validate(str(ds)) == [] and not (ds / LOCK_FILE).exists()
+    # The same folder on a local filesystem: nothing said.
+    write_synthetic(ds)
+    p = subprocess.run([*CLI, "label", str(ds), "--quiet"], env=_env(tmp_path),
+                       capture_output=True, text=True, timeout=120)  # fmt: skip
+    assert p.returncode == 0 and p.stderr == "", p.stderr

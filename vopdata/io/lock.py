@@ -7,8 +7,14 @@ cleanup is needed. The file records the holder's pid, host and command, for the 
 second writer prints. Readers (info, validate, train, eval) do not lock.
 
 The lock file is hidden and not a ``*.mcap``, so it is never a shard, never in the manifest and
-never part of a dataset's bytes; it is removed when the holder finishes normally. ``flock`` is
-per host on most network filesystems: two writers on different hosts are not kept apart.
+never part of a dataset's bytes; it is removed when the holder finishes normally.
+
+What is guaranteed: two writers on one host are kept apart, on any filesystem. Across hosts, a
+network filesystem carries ``flock`` only in some setups (NFS with a working lock manager and no
+``local_lock``/``nolock``, Lustre mounted with ``-o flock``, CephFS), and not on others (sshfs,
+CIFS/SMB, NFS with ``local_lock=flock``); from inside a client this cannot be told for sure. So
+when the folder is on a network filesystem (found in ``/proc/self/mountinfo``), the writer says
+so in one warning line, naming the folder and the filesystem type, and goes on.
 """
 
 from __future__ import annotations
@@ -17,6 +23,7 @@ import contextlib
 import fcntl
 import json
 import os
+import re
 import socket
 import sys
 import time
@@ -26,10 +33,20 @@ from pathlib import Path
 from vopdata.errors import ConfigError, DatasetError, OutputError
 from vopdata.io.outputs import check_output, explain_os_error
 
-__all__ = ["LOCK_FILE", "add_lock_timeout", "dataset_lock"]
+__all__ = ["LOCK_FILE", "NETWORK_FS", "add_lock_timeout", "dataset_lock", "network_filesystem"]
 
 LOCK_FILE = ".vopdata.lock"
 _POLL_S = 0.1
+
+# Filesystem types (as /proc/self/mountinfo names them) whose files other hosts can write.
+NETWORK_FS = frozenset({
+    "nfs", "nfs4", "cifs", "smb3", "smbfs", "fuse.sshfs", "sshfs", "lustre", "gpfs", "ceph",
+    "fuse.ceph", "fuse.ceph-fuse", "glusterfs", "fuse.glusterfs", "9p", "afs", "beegfs",
+    "fuse.s3fs", "fuse.gcsfuse", "fuse.rclone", "fuse.juicefs", "ocfs2", "gfs2", "panfs",
+    "orangefs", "fuse.lizardfs", "fuse.moosefs", "wekafs",
+})  # fmt: skip
+# The mount table read; VOPDATA_MOUNTINFO points elsewhere (tests give a fabricated table).
+_MOUNTINFO = "/proc/self/mountinfo"
 
 
 def add_lock_timeout(parser) -> None:
@@ -39,6 +56,57 @@ def add_lock_timeout(parser) -> None:
         help="when another run is writing the same dataset folder, wait up to SECONDS for it "
         "to finish (default 0: refuse at once, naming its pid)",
     )  # fmt: skip
+
+
+def _unescape(field: str) -> str:
+    """A mount point as the kernel writes it (space, tab, newline, backslash as octal escapes)."""
+    return re.sub(r"\\([0-7]{3})", lambda m: chr(int(m.group(1), 8)), field)
+
+
+def network_filesystem(folder: str | os.PathLike, mountinfo: str | os.PathLike | None = None,
+                       ) -> str | None:  # fmt: skip
+    """The type of the network filesystem that holds ``folder``, or None (local, or unknown).
+
+    Args:
+        folder: an existing folder.
+        mountinfo: the mount table, in ``/proc/self/mountinfo`` format (default: that file, or
+            ``$VOPDATA_MOUNTINFO``); a table that cannot be read means "unknown".
+
+    Returns:
+        the filesystem type of the mount that holds ``folder`` (the longest mount point above
+        it; the last mounted one where several share it) when that type is in
+        :data:`NETWORK_FS`, else None.
+    """
+    table = mountinfo or os.environ.get("VOPDATA_MOUNTINFO") or _MOUNTINFO
+    try:
+        lines = Path(table).read_text(errors="replace").splitlines()
+    except OSError:
+        return None
+    target = os.path.realpath(folder)
+    best, fstype = -1, None
+    for line in lines:
+        fields = line.split()
+        # id parent major:minor root MOUNTPOINT options [optional...] - FSTYPE source superopts
+        if len(fields) < 7 or "-" not in fields[6:]:
+            continue
+        point = _unescape(fields[4])
+        sep = fields.index("-", 6)
+        if sep + 1 >= len(fields):
+            continue
+        inside = target == point or target.startswith(point.rstrip("/") + "/")
+        if inside and len(point) >= best:
+            best, fstype = len(point), fields[sep + 1]
+    return fstype if fstype in NETWORK_FS else None
+
+
+def _warn_if_network(folder: Path, verb: str) -> None:
+    """One warning line when ``folder`` is on a network filesystem (see the module's docstring)."""
+    fstype = network_filesystem(folder)
+    if fstype is not None:
+        print(f"{verb}: warning: {folder} is on {fstype}, a network filesystem: the lock keeps "
+              f"writers on this host apart, but writers on other hosts only if {fstype} carries "
+              "flock locks between hosts; run one writer per folder across hosts",
+              file=sys.stderr, flush=True)  # fmt: skip
 
 
 def _holder(path: Path) -> str:
@@ -141,6 +209,7 @@ def dataset_lock(folder: str | os.PathLike, *, timeout: float = 0.0, command: st
                "command": command or " ".join(["vopdata", *sys.argv[1:]])}  # fmt: skip
         os.ftruncate(fd, 0)
         os.write(fd, json.dumps(rec).encode())
+        _warn_if_network(folder, verb)
         yield path
     finally:
         # Unlink while still holding the lock (see _try_lock), then unlock by closing.
