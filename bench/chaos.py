@@ -139,7 +139,7 @@ def _run(cmd: list[str], env: dict[str, str], *, fault: str | None = None, delay
         fout.seek(0)
         ferr.seek(0)
         out, err = fout.read(), ferr.read() + late
-    if fault == "full-disk":
+    if fsize is not None:
         landed = p.returncode != 0 and ("too large" in err or "EFBIG" in err)
     # Children of a killed stage get a moment to notice and exit; whatever stays is a leak.
     deadline = time.monotonic() + 10.0
@@ -238,12 +238,19 @@ def faulted(root: Path, env: dict[str, str], n: int, seed: int,
             if o.left:
                 ch.left.append(f"{stage} after {fault or 'no fault'}: pids {o.left}")
             if "Traceback" in o.err:
-                ch.tracebacks.append(f"{stage} after {fault}: {_one_line(o.err)}")
+                # Python's own traceback for a signal that lands while it starts up is reported;
+                # one for anything else is a defect ("never a traceback").
+                where = f"{stage} after {fault or 'no fault'}: {_one_line(o.err)}"
+                (ch.tracebacks if fault in SIGNALS else ch.problems).append(where)
             if fault is not None and (o.landed or o.rc != 0):
                 queue.pop(0)
                 ch.injected[(fault, stage)] += 1
                 if fault == "full-disk":
-                    ch.refusals.append(f"{stage} full disk at {kw['fsize']} B: {_one_line(o.err)}")
+                    line = f"{stage} full disk at {kw['fsize']} B: {_one_line(o.err)}"
+                    if len(o.err.strip().splitlines()) == 1 and o.landed:
+                        ch.refusals.append(line)
+                    else:  # a full disk must be said in one line
+                        ch.problems.append(f"{line} ({len(o.err.splitlines())} stderr lines)")
             elif fault is not None:
                 ch.missed += 1
                 scale /= 2

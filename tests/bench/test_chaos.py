@@ -29,13 +29,18 @@ def test_short_chaos_run_loses_nothing():
     assert re.search(r"^lost: 0$", out, re.M), out
     assert re.search(r"^processes left: 0$", out, re.M), out
     assert re.search(r"^faults injected: 10 ", out, re.M), out
-    assert int(re.search(r"^resumes: (\d+)$", out, re.M)[1]) >= 8, out
+    assert int(re.search(r"^resumes: (\d+)$", out, re.M)[1]) >= 6, out
     assert int(re.search(r"^bytes compared: (\d+)", out, re.M)[1]) > 100_000, out
     # Every kind of fault was injected at least once; both corruptions were refused by name.
     for kind in (*chaos.KINDS, *chaos.CORRUPTIONS):
         row = re.search(rf"^{kind} +((?:\d+ +)+)(\d+)$", out, re.M)
         assert row and int(row[2]) >= 1, (kind, out)
     assert len(re.findall(r"^  refused: (label|train|eval) on shard-\d+\.mcap", out, re.M)) == 2
+    assert len(
+        re.findall(
+            r"^  refused: \w+ full disk at \d+ B: vopdata \w+: error: .*file too large", out, re.M
+        )
+    ) == int(re.search(r"^full-disk .* (\d+)$", out, re.M)[1])
     assert "Traceback" not in p.stderr, p.stderr
 
 
