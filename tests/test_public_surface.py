@@ -20,10 +20,7 @@ FOLDERS = {"vopdata": "vopdata", "vopdata.collectors": "collectors", "vopdata.mo
 CONTRACT = {"vopdata.schema", "vopdata.records", "vopdata.errors", "vopdata.io.reader",
             "vopdata.io.shard"}  # fmt: skip
 # Being edited on other branches while this one landed; the lead adds their __all__ at the merge.
-PENDING = {"vopdata.cli", "vopdata.demo", "vopdata.errors", "vopdata.io.cdr",
-           "vopdata.labels.cli", "vopdata.collectors.sim.arena", "vopdata.collectors.sim.collect",
-           "vopdata.collectors.sim.env", "vopdata.collectors.sim.lidar",
-           "vopdata.collectors.sim.obstacles"}  # fmt: skip
+PENDING: set[str] = set()
 
 
 def _modules() -> dict[str, Path]:

@@ -22,6 +22,8 @@ from vopdata import __version__
 from vopdata.errors import VopdataError
 from vopdata.extras import missing_extra_message, register_verbs
 
+__all__ = ["build_parser", "main"]
+
 # Modules whose ``register(subparsers)`` adds subcommands -> those subcommands, in --help order.
 # The rule: a verb lives in ``<stage>/cli.py`` of the stage that owns it; ``demo``, the one
 # cross-stage verb, in ``vopdata/demo.py``. This table is all this module knows of them; the

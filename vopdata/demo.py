@@ -14,6 +14,8 @@ from pathlib import Path
 from vopdata.errors import VopdataError
 from vopdata.io.outputs import check_output
 
+__all__ = ["DEMO", "register", "run"]
+
 # The embedded default (datasets/demo.yaml: 32 envs x 150 steps per shard, curriculum levels
 # spread uniformly): small enough for 2 cores, big enough to learn something.
 DEMO = {"scenario": "demo", "train_shards": 6, "test_shards": 2, "train_minutes": 4.0,

@@ -47,6 +47,22 @@ from vopdata.collectors.sim.robot import RobotHandles, add_robot
 from vopdata.collectors.sim.scenario import Scenario
 from vopdata.schema import ObstacleKind
 
+__all__ = [
+    "SHAPE_KINDS",
+    "ROBOT_GROUP",
+    "CONTACT_ONLY_GROUP",
+    "DEPTH_ONLY_GROUP",
+    "ARENA_GROUP",
+    "PARK_Z",
+    "RAY_GEOMGROUP",
+    "DEPTH_GEOMGROUP",
+    "SlotLayout",
+    "ArenaModel",
+    "ModelVariants",
+    "slot_layout",
+    "build_arena",
+]
+
 # The obstacle kind each recipe ``shape`` is logged (and labelled) as; a mesh is one POLYGON
 # row per convex piece of its footprint.
 SHAPE_KINDS = {"cylinder": ObstacleKind.CIRCLE, "box": ObstacleKind.BOX,

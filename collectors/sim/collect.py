@@ -40,6 +40,17 @@ from vopdata.collectors.sim.scenario import Scenario, load_scenario
 from vopdata.errors import ConfigError
 from vopdata.io.outputs import check_output, write_bytes_atomic
 
+__all__ = [
+    "STATE_DIR",
+    "STATS_FILE",
+    "CollectConfig",
+    "RunPlan",
+    "CollectResult",
+    "plan_run",
+    "run_chain",
+    "collect",
+]
+
 STATE_DIR = ".sim_state"
 STATS_FILE = "sim_stats.json"
 

@@ -48,6 +48,8 @@ from vopdata.schema import (
     Termination,
 )
 
+__all__ = ["NEAR_MISS", "LevelStats", "SimEnvs"]
+
 _NONE, _GOAL = int(Termination.NONE), int(Termination.GOAL)
 _COLLISION, _TIMEOUT = int(Termination.COLLISION), int(Termination.TIMEOUT)
 NEAR_MISS = 0.15  # m: a sample whose clearance (true range minus robot radius) is below this

@@ -37,6 +37,8 @@ from vopdata.collectors.sim.arena import RAY_GEOMGROUP, ArenaModel
 from vopdata.collectors.sim.scenario import LidarConfig
 from vopdata.schema import OBS_KIND, ObstacleKind, beam_angles
 
+__all__ = ["MULTIRAY_FASTER", "Lidar", "fill_rays"]
+
 _CIRCLE = int(ObstacleKind.CIRCLE)
 _BOX = int(ObstacleKind.BOX)
 _POLYGON = int(ObstacleKind.POLYGON)

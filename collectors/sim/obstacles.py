@@ -36,6 +36,8 @@ from vopdata.schema import (
     ObstacleKind,
 )
 
+__all__ = ["active_counts", "ObstacleField"]
+
 
 def active_counts(scenario: Scenario, levels: np.ndarray) -> np.ndarray:
     """Active obstacles per group at each level: (n,) levels -> (n, groups) int."""

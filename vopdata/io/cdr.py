@@ -19,6 +19,17 @@ import numpy as np
 from vopdata import schema
 from vopdata.errors import CdrError  # raised here; a ShardError of the one hierarchy
 
+__all__ = [
+    "CDR_LE_HEADER",
+    "Leaf",
+    "Layout",
+    "layout_of_message",
+    "layout_for_lengths",
+    "decode_rows",
+    "encode_batch",
+    "encode_template",
+]
+
 CDR_LE_HEADER = b"\x00\x01\x00\x00"
 
 

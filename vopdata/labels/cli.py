@@ -7,6 +7,8 @@ from pathlib import Path
 
 from vopdata.io.lock import add_lock_timeout, dataset_lock
 
+__all__ = ["register", "run"]
+
 
 def register(sub) -> None:
     p = sub.add_parser("label", help="compute safe-velocity labels from stored obstacle states")
