@@ -105,22 +105,31 @@ def test_label_on_local_ray_equals_serial(tmp_path):
                                   load_samples(b_dir, cache=False).labels[cfg.config_id])  # fmt: skip
 
 
-def test_label_leaves_a_damaged_shard_untouched(capsys, tmp_path, monkeypatch):
+def test_label_labels_the_rest_and_refuses_a_damaged_shard_in_one_line(
+    capsys, tmp_path, monkeypatch
+):
     from synthetic import synthetic_batch
 
     import vopdata.io.shard as shard_mod
 
     monkeypatch.setattr(shard_mod, "CHUNK_SIZE", 2048)
     rng = np.random.default_rng(0)
-    with ShardWriter(tmp_path / "d.mcap", scenario="s", geometry=ScanGeometry(beams=64)) as w:
-        for t in range(30):
-            w.write_step(synthetic_batch(rng, t, 2, 64, 2, 50))
-    data = (tmp_path / "d.mcap").read_bytes()
-    (tmp_path / "d.mcap").write_bytes(data[: len(data) // 2])
-    before = (tmp_path / "d.mcap").read_bytes()
-    rc, out, _ = run_cli(capsys, "label", str(tmp_path / "d.mcap"), "--no-progress")
-    assert rc == 1 and "1 damaged" in out and "damaged, not labelled" in out
-    assert (tmp_path / "d.mcap").read_bytes() == before
+    ds = tmp_path / "ds"
+    for name in ("a.mcap", "d.mcap"):
+        with ShardWriter(ds / name, scenario="s", geometry=ScanGeometry(beams=64)) as w:
+            for t in range(30):
+                w.write_step(synthetic_batch(rng, t, 2, 64, 2, 50))
+    data = (ds / "d.mcap").read_bytes()
+    (ds / "d.mcap").write_bytes(data[: len(data) // 2])
+    before = (ds / "d.mcap").read_bytes()
+    rc, out, err = run_cli(capsys, "label", str(ds), "--no-progress")
+    # The good shard is labelled and the count says so; the damaged one is refused in one line.
+    assert rc == 2 and "1 shards labelled" in out and "1 damaged" in out
+    (line,) = err.strip().splitlines()
+    assert "1 damaged shard, not labelled:" in line and str(ds / "d.mcap") in line
+    assert "vopdata validate" in line and "re-collect it" in line and "Traceback" not in err
+    assert (ds / "d.mcap").read_bytes() == before
+    assert len(load_samples(ds / "a.mcap", cache=False).labels) == 1
 
 
 def test_a_bad_stored_obstacle_row_names_the_shard(capsys, tmp_path):

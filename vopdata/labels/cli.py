@@ -74,9 +74,20 @@ def run(args: argparse.Namespace) -> int:
     for s in report.shards:
         if s.status == "unlabelled":
             print(f"  unlabelled: {s.path} ({s.samples} samples without obstacle states)")
-        elif s.status == "damaged":
-            print(f"  damaged, not labelled: {s.path} (run `vopdata validate` on it)")
-    return 1 if report.count("damaged") else 0
+    damaged = [s.path for s in report.shards if s.status == "damaged"]
+    if damaged:  # bad input: one line, exit 2, after the other shards were labelled
+        from vopdata.errors import DamagedDataError
+
+        many = len(damaged) > 1
+        names = ", ".join(damaged[:3]) + (
+            f" and {len(damaged) - 3} more" if len(damaged) > 3 else ""
+        )
+        raise DamagedDataError(
+            f"{len(damaged)} damaged shard{'s' if many else ''}, not labelled: {names} (the other "
+            f"shards were labelled); run `vopdata validate` on {'them' if many else 'it'}, "
+            f"re-collect {'them' if many else 'it'}, then `vopdata label` again"
+        )
+    return 0
 
 
 def _hindsight(args: argparse.Namespace):
