@@ -77,13 +77,11 @@ def run(args: argparse.Namespace) -> int:
     damaged = [s.path for s in report.shards if s.status == "damaged"]
     if damaged:  # bad input: one line, exit 2, after the other shards were labelled
         from vopdata.errors import DamagedDataError
+        from vopdata.io.reader import _names
 
         many = len(damaged) > 1
-        names = ", ".join(damaged[:3]) + (
-            f" and {len(damaged) - 3} more" if len(damaged) > 3 else ""
-        )
         raise DamagedDataError(
-            f"{len(damaged)} damaged shard{'s' if many else ''}, not labelled: {names} (the other "
+            f"{len(damaged)} damaged shard{'s' if many else ''}, not labelled: {_names(damaged)} (the other "
             f"shards were labelled); run `vopdata validate` on {'them' if many else 'it'}, "
             f"re-collect {'them' if many else 'it'}, then `vopdata label` again"
         )
