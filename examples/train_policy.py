@@ -2,7 +2,9 @@
 
 The policy sees the wrapped observation (the sim's vector, then VOP-Net's (d, 2) region, see
 ``vopdata.policy``) and its reward adds r_VO. The saved ``policy.pt`` is the deterministic actor,
-``forward(Tensor (E, N + 5 + 2d)) -> Tensor (E, 3)``, so the collector can drive with it:
+``forward(Tensor (E, N + 5 + 2d)) -> Tensor (E, 3)``, with the layout it was trained on recorded
+in the file (``vopdata.policy.layout``), so the collector can drive with it and refuses, in one
+line, a run that feeds it another observation (no ``--predictor``, another d):
 
     python examples/train_policy.py --predictor vopnet.ts --out policy.pt --updates 3
     vopdata collect sim --scenario training --out data/next --driver policy.pt --predictor vopnet.ts
@@ -23,6 +25,7 @@ from stable_baselines3.common.vec_env import VecEnv
 
 from vopdata.envs import NavVectorEnv, VOPNetWrapper
 from vopdata.policy import load_predictor
+from vopdata.policy.layout import ObservationLayout
 
 
 class GymnasiumVecEnv(VecEnv):
@@ -108,7 +111,10 @@ def train(args) -> dict:
         warnings.simplefilter("ignore", DeprecationWarning)
         traced = torch.jit.trace(actor, example)
         args.out.parent.mkdir(parents=True, exist_ok=True)
-        traced.save(str(args.out))
+        # The layout it was trained on goes in the file: the driver checks it before a run.
+        d = env.directions
+        layout = ObservationLayout(int(example.shape[1]) - 5 - 2 * d, d, "vopnet")
+        traced.save(str(args.out), _extra_files=layout.extra_files())
     vec.close()
     return {"param_change": float((after - before).norm()), "out": args.out,
             "obs_size": int(example.shape[1])}  # fmt: skip

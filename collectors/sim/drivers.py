@@ -330,30 +330,90 @@ class CallableDriver(Driver):
 
 
 class TorchScriptDriver(CallableDriver):
-    """A TorchScript policy file: ``forward(Tensor (E, B+5)) -> Tensor (E, 3)``."""
+    """A TorchScript policy file: ``forward(Tensor (E, B+5)) -> Tensor (E, 3)``.
+
+    A file that records the observation layout it was trained on
+    (:class:`vopdata.policy.layout.ObservationLayout`) is checked against this run's before the
+    first step; one without the record (older files) is run as it is, and a shape error on its
+    first call becomes one line naming the file and the sizes.
+    """
 
     def __init__(self, path: str | Path) -> None:
         import torch
 
+        from vopdata.policy.layout import LAYOUT_FILE, ObservationLayout
+
         torch.set_num_threads(1)
+        extra = {LAYOUT_FILE: ""}
         try:
             with (
                 warnings.catch_warnings()
             ):  # torch deprecates TorchScript; the format is ours to accept
                 warnings.simplefilter("ignore", DeprecationWarning)
-                module = torch.jit.load(str(path), map_location="cpu")
+                module = torch.jit.load(str(path), map_location="cpu", _extra_files=extra)
         except (RuntimeError, ValueError, OSError) as exc:
             first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
             raise ConfigError(
                 f"driver: {path}: not a loadable TorchScript file ({first})"
             ) from None
         module.eval()
+        self.layout = ObservationLayout.from_extra_files(extra, str(path))
+        self._given = None  # (layout, words) of what this run feeds, set before the first step
+        self._first = True
 
         def fn(vec: np.ndarray) -> np.ndarray:
             with torch.no_grad():
                 return module(torch.from_numpy(np.ascontiguousarray(vec))).double().numpy()
 
         super().__init__(fn, name=str(path))
+
+    def expect(self, given, words: str) -> None:
+        """Refuse, in one line, a run whose observation the policy was not trained on.
+
+        Args:
+            given: the :class:`~vopdata.policy.layout.ObservationLayout` this run feeds.
+            words: how the run came to it, for the message (``"no --predictor"``, ...).
+        """
+        self._given = (given, words)
+        rec = self.layout
+        if rec is None or (rec.beams, rec.directions) == (given.beams, given.directions):
+            return
+        if rec.beams != given.beams:
+            fix = f"collect with a scenario whose LiDAR has {rec.beams} beams"
+        elif given.directions == 0:
+            fix = f"pass --predictor MODEL (a VOP-Net of {rec.directions} directions)"
+        elif rec.directions == 0:
+            fix = "drop --predictor"
+        else:
+            fix = f"pass a --predictor of {rec.directions} directions"
+        raise ConfigError(
+            f"{self.name}: trained on {rec.size}-value observations ({rec.describe()}); this run "
+            f"gives {given.size} ({words}): {fix}"
+        )
+
+    def act(self, obs: Observation, rng) -> np.ndarray:
+        if not self._first:
+            return super().act(obs, rng)
+        from vopdata.policy.layout import ObservationLayout
+
+        if self._given is None:  # driven on the sim's vector alone
+            self.expect(ObservationLayout(obs.beams), "no --predictor")
+        try:
+            cmd = super().act(obs, rng)
+        except RuntimeError as exc:  # an unrecorded file fed the wrong size: torch's traceback
+            if self.layout is not None:
+                raise
+            lines = [ln.strip() for ln in str(exc).strip().splitlines() if ln.strip()]
+            said = lines[-1].removeprefix("RuntimeError: ") if lines else type(exc).__name__
+            given, words = self._given
+            raise ConfigError(
+                f"{self.name}: the policy cannot take this run's {given.size}-value observations "
+                f"({words}; torch: {said}); the file records no observation layout: pass the "
+                "--predictor it was trained with (or none), or save it again with "
+                "examples/train_policy.py"
+            ) from None
+        self._first = False
+        return cmd
 
 
 def load_callable(spec: str):
@@ -389,6 +449,7 @@ class PolicyDriver(Driver):
         self.policy = TorchScriptDriver(path)
         self.source = _ModelRegions(str(predictor), envs)
         self.predictor = self.source.predictor
+        self.predictor_path = str(predictor)
         self.history = self.source.history
         self._new = np.ones(envs, dtype=bool)  # envs whose next frame starts an episode
 
@@ -396,6 +457,13 @@ class PolicyDriver(Driver):
         self._new |= np.asarray(mask, bool)
 
     def act(self, obs: Observation, rng) -> np.ndarray:
+        if self.policy._given is None:  # before the first step: the policy's recorded layout
+            from vopdata.policy.layout import ObservationLayout
+
+            d = self.predictor.directions
+            self.policy.expect(ObservationLayout(obs.beams, d, "vopnet"),
+                               f"base {obs.beams + 5}, then {2 * d} values of {d} directions "
+                               f"from --predictor {self.predictor_path}")  # fmt: skip
         # Scans as logged (+inf = no return), as training reads them.
         region = self.source.regions(obs, self._new)  # (E, d, 2) m/s
         self._new[:] = False

@@ -99,3 +99,65 @@ def test_predictor_flag_errors_are_one_line(files, tmp_path, capsys):
     rc = main(["collect", "sim", "--scenario", "demo", "--out", str(tmp_path / "x"),
                "--predictor", str(pred)])  # fmt: skip
     assert rc == 2 and "--predictor: goes with --driver POLICY.pt" in capsys.readouterr().err
+
+
+def _save(module, path, layout=None):
+    """A TorchScript policy file, with the observation layout recorded when one is given."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", DeprecationWarning)
+        extra = layout.extra_files() if layout is not None else {}
+        torch.jit.script(module).save(str(path), _extra_files=extra)
+    return path
+
+
+def test_a_policy_checks_its_recorded_layout_before_the_first_step(files, tmp_path, capsys):
+    from vopdata.policy.layout import ObservationLayout
+
+    _, pred = files
+    trained = ObservationLayout(BEAMS, D, "vopnet")  # the wrapped observation: 365 + 48 values
+    torch.manual_seed(0)
+    linear = _save(torch.nn.Linear(trained.size, 3), tmp_path / "linear.pt", trained)
+    run = ["collect", "sim", "--scenario", "demo", "--shards", "1", "--envs", "2", "--steps",
+           "5", "--warmup-steps", "0", "--no-label", "--quiet"]  # fmt: skip
+    # Without --predictor: refused in one line that says what to pass.
+    rc = main([*run, "--out", str(tmp_path / "a"), "--driver", str(linear)])
+    err = capsys.readouterr().err
+    (line,) = err.strip().splitlines()
+    assert rc == 2 and "Traceback" not in err
+    assert line.endswith(
+        f"{linear}: trained on 413-value observations (base 365: 360 beams + 5, then a 48-value "
+        "region of 24 directions from a VOP-Net predictor); this run gives 365 (no --predictor): "
+        "pass --predictor MODEL (a VOP-Net of 24 directions)"
+    ), line
+    assert not list((tmp_path / "a").glob("*.mcap"))  # refused before any shard was written
+    # A policy trained on the sim's vector alone, given a --predictor: told to drop it.
+    bare = _save(torch.nn.Linear(BEAMS + 5, 3), tmp_path / "bare.pt", ObservationLayout(BEAMS))
+    rc = main([*run, "--out", str(tmp_path / "b"), "--driver", str(bare), "--predictor", str(pred)])
+    (line,) = capsys.readouterr().err.strip().splitlines()
+    assert rc == 2 and "this run gives 413" in line and line.endswith(": drop --predictor")
+    # The matching layout drives, and the recorded file is read by plain torch.jit.load.
+    rc = main(
+        [*run, "--out", str(tmp_path / "c"), "--driver", str(linear), "--predictor", str(pred)]
+    )
+    assert rc == 0 and len(load_samples(tmp_path / "c", cache=False)) == 10
+    extra = {"vopdata_observation_layout.json": ""}
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", DeprecationWarning)
+        torch.jit.load(str(linear), _extra_files=extra)
+    assert ObservationLayout.from_extra_files(extra, str(linear)) == trained
+
+
+def test_an_unrecorded_policy_fed_the_wrong_size_fails_in_one_line(files, tmp_path, capsys):
+    _, pred = files
+    old = _save(torch.nn.Linear(BEAMS + 5 + 2 * D, 3), tmp_path / "old.pt")  # no layout record
+    rc = main(["collect", "sim", "--scenario", "demo", "--shards", "1", "--envs", "2", "--steps",
+               "5", "--warmup-steps", "0", "--no-label", "--quiet", "--out", str(tmp_path / "x"),
+               "--driver", str(old)])  # fmt: skip
+    err = capsys.readouterr().err
+    (line,) = err.strip().splitlines()
+    assert rc == 2 and "Traceback" not in err
+    assert (
+        f"{old}: the policy cannot take this run's 365-value observations (no --predictor" in line
+    )
+    assert "413" in line  # torch's own words give the size it wants
+    assert "records no observation layout: pass the --predictor it was trained with" in line

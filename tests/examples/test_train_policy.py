@@ -26,7 +26,7 @@ def _example():
     return mod
 
 
-def test_a_few_updates_change_the_policy_and_it_drives_a_collection(tmp_path):
+def test_a_few_updates_change_the_policy_and_it_drives_a_collection(tmp_path, capsys):
     from vopdata.export import export_model
     from vopdata.models import vopnet
 
@@ -53,3 +53,10 @@ def test_a_few_updates_change_the_policy_and_it_drives_a_collection(tmp_path):
     assert rc == 0
     a = load_samples(tmp_path / "next", cache=False)
     assert len(a) == 20 and np.isfinite(a.command).all()
+    # The saved file records what it was trained on: without its --predictor, one line says so.
+    rc = main(["collect", "sim", "--scenario", "demo", "--out", str(tmp_path / "bare"),
+               "--shards", "1", "--envs", "2", "--steps", "10", "--warmup-steps", "0",
+               "--driver", str(out), "--no-label", "--quiet"])  # fmt: skip
+    (line,) = capsys.readouterr().err.strip().splitlines()
+    assert rc == 2 and f"{out}: trained on 413-value observations" in line
+    assert "this run gives 365 (no --predictor): pass --predictor MODEL" in line
