@@ -10,6 +10,7 @@ from __future__ import annotations
 import argparse
 import time
 from pathlib import Path
+from typing import Any
 
 from vopdata.errors import VopdataError
 from vopdata.io.outputs import check_output
@@ -18,7 +19,7 @@ __all__ = ["DEMO", "register", "run"]
 
 # The embedded default (datasets/demo.yaml: 32 envs x 150 steps per shard, curriculum levels
 # spread uniformly): small enough for 2 cores, big enough to learn something.
-DEMO = {"scenario": "demo", "train_shards": 6, "test_shards": 2, "train_minutes": 4.0,
+DEMO: dict[str, Any] = {"scenario": "demo", "train_shards": 6, "test_shards": 2, "train_minutes": 4.0,
         "batch_size": 128}  # fmt: skip
 
 

@@ -4,17 +4,18 @@ from __future__ import annotations
 
 import argparse
 import json
+from typing import Any
 
 __all__ = ["register", "run_info", "run_validate"]
 
 
-def register(sub) -> None:
+def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     """Add ``info`` and ``validate`` to the ``vopdata`` command line."""
     _register_info(sub)
     _register_validate(sub)
 
 
-def _register_info(sub) -> None:
+def _register_info(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     p = sub.add_parser("info", help="summarise a shard or dataset folder")
     p.add_argument("path", help="dataset folder or shard (a path or an s3://, gs://, file:// URL)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
@@ -84,7 +85,7 @@ def run_info(args: argparse.Namespace) -> int:
     return 0
 
 
-def _coverage(info: dict) -> str:
+def _coverage(info: dict[str, Any]) -> str:
     """Each label set with the share of shards and samples that carry it."""
     parts = []
     for k, c in info["label_coverage"].items():
@@ -98,7 +99,7 @@ def _size(n: int) -> str:
     return f"{n / 1e6:.1f} MB" if n >= 100_000 else f"{n / 1e3:.0f} kB"
 
 
-def _register_validate(sub) -> None:
+def _register_validate(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     p = sub.add_parser("validate", help="check shards: version, checksums, time, NaNs, labels")
     p.add_argument("path", help="dataset folder or shard (a path or an s3://, gs://, file:// URL)")
     p.set_defaults(func=run_validate)

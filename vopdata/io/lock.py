@@ -19,6 +19,7 @@ so in one warning line, naming the folder and the filesystem type, and goes on.
 
 from __future__ import annotations
 
+import argparse
 import contextlib
 import fcntl
 import json
@@ -49,7 +50,7 @@ NETWORK_FS = frozenset({
 _MOUNTINFO = "/proc/self/mountinfo"
 
 
-def add_lock_timeout(parser) -> None:
+def add_lock_timeout(parser: argparse.ArgumentParser) -> None:
     """Add ``--lock-timeout`` to a writing verb's parser (see :func:`dataset_lock`)."""
     parser.add_argument(
         "--lock-timeout", type=float, default=0.0, metavar="SECONDS",
@@ -63,8 +64,8 @@ def _unescape(field: str) -> str:
     return re.sub(r"\\([0-7]{3})", lambda m: chr(int(m.group(1), 8)), field)
 
 
-def network_filesystem(folder: str | os.PathLike, mountinfo: str | os.PathLike | None = None,
-                       ) -> str | None:  # fmt: skip
+def network_filesystem(folder: str | os.PathLike[str],
+                       mountinfo: str | os.PathLike[str] | None = None) -> str | None:  # fmt: skip
     """The type of the network filesystem that holds ``folder``, or None (local, or unknown).
 
     Args:
@@ -147,8 +148,9 @@ def _try_lock(path: Path) -> int | None:
 
 
 @contextlib.contextmanager
-def dataset_lock(folder: str | os.PathLike, *, timeout: float = 0.0, command: str | None = None,
-                 verb: str = "vopdata", flag: str = "--out") -> Iterator[Path]:  # fmt: skip
+def dataset_lock(folder: str | os.PathLike[str], *, timeout: float = 0.0,
+                 command: str | None = None, verb: str = "vopdata",
+                 flag: str = "--out") -> Iterator[Path]:  # fmt: skip
     """Hold the dataset folder's write lock for the duration of the block.
 
     Args:

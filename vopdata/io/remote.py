@@ -30,6 +30,7 @@ import tempfile
 import time
 from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 from vopdata.errors import DatasetError, ShardError
 
@@ -60,7 +61,7 @@ def is_remote(p: object) -> bool:
     return _protocol(p) not in (None, "file")
 
 
-def localize(p):
+def localize(p: Any) -> Any:
     """``file://`` URLs as local paths; other paths and URLs unchanged."""
     return Path(str(p)[len("file://") :]) if _protocol(p) == "file" else p
 

@@ -4,13 +4,17 @@ from __future__ import annotations
 
 import argparse
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from vopdata.io.lock import add_lock_timeout, dataset_lock
+
+if TYPE_CHECKING:
+    from vopdata.labels.hindsight import HindsightConfig
 
 __all__ = ["register", "run"]
 
 
-def register(sub) -> None:
+def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     p = sub.add_parser("label", help="compute safe-velocity labels from stored obstacle states")
     p.add_argument("dataset", help="dataset folder or shard")
     p.add_argument("--directions", type=int, default=360, help="directions d (default 360)")
@@ -79,7 +83,7 @@ def run(args: argparse.Namespace) -> int:
     return 1 if report.count("damaged") else 0
 
 
-def _hindsight(args: argparse.Namespace):
+def _hindsight(args: argparse.Namespace) -> HindsightConfig | None:
     """The hindsight tracker's config with ``--hindsight``, else None."""
     if not args.hindsight:
         return None
