@@ -183,6 +183,7 @@ class ModelVariants:
 def slot_layout(scenario: Scenario) -> SlotLayout:
     from vopdata.collectors.sim.scenario import group_footprint
 
+    group: list[int]
     group, kind, dyn, rad, hgt, pieces = [], [], [], [], [], []
     extra_slot, extra_piece = [], []
     for gi, g in enumerate(scenario.obstacles):

@@ -85,6 +85,7 @@ def run_sim(args) -> int:
         f"collected {res.out}: {len(res.written)} shards written, {len(res.kept)} kept, "
         f"{res.env_steps} env-steps in {res.seconds:.1f} s ({rate:.0f} env-steps/s)"
     )
+    assert res.stats is not None  # collect() always sets it
     print(res.stats.table())
     if res.label_report is not None:
         r = res.label_report

@@ -33,12 +33,17 @@ import time
 from dataclasses import dataclass, field, replace
 from multiprocessing import get_context
 from pathlib import Path
+from typing import TYPE_CHECKING, Any, cast
 
 import numpy as np
 
 from vopdata.collectors.sim.scenario import Scenario, load_scenario
 from vopdata.errors import ConfigError
 from vopdata.io.outputs import check_output, write_bytes_atomic
+
+if TYPE_CHECKING:
+    from vopdata.collectors.sim.env import LevelStats
+    from vopdata.labels.dataset import LabelReport
 
 __all__ = [
     "STATE_DIR",
@@ -164,8 +169,8 @@ class CollectResult:
     kept: list[int] = field(default_factory=list)
     env_steps: int = 0  # simulated env-steps in this run, warm-up and replays included
     seconds: float = 0.0
-    stats: object = None
-    label_report: object = None
+    stats: LevelStats | None = None
+    label_report: LabelReport | None = None
 
 
 def plan_run(cfg: CollectConfig) -> RunPlan:
@@ -207,7 +212,8 @@ def plan_run(cfg: CollectConfig) -> RunPlan:
         if not path.is_file():
             raise ConfigError(f"--replay-data {cfg.replay_data}: no such file")
         sc = replace(
-            sc, motion=replace(sc.motion, replay=replace(sc.motion.replay, data=str(path)))
+            sc,
+            motion=replace(cast(Any, sc.motion), replay=replace(sc.motion.replay, data=str(path))),
         )
     if sc.motion.model == "replay" and not Path(sc.motion.replay.data).is_file():
         raise ConfigError(
@@ -308,7 +314,7 @@ def run_chain(plan: RunPlan, c: int, progress_queue=None) -> dict:
     shards = list(plan.chain_shard_range(c))
     complete = {k for k in shards if (out / shard_name(k)).is_file()}
     stats_path = {k: state_dir / f"{shard_name(k)}.stats.json" for k in shards}
-    result = {"chain": c, "written": [], "kept": [], "env_steps": 0, "stats": {}}
+    result: dict[str, Any] = {"chain": c, "written": [], "kept": [], "env_steps": 0, "stats": {}}
     if complete == set(shards) and all(p.is_file() for p in stats_path.values()):
         for k in shards:
             result["stats"][k] = json.loads(stats_path[k].read_text())
@@ -400,7 +406,7 @@ def _check_folder(plan: RunPlan) -> None:
     state = out / STATE_DIR
     state.mkdir(parents=True, exist_ok=True)
     cfg_path = state / "config.json"
-    mine = {"config": plan.config_dict(), "seed": plan.seed}
+    mine: dict[str, Any] = {"config": plan.config_dict(), "seed": plan.seed}
     mine["config"]["scenario"].pop("source", None)
     if cfg_path.is_file():
         old = json.loads(cfg_path.read_text())

@@ -23,6 +23,7 @@ sensor noise off leaves the world's draws in place.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import Any, cast
 
 import mujoco
 import mujoco.batch
@@ -107,9 +108,9 @@ class LevelStats:
                 f"{f(self.collision_samples[lv], s):>16}"
             )
         n = int(self.episodes.sum())
-        f = lambda a: f"{a / n:8.3f}" if n else "     n/a"  # noqa: E731 - no episode ended
-        lines.append(f"  all  {n:8d}  {f(self.goal.sum())} {f(self.collision.sum())}  "
-                     f"{f(self.timeout.sum())}")  # fmt: skip
+        fa = lambda a: f"{a / n:8.3f}" if n else "     n/a"  # noqa: E731 - no episode ended
+        lines.append(f"  all  {n:8d}  {fa(self.goal.sum())} {fa(self.collision.sum())}  "
+                     f"{fa(self.timeout.sum())}")  # fmt: skip
         return "\n".join(lines)
 
 
@@ -159,7 +160,8 @@ class SimEnvs:
         self.step_index = 0
         self.stats = LevelStats(sc.curriculum.levels)
         self._obs: Observation | None = None
-        self._ranges = self._clear = None
+        self._ranges: np.ndarray | None = None
+        self._clear: np.ndarray | None = None
 
     # -- episodes ---------------------------------------------------------------------------
     def start(self) -> None:
@@ -257,13 +259,14 @@ class SimEnvs:
 
     @property
     def observation(self) -> Observation:
-        return self._obs
+        return cast(Observation, self._obs)  # None only before start() / set_state()
 
     # -- stepping ---------------------------------------------------------------------------
     def step(self) -> StepBatch:
         """Advance one control step; returns the sample of the instant just observed."""
         sc = self.sc
         obs, robot = self._obs, self._robot
+        assert obs is not None and self._ranges is not None  # start() observed the first instant
         cmd = self.tracker.clip_command(self.driver.act(obs, self.rng_driver))
         ref = self.tracker.update(cmd, robot[:, ROBOT_YAW])
         self._ctrl[:, self._act] = ref
@@ -336,6 +339,7 @@ class SimEnvs:
     # -- checkpoints ------------------------------------------------------------------------
     def get_state(self) -> dict:
         """Everything needed to continue exactly from this instant."""
+        assert self._obs is not None  # start() or set_state() observed the first instant
         return {
             "batch_state": self.batch.state.copy(),
             "obstacles": self.obstacles.get_state(),
@@ -379,7 +383,7 @@ class SimEnvs:
     @property
     def current_ranges(self) -> np.ndarray:
         """(E, N) float32 logged ranges of the current instant, m (+inf = no return)."""
-        return self._ranges
+        return cast(np.ndarray, self._ranges)  # None only before start() / set_state()
 
     @property
     def current_robot(self) -> np.ndarray:
@@ -430,10 +434,18 @@ class SimEnvs:
         if not mask.any():
             return
         codes = np.asarray(codes, dtype=np.int8)
+        assert self._obs is not None and self._clear is not None  # start() observed an instant
         self._account(self.levels[mask], codes[mask] == _COLLISION, self._clear[mask], codes[mask])
         self._promote(mask & (codes != _NONE), self.goal_distance())
         self.episode_count[mask] += 1
-        old = (self._obs.vector, self._ranges, self._clear, self._robot, self._rows, self._depth)
+        old: tuple[Any, ...] = (
+            self._obs.vector,
+            self._ranges,
+            self._clear,
+            self._robot,
+            self._rows,
+            self._depth,
+        )
         self._new_episodes(mask)
         self._sync_mocap()
         self._observe()

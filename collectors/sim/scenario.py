@@ -163,7 +163,7 @@ class ObstacleGroup:
     count: str = "curriculum"
     radii: tuple[float, ...] = ()  # cylinders: one drawn per slot and episode
     placement: str = "uniform"
-    grid: tuple[int, int] = ()  # placement "grid": rows, cols
+    grid: tuple[int, ...] = ()  # placement "grid": rows, cols
     jitter: float = 0.0  # placement "grid": m
     poses: tuple[tuple[float, float, float], ...] = ()  # placement "fixed": x, y (m), yaw (rad)
     mesh: str = ""  # shape "mesh": a built-in furniture name or a resolved mesh file path
@@ -679,7 +679,7 @@ def _motion(ctx, raw, base_dir: Path) -> MotionConfig:
     for key in sections:
         if key in raw and model != key:
             raise ctx.fail(f"motion.{key}", f"goes with motion.model: {key}, not {model}")
-    cls = MOTION_MODELS[model]
+    cls: Any = MOTION_MODELS[model]  # its params_type / read_params, when it declares them
     params = None
     if hasattr(cls, "params_type"):  # the model reads its own section
         params = cls.read_params(Section(ctx, raw.get(model), f"motion.{model}",
