@@ -186,6 +186,7 @@ class Predictor:
                 batch = np.ascontiguousarray(scans[s : s + PREDICT_BATCH], np.float32)
                 x = torch.from_numpy(batch).to(self.device)  # (b, T, N)
                 if self.ego_motion:
+                    assert odom is not None  # indexed below: an ego-motion model needs poses
                     o = np.ascontiguousarray(odom[s : s + PREDICT_BATCH], np.float32)
                     y = self.module(x, torch.from_numpy(o).to(self.device))  # (b, T, 3) poses
                 else:

@@ -33,7 +33,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, fields
-from typing import Any
+from typing import TYPE_CHECKING, Any, cast
 
 import numpy as np
 import torch
@@ -256,6 +256,14 @@ class StaticPriorVOPNet(VOPNet):
         config: the :class:`StaticPriorConfig`.
     """
 
+    if TYPE_CHECKING:
+        # The trig tables, buffers registered in __init__. Declared for the type checker only:
+        # TorchScript reads class annotations and cannot resolve these (postponed) strings.
+        cos_b: torch.Tensor
+        sin_b: torch.Tensor
+        cos_u: torch.Tensor
+        sin_u: torch.Tensor
+
     def __init__(self, config: StaticPriorConfig) -> None:
         super().__init__(config)
         self.robot_radius = float(config.robot_radius)
@@ -267,7 +275,7 @@ class StaticPriorVOPNet(VOPNet):
         self.register_buffer("sin_b", sin_b, persistent=False)
         self.register_buffer("cos_u", cos_u, persistent=False)
         self.register_buffer("sin_u", sin_u, persistent=False)
-        last = self.decoder[-1]
+        last = cast(nn.Linear, self.decoder[-1])
         nn.init.zeros_(last.weight)
         with torch.no_grad():
             last.bias.view(config.directions, 2)[:, 0] = LOW_BIAS

@@ -136,7 +136,7 @@ def evaluate_predictions(
     gt = np.asarray(gt, dtype=np.float32)
     if pred.shape != gt.shape or pred.shape[0] != len(rows):
         raise ValueError(f"pred {pred.shape}, gt {gt.shape} and rows ({len(rows)},) disagree")
-    out = _metrics(pred, gt)
+    out: dict[str, Any] = _metrics(pred, gt)
     names = np.asarray(arr.scenario_names or ("unknown",), dtype=object)
     scen = names[np.clip(arr.scenario[rows], 0, len(names) - 1)]
     out["by_scenario"] = _groups(pred, gt, scen.astype(str))
@@ -233,6 +233,7 @@ def evaluate(
     label_set = choose_label_set(arr, label_set, "DATA")
     meta: LabelMeta = arr.label_meta[label_set]
     if predictor is not None:
+        assert predictor.label_config is not None  # every loaded model records its label config
         trained = LabelMeta(**predictor.label_config)
         if trained != meta:
             raise DatasetError(
@@ -252,6 +253,7 @@ def evaluate(
 
     def run_one(name: str) -> np.ndarray:
         if name == "model":
+            assert predictor is not None  # "model" is run only when a model was loaded
             import torch
 
             from vopdata.models.inputs import make_train_arrays

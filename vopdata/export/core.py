@@ -33,7 +33,7 @@ import copy
 import io
 import json
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any, cast
 
 import torch
 from torch import nn
@@ -42,6 +42,9 @@ from vopdata import __version__
 from vopdata.errors import ConfigError
 from vopdata.io.outputs import check_output, write_bytes_atomic
 from vopdata.models.runtime import METADATA_FILE, quiet_torchscript
+
+if TYPE_CHECKING:
+    from vopdata.models.vopnet import VOPNetConfig
 
 __all__ = [
     "EXPORT_FORMATS",
@@ -94,7 +97,7 @@ def build_metadata(model: nn.Module, checkpoint: dict[str, Any] | None = None) -
     """
     from vopdata.models import model_name_of
 
-    cfg = model.config
+    cfg = cast("VOPNetConfig", model.config)
     ckpt = checkpoint or {}
     inputs: dict[str, Any] = {
         "scans": {
@@ -148,7 +151,7 @@ def build_metadata(model: nn.Module, checkpoint: dict[str, Any] | None = None) -
 
 
 def _example_inputs(model: nn.Module, batch: int = 2) -> tuple[torch.Tensor, ...]:
-    cfg = model.config
+    cfg = cast("VOPNetConfig", model.config)
     gen = torch.Generator().manual_seed(0)
     scans = torch.rand(batch, cfg.history, cfg.beams, generator=gen) * cfg.range_max
     if cfg.ego_motion:

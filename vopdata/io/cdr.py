@@ -12,7 +12,9 @@ primitive aligned to its own size relative to the end of that header.
 from __future__ import annotations
 
 import functools
+from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -74,9 +76,9 @@ def _align(pos: int, n: int) -> int:
 class _Walker:
     """Walks a message definition, laying out fields; lengths come from ``length(path, pos)``."""
 
-    def __init__(self, length):
+    def __init__(self, length: Callable[[str, int], int]) -> None:
         self.length = length
-        self.leaves: dict[str, list] = {}
+        self.leaves: dict[str, list[Any]] = {}
         self.lengths: list[tuple[str, int]] = []
         self.element_prefixes: set[str] = set()
 
@@ -182,7 +184,12 @@ def _take(buf: np.ndarray, starts: np.ndarray, width: int) -> np.ndarray:
     return buf[idx]
 
 
-def decode_rows(layout: Layout, buf: np.ndarray, starts: np.ndarray, take=_take):
+def decode_rows(
+    layout: Layout,
+    buf: np.ndarray,
+    starts: np.ndarray,
+    take: Callable[[np.ndarray, np.ndarray, int], np.ndarray] = _take,
+) -> tuple[dict[str, np.ndarray], np.ndarray]:
     """Decode same-layout messages at ``buf[starts[i]:]`` of a flat uint8 buffer into columns.
 
     ``take(buf, starts, width) -> (N, width) uint8`` gathers bytes; pass a compiled one for speed.
@@ -266,7 +273,7 @@ def encode_template(layout: Layout, constant: dict[str, object]) -> np.ndarray:
     return encode_batch(layout, 1, constant)[0]
 
 
-def _put(blobs: np.ndarray, leaf: Leaf, value) -> None:
+def _put(blobs: np.ndarray, leaf: Leaf, value: Any) -> None:
     n = blobs.shape[0]
     dt = np.dtype(leaf.dtype)
     if dt.kind == "S":
@@ -289,6 +296,7 @@ def _put(blobs: np.ndarray, leaf: Leaf, value) -> None:
     offs = np.asarray(leaf.offsets)
     stride = int(offs[1] - offs[0]) if k > 1 else dt.itemsize
     if k == 1 or (np.diff(offs) == stride).all():  # evenly spaced elements: a strided view
+        view: np.ndarray | None
         view = blobs[:, offs[0] : offs[0] + k * stride]
         view = view.reshape(n, k, stride) if stride * k == view.shape[1] else None
         if view is not None:
