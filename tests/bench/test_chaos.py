@@ -20,6 +20,9 @@ import chaos  # noqa: E402
 pytestmark = pytest.mark.skipif(sys.platform != "linux", reason="reads /proc, sends POSIX signals")
 
 
+# Two to five minutes of faults: `python -m pytest` leaves it out (pyproject's addopts) to keep
+# the suite short, and .ci/run runs it as its own step (`python -m pytest -m chaos`).
+@pytest.mark.chaos
 def test_short_chaos_run_loses_nothing():
     p = subprocess.run([sys.executable, str(BENCH / "chaos.py"), "--faults", "10", "--seed", "0"],
                        capture_output=True, text=True, timeout=1500,
