@@ -1,7 +1,8 @@
 """The model inputs of selected samples: labelled rows as torch tensors, gathered into batches.
 
 :func:`make_train_arrays` keeps the samples of a ``SampleArrays`` labelled in one label set
-(:func:`vopdata.io.select.labelled_rows`) and wraps its columns as tensors without a copy;
+(:func:`vopdata.io.select.labelled_rows`) and wraps its columns as tensors (the scans without a
+copy; the kept samples' histories and labels are copied by the row selection);
 :meth:`TrainArrays.gather` builds a batch by fancy indexing (``scans[history[rows]]`` ->
 (B, T, N)) with no per-sample Python. The trainer, ``vopdata eval`` and
 :func:`vopdata.models.runtime.predict` all read samples this way.
@@ -106,7 +107,7 @@ def make_train_arrays(
     history: int | None = None,
     what: str = "DATA",
 ) -> TrainArrays:
-    """Keep the samples labelled in ``label_set`` and wrap the columns as tensors (no copy).
+    """Keep the samples labelled in ``label_set`` and wrap the columns as tensors.
 
     ``history`` T' <= T uses the last T' columns of ``arr.history``, which are exactly the
     T'-frame histories (the clamping at episode starts is the same), so one load serves a

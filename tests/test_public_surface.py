@@ -20,7 +20,6 @@ FOLDERS = {"vopdata": "vopdata", "vopdata.collectors": "collectors", "vopdata.mo
 CONTRACT = {"vopdata.schema", "vopdata.records", "vopdata.errors", "vopdata.io.reader",
             "vopdata.io.shard"}  # fmt: skip
 # Being edited on other branches while this one landed; the lead adds their __all__ at the merge.
-PENDING: set[str] = set()
 
 
 def _modules() -> dict[str, Path]:
@@ -83,13 +82,11 @@ def test_the_walk_sees_every_folder():
     assert {"vopdata.collectors.sim.env", "vopdata.models.vopnet", "vopdata.io.shard"} <= set(
         PUBLIC
     )
-    assert PENDING <= set(PUBLIC) and CONTRACT <= set(PUBLIC)
+    assert CONTRACT <= set(PUBLIC)
 
 
 @pytest.mark.parametrize("name", PUBLIC)
 def test_public_module_declares_all(name):
-    if name in PENDING:
-        pytest.skip("edited on another branch: __all__ added at the merge")
     tree = ast.parse(MODULES[name].read_text())
     exported = _all(tree)
     assert exported is not None, f"{MODULES[name]}: add __all__"

@@ -40,6 +40,7 @@ def register(sub) -> None:
                    "and People topic)")  # fmt: skip
     s.add_argument("--track-radius", type=float, default=0.3, metavar="R",
                    help="radius of a tracked obstacle's circle (default: 0.3 m)")  # fmt: skip
+    # 5.0 is tracks.MAX_TRACK_SPEED, written out: registering a verb imports no rosbags.
     s.add_argument("--max-track-speed", type=float, default=5.0, metavar="V",
                    help="track observations faster than V m/s are implausible: dropped and "
                    "counted (default: 5.0)")  # fmt: skip

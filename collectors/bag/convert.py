@@ -49,7 +49,7 @@ import numpy as np
 
 from vopdata.collectors.bag.cloud import CLOUD_TYPE, LIVOX_TYPES
 from vopdata.collectors.bag.stamps import stamp_ns as _stamp_ns
-from vopdata.collectors.bag.tracks import bag_typestore
+from vopdata.collectors.bag.tracks import MAX_TRACK_SPEED, bag_typestore
 from vopdata.errors import ConfigError, DatasetError, ShardError, VopdataError
 
 __all__ = [
@@ -130,7 +130,7 @@ class BagConfig:
     cloud_range_max: float = 10.0
     tracks_topics: tuple[str, ...] = ()
     track_radius: float = 0.3
-    max_track_speed: float = 5.0
+    max_track_speed: float = MAX_TRACK_SPEED
     static_obstacles: str = "points"
     base_frame: str | None = None
     depth_topic: str | None = None

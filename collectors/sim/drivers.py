@@ -450,7 +450,6 @@ class PolicyDriver(Driver):
         self.source = _ModelRegions(str(predictor), envs)
         self.predictor = self.source.predictor
         self.predictor_path = str(predictor)
-        self.history = self.source.history
         self._new = np.ones(envs, dtype=bool)  # envs whose next frame starts an episode
 
     def reset(self, mask, rng) -> None:

@@ -291,8 +291,11 @@ class SimEnvs:
             termination=term,
             curriculum_level=self.levels.astype(np.int8),
             depth=self._depth,
-            # The mesh pieces' vertices; the obstacles have not moved since rows were observed.
-            footprints=self.obstacles.footprints(),
+            # The mesh pieces' vertices; the obstacles have not moved since rows were observed,
+            # so a driver's view (computed then when it wanted them) is the same.
+            footprints=obs.footprints
+            if obs.footprints is not None
+            else self.obstacles.footprints(),
         )
         self._account(self.levels, collision, self._clear, term)
         done = term != _NONE

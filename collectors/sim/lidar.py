@@ -92,8 +92,8 @@ class Lidar:
 
         Each env's state rows are copied in and ``mj_kinematics`` places its geoms, as
         ``Batch.ray`` does per simulation; the batch's own state is untouched. Hits beyond
-        ``range_max`` are cut off (-1, a miss), which every consumer of :meth:`cast` treats the
-        same as a hit there.
+        ``range_max + 1`` are cut off (-1, a miss), which every consumer of :meth:`cast` treats
+        the same as a hit there (ranges are clipped at ``range_max``).
         """
         E, B = x.shape[0], self.cfg.beams
         self._fill(x, y, yaw)

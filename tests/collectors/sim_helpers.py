@@ -2,6 +2,11 @@
 
 from __future__ import annotations
 
+import hashlib
+import os
+import signal
+import subprocess
+import time
 from pathlib import Path
 
 import numpy as np
@@ -9,6 +14,29 @@ import yaml
 
 REPO = Path(__file__).resolve().parents[2]
 DATASETS = REPO / "datasets"
+
+
+def shard_digests(folder: Path) -> dict[str, str]:
+    """sha256 of every shard of ``folder``, by name."""
+    from vopdata.io import list_shards
+
+    return {p.name: hashlib.sha256(p.read_bytes()).hexdigest() for p in list_shards(folder)}
+
+
+def kill_at_first_checkpoint(cmd: list[str], out: Path) -> str:
+    """Runs ``cmd`` and SIGKILLs it once ``out``'s first chain checkpoint exists.
+
+    Returns:
+        its stderr, for the assertion messages.
+    """
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    ckpt = out / ".sim_state" / "chain-00000.pkl"
+    deadline = time.time() + 120
+    while not ckpt.is_file() and proc.poll() is None and time.time() < deadline:
+        time.sleep(0.005)
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.wait()
+    return proc.stderr.read().decode()
 
 
 def sim_recipes() -> list[Path]:

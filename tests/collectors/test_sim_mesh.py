@@ -4,12 +4,7 @@ labels, and a killed office_mesh collection that resumes byte-identically."""
 from __future__ import annotations
 
 import dataclasses
-import hashlib
-import os
-import signal
-import subprocess
 import sys
-import time
 
 import numpy as np
 import pytest
@@ -17,14 +12,14 @@ import pytest
 trimesh = pytest.importorskip("trimesh")
 pytest.importorskip("shapely")
 
-from sim_helpers import write_recipe  # noqa: E402
+from sim_helpers import kill_at_first_checkpoint, shard_digests, write_recipe  # noqa: E402
 
 from vopdata.collectors.sim.collect import CollectConfig, collect  # noqa: E402
 from vopdata.collectors.sim.drivers import BasicDriver  # noqa: E402
 from vopdata.collectors.sim.env import SimEnvs  # noqa: E402
 from vopdata.collectors.sim.scenario import group_footprint, load_scenario  # noqa: E402
 from vopdata.errors import ScenarioError  # noqa: E402
-from vopdata.io import list_shards, load_samples  # noqa: E402
+from vopdata.io import load_samples  # noqa: E402
 from vopdata.labels import LabelConfig, labels_from_records  # noqa: E402
 from vopdata.labels.shapes import check_polygons  # noqa: E402
 from vopdata.meshes import builtin_mesh  # noqa: E402
@@ -139,10 +134,6 @@ def test_band_and_scale_reach_the_footprint(tmp_path):
     assert sc.obstacles[0].height == pytest.approx(0.525)
 
 
-def _digests(folder):
-    return {p.name: hashlib.sha256(p.read_bytes()).hexdigest() for p in list_shards(folder)}
-
-
 def test_office_mesh_collection_resumes_after_a_kill_byte_identically(tmp_path):
     args = dict(shards=3, envs=4, steps=60, chain_shards=3, warmup_steps=5)
     ref = tmp_path / "ref"
@@ -152,19 +143,13 @@ def test_office_mesh_collection_resumes_after_a_kill_byte_identically(tmp_path):
     cmd = [sys.executable, "-m", "vopdata.cli", "collect", "sim", "--scenario", "office_mesh",
            "--out", str(out), "--shards", "3", "--envs", "4", "--steps", "60", "--seed", "3",
            "--chain-shards", "3", "--warmup-steps", "5", "--quiet"]  # fmt: skip
-    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
-    ckpt = out / ".sim_state" / "chain-00000.pkl"
-    deadline = time.time() + 120
-    while not ckpt.is_file() and proc.poll() is None and time.time() < deadline:
-        time.sleep(0.005)
-    os.kill(proc.pid, signal.SIGKILL)
-    proc.wait()
-    assert (out / "shard-00000.mcap").is_file(), proc.stderr.read().decode()
+    stderr = kill_at_first_checkpoint(cmd, out)
+    assert (out / "shard-00000.mcap").is_file(), stderr
     assert not (out / "shard-00002.mcap").is_file()  # the kill interrupted the run
     res = collect(CollectConfig(scenario="office_mesh", out=str(out), seed=3, label=True,
                                 progress=False, **args))  # fmt: skip
     assert 2 in res.written
-    assert _digests(ref) == _digests(out)
+    assert shard_digests(ref) == shard_digests(out)
     a = load_samples(out, cache=False)
     assert a.footprints is not None and len(a.labels) == 1
     assert np.isfinite(next(iter(a.labels.values()))).all()

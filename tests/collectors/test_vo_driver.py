@@ -4,16 +4,11 @@ same bytes after a kill and a resume)."""
 
 from __future__ import annotations
 
-import hashlib
-import os
-import signal
-import subprocess
 import sys
-import time
 
 import numpy as np
 import pytest
-from sim_helpers import write_recipe
+from sim_helpers import kill_at_first_checkpoint, shard_digests, write_recipe
 
 torch = pytest.importorskip("torch")
 
@@ -28,7 +23,7 @@ from vopdata.collectors.sim.drivers import (  # noqa: E402
 from vopdata.collectors.sim.env import SimEnvs  # noqa: E402
 from vopdata.collectors.sim.scenario import load_scenario  # noqa: E402
 from vopdata.errors import ScenarioError  # noqa: E402
-from vopdata.io import list_shards, load_samples  # noqa: E402
+from vopdata.io import load_samples  # noqa: E402
 from vopdata.labels import LabelConfig, labels_from_records  # noqa: E402
 from vopdata.schema import ROBOT_X, ROBOT_Y, ROBOT_YAW  # noqa: E402
 
@@ -131,33 +126,24 @@ def test_model_source_feeds_odometry_as_training_does(ego_run):
     assert np.ptp(hist.poses[:, :, 0]) > 0  # the poses of the history do move
 
 
-def _digests(folder):
-    return [hashlib.sha256(f.read_bytes()).hexdigest() for f in list_shards(folder)]
-
-
 def test_collect_vo_with_an_ego_motion_checkpoint_is_deterministic_and_resumes(ego_run, tmp_path):
     args = ["collect", "sim", "--scenario", "square", "--shards", "3", "--envs", "3", "--steps",
             "16", "--chain-shards", "3", "--warmup-steps", "2", "--seed", "4", "--driver", "vo",
             "--predictor", str(ego_run), "--no-label", "--quiet"]  # fmt: skip
     for out in ("a", "b"):
         assert main([*args, "--out", str(tmp_path / out)]) == 0
-    assert _digests(tmp_path / "a") == _digests(tmp_path / "b")
+    assert shard_digests(tmp_path / "a") == shard_digests(tmp_path / "b")
     a = load_samples(tmp_path / "a", cache=False)
     assert np.isfinite(a.command).all() and (np.hypot(a.command[:, 0], a.command[:, 1]) > 0.1).any()
     # kill -9 once the chain's first checkpoint exists, then rerun the same command.
     out = tmp_path / "killed"
-    cmd = [sys.executable, "-m", "vopdata.cli", *args, "--out", str(out)]
-    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
-    ckpt = out / ".sim_state" / "chain-00000.pkl"
-    deadline = time.time() + 120
-    while not ckpt.is_file() and proc.poll() is None and time.time() < deadline:
-        time.sleep(0.005)
-    os.kill(proc.pid, signal.SIGKILL)
-    proc.wait()
-    assert ckpt.is_file(), proc.stderr.read().decode()
+    stderr = kill_at_first_checkpoint(
+        [sys.executable, "-m", "vopdata.cli", *args, "--out", str(out)], out
+    )
+    assert (out / ".sim_state" / "chain-00000.pkl").is_file(), stderr
     assert "shard-00002.mcap" not in {p.name for p in out.glob("*.mcap")}  # interrupted
     assert main([*args, "--out", str(out)]) == 0
-    assert _digests(out) == _digests(tmp_path / "a")
+    assert shard_digests(out) == shard_digests(tmp_path / "a")
 
 
 def test_recipe_driver_vo_and_one_line_errors(tmp_path, capsys):

@@ -93,7 +93,7 @@ def ds(tmp_path_factory):
 
 
 def test_outcomes_of_hand_built_episodes(ds):
-    from vopdata.train.data import shard_groups
+    from vopdata.io.select import shard_groups
 
     arr = load_samples(ds, cache=False)
     t = episode_table(arr, shard_groups(list(arr.shard_paths)))
@@ -110,7 +110,7 @@ def test_outcomes_of_hand_built_episodes(ds):
 
 
 def test_online_window_keeps_5_to_95_percent_of_successful_episodes(ds):
-    from vopdata.train.data import shard_groups
+    from vopdata.io.select import shard_groups
 
     arr = load_samples(ds, cache=False)
     t = episode_table(arr, shard_groups(list(arr.shard_paths)))
@@ -135,7 +135,7 @@ def test_eval_cli_prints_navigation_and_scores_the_online_states(ds, capsys):
     on = json.loads(capsys.readouterr().out)
     assert on["samples"] == on["online"]["samples"] == WANT_ONLINE
     # The metrics are those of exactly the window's states.
-    from vopdata.train.data import shard_groups
+    from vopdata.io.select import shard_groups
 
     arr = load_samples(ds, cache=False)
     m = online_mask(arr, episode_table(arr, shard_groups(list(arr.shard_paths))))
