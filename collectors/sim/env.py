@@ -228,8 +228,9 @@ class SimEnvs:
     def _observe(self) -> None:
         robot = self.robot_state()
         x, y, yaw = robot[:, ROBOT_X], robot[:, ROBOT_Y], robot[:, ROBOT_YAW]
+        rows = self.obstacles.rows()
         dist, gid = self.lidar.cast_envs(self.batch, self._models, self._qpos, self._mpos,
-                                         self._mquat, x, y, yaw)  # fmt: skip
+                                         self._mquat, x, y, yaw, rows)  # fmt: skip
         B = self.sc.lidar.beams
         vec = np.empty((self.E, B + 5), dtype=np.float32)
         near = np.empty(self.E)
@@ -237,7 +238,6 @@ class SimEnvs:
         self._clear = near - self.sc.robot.radius
         if self.depth is not None:
             self._depth = self.depth.cast(self.batch, x, y, yaw)
-        rows = self.obstacles.rows()
         rows[..., OBS_VISIBLE] = self.lidar.visible(dist, gid, x, y, yaw, rows)
         self._rows = rows
         self._robot = robot

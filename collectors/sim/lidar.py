@@ -1,21 +1,27 @@
-"""A 360-degree planar LiDAR cast with MuJoCo's ray engine, for every env of a batch at once.
+"""A 360-degree planar LiDAR for every env of a batch at once: exact analytic rays, or MuJoCo's.
 
 Beam ``j`` points at ``yaw - pi + j * 2*pi / beams`` in the world (``-pi + j * inc`` in the robot
 frame, the LaserScan convention of :mod:`vopdata.records`), from the robot base at
 ``mount_height`` above the floor, horizontally. Robot geoms are excluded by their geom group
 (``arena.ROBOT_GROUP``), which also covers plug-in robots with many bodies.
 
-Two MuJoCo back ends give identical distances (both intersect every geom with
-``mju_rayGeom``; tested):
+Back ends (:meth:`Lidar.cast_envs` picks; every one gives the same scans, tested):
 
-* ``batch``: :meth:`mujoco.batch.Batch.ray`, every beam of every env in one C call;
+* ``analytic`` (:mod:`vopdata.collectors.sim.raycast`): when every ray-visible geom of the arena
+  is a wall face or an obstacle slot, the envs whose present obstacles are all cylinders and
+  boxes are cast in closed form with MuJoCo's formulas (agreement with ``mj_multiRay`` within
+  1e-4 m on every beam of every scenario, hit ids equal but at ties; tested). Envs with a mesh
+  obstacle in the scene fall back to MuJoCo's rays, per env;
 * ``multiray``: one ``mujoco.mj_multiRay`` call per env (:meth:`Lidar.cast_each` on one scratch
-  ``MjData``, :meth:`Lidar.cast_multiray` on per-env ones; the tests check they agree).
+  ``MjData``, :meth:`Lidar.cast_multiray` on per-env ones);
+* ``batch``: :meth:`mujoco.batch.Batch.ray`, every beam of every env in one C call (bit for
+  bit ``multiray``'s distances: both intersect every geom with ``mju_rayGeom``).
 
-:meth:`Lidar.cast_envs` picks by MuJoCo version, as measured (``docs/sim.md``): from 4.2
-``mj_multiRay`` is about 4x faster than in 4.0 (25 against 100 us per 360-beam scan, Python loop
-included) while ``Batch.ray``, which casts each ray alone, stayed at about 43 us, so 4.2 and later
-take ``multiray`` and older versions ``batch``.
+MuJoCo's rays are ``multiray`` from MuJoCo 4.2 (about 4x faster there than in 4.0: 25 against
+100 us per 360-beam scan, Python loop included) and ``batch`` before (``Batch.ray``, which casts
+each ray alone, stayed at about 43 us). The environment variable ``VOPDATA_LIDAR`` chooses:
+``auto`` (the default: analytic where it applies), or ``mujoco`` (MuJoCo's rays everywhere,
+for comparisons and benchmarks); ``Lidar(..., backend=)`` overrides it.
 
 Noise model (all off with ``noise_sigma = dropout = 0``, e.g. ``--lidar-noise 0``): each beam
 that returns is dropped with probability ``dropout``, and a kept one gets Gaussian range noise
@@ -28,16 +34,19 @@ driver's draws do not depend on whether noise is on.
 from __future__ import annotations
 
 import math
+import os
 
 import mujoco
 import numba
 import numpy as np
 
 from vopdata.collectors.sim.arena import RAY_GEOMGROUP, ArenaModel
+from vopdata.collectors.sim.raycast import cast_primitives, supported_arena, wall_faces
 from vopdata.collectors.sim.scenario import LidarConfig
+from vopdata.errors import ConfigError
 from vopdata.schema import OBS_KIND, ObstacleKind, beam_angles
 
-__all__ = ["MULTIRAY_FASTER", "Lidar", "fill_rays"]
+__all__ = ["BACKENDS", "MULTIRAY_FASTER", "Lidar", "fill_rays"]
 
 _CIRCLE = int(ObstacleKind.CIRCLE)
 _BOX = int(ObstacleKind.BOX)
@@ -51,11 +60,22 @@ def _version(v: str) -> tuple[int, ...]:
 #: True where one ``mj_multiRay`` per env beats ``Batch.ray`` (see the module docstring).
 MULTIRAY_FASTER = _version(mujoco.__version__) >= (4, 2)
 
+#: Values of ``VOPDATA_LIDAR`` (and ``Lidar(backend=)``): see the module docstring.
+BACKENDS = ("auto", "mujoco")
+
+
+def _backend(given: str | None) -> str:
+    b = (given if given is not None else os.environ.get("VOPDATA_LIDAR", "auto")).strip().lower()
+    if b not in BACKENDS:
+        raise ConfigError(f"VOPDATA_LIDAR={b!r}: must be one of {', '.join(BACKENDS)}")
+    return b
+
 
 class Lidar:
     """Casts scans for ``E`` envs of a :class:`mujoco.batch.Batch` over ``arena.model``."""
 
-    def __init__(self, cfg: LidarConfig, arena: ArenaModel, envs: int) -> None:
+    def __init__(self, cfg: LidarConfig, arena: ArenaModel, envs: int,
+                 backend: str | None = None) -> None:  # fmt: skip
         self.cfg = cfg
         self.arena = arena
         B = cfg.beams
@@ -65,6 +85,16 @@ class Lidar:
         self._vec = np.zeros((envs, B, 3))
         self._exclude = np.full((envs, B), arena.robot.base_body, dtype=np.int32)
         self._scratch: mujoco.MjData | None = None  # cast_each's kinematics, made on first use
+        self.backend = _backend(backend)
+        base = arena.robot.base_body
+        #: True where the analytic caster serves this arena (envs with meshes still fall back).
+        self.analytic = self.backend == "auto" and supported_arena(
+            arena.model, RAY_GEOMGROUP, base, arena.wall_geom, arena.slot_geom
+        )
+        self._walls = wall_faces(arena.model, arena.wall_geom)
+        self._slot_geom = np.ascontiguousarray(arena.slot_geom, dtype=np.int32)
+        self._slot_mocap = np.ascontiguousarray(arena.slot_mocap, dtype=np.int64)
+        self.fallback_envs = 0  # envs cast by MuJoCo's rays so far while analytic (meshes)
 
     def _fill(self, x, y, yaw):
         n = x.shape[0]
@@ -77,15 +107,40 @@ class Lidar:
         return batch.ray(self._pnt, self._vec, geomgroup=RAY_GEOMGROUP, flg_static=True,
                          bodyexclude=self._exclude)  # fmt: skip
 
-    def cast_envs(self, batch, models, qpos, mocap_pos, mocap_quat, x, y, yaw):
-        """Raw hits as :meth:`cast`, through the back end that is faster on this MuJoCo.
+    def cast_envs(self, batch, models, qpos, mocap_pos, mocap_quat, x, y, yaw, rows=None):
+        """Raw hits as :meth:`cast`: analytic where it applies, else MuJoCo's faster rays.
 
         ``models`` are the envs' models (those given to ``batch.set_models``), ``qpos``,
-        ``mocap_pos`` and ``mocap_quat`` the batch's bound state rows.
+        ``mocap_pos`` and ``mocap_quat`` the batch's bound state rows, ``rows`` (E, M,
+        OBSTACLE_FIELDS) the obstacle rows of this instant (None: MuJoCo's rays). Distances
+        beyond ``range_max`` may differ between back ends (a miss or a far hit); every consumer
+        treats both as no return.
         """
+        if self.analytic and rows is not None:
+            return self.cast_analytic(models, qpos, mocap_pos, mocap_quat, x, y, yaw, rows)
         if MULTIRAY_FASTER:
             return self.cast_each(models, qpos, mocap_pos, mocap_quat, x, y, yaw)
         return self.cast(batch, x, y, yaw)
+
+    def cast_analytic(self, models, qpos, mocap_pos, mocap_quat, x, y, yaw, rows):
+        """:mod:`~vopdata.collectors.sim.raycast`'s exact rays; envs it flags (a mesh in the
+        scene) through :meth:`cast_each`. Arguments as :meth:`cast_envs`."""
+        E, B = x.shape[0], self.cfg.beams
+        dist = np.empty((E, B))
+        gid = np.empty((E, B), dtype=np.int32)
+        fb = np.empty(E, dtype=np.bool_)
+        f64 = lambda v: np.ascontiguousarray(v, dtype=np.float64)  # noqa: E731
+        w = self._walls
+        cast_primitives(f64(x), f64(y), f64(yaw), self._dirs, float(self.cfg.mount_height),
+                        float(self.cfg.range_max) + 1.0, rows, mocap_pos, mocap_quat,
+                        self._slot_mocap, self._slot_geom, w.pos, w.mat, w.size, w.ends, w.geom,
+                        dist, gid, fb)  # fmt: skip
+        if fb.any():
+            idx = np.flatnonzero(fb)
+            self.fallback_envs += idx.shape[0]
+            self._fill(x, y, yaw)
+            self._each(idx, models, qpos, mocap_pos, mocap_quat, dist, gid)
+        return dist, gid
 
     def cast_each(self, models, qpos, mocap_pos, mocap_quat, x, y, yaw):
         """The scans of :meth:`cast` by one ``mj_multiRay`` per env on one scratch ``MjData``.
@@ -97,22 +152,27 @@ class Lidar:
         """
         E, B = x.shape[0], self.cfg.beams
         self._fill(x, y, yaw)
+        dist = np.empty((E, B))
+        gid = np.empty((E, B), dtype=np.int32)
+        self._each(range(E), models, qpos, mocap_pos, mocap_quat, dist, gid)
+        return dist, gid
+
+    def _each(self, envs, models, qpos, mocap_pos, mocap_quat, dist, gid) -> None:
+        """:meth:`cast_each` for envs ``envs`` into ``dist``, ``gid`` (rays already filled)."""
         if self._scratch is None:
             self._scratch = mujoco.MjData(self.arena.model)
         d = self._scratch
-        dist = np.empty((E, B))
-        gid = np.empty((E, B), dtype=np.int32)
+        B = self.cfg.beams
         base, cut = self.arena.robot.base_body, self.cfg.range_max + 1.0
         pnt, vec = self._pnt, self._vec.reshape(self._vec.shape[0], -1)
         kin, ray = mujoco.mj_kinematics, mujoco.mj_multiRay
-        for e in range(E):
+        for e in envs:
             m = models[e]
             d.qpos[:] = qpos[e]
             d.mocap_pos[:] = mocap_pos[e]
             d.mocap_quat[:] = mocap_quat[e]
             kin(m, d)
             ray(m, d, pnt[e, 0], vec[e], RAY_GEOMGROUP, 1, base, gid[e], dist[e], None, B, cut)
-        return dist, gid
 
     def cast_multiray(self, model, datas, x, y, yaw):
         """The same scans through ``mj_multiRay``, one call per env on ``datas[e]``."""
