@@ -143,26 +143,34 @@ def _segment_window(x0, y0, x1, y1, ox, oy, yaw, inc, beams):
     return _window(mid + min(a0, a1), mid + max(a0, a1), yaw, inc, beams)
 
 
-@numba.njit(cache=True)
-def _ray_plane(pos, mat, size, px, py, pz, vx, vy):
-    """MuJoCo's ``ray_plane`` for a horizontal ray (vec z = 0): distance or -1."""
-    d0, d1, d2 = px - pos[0], py - pos[1], pz - pos[2]
-    lp0 = mat[0] * d0 + mat[3] * d1 + mat[6] * d2
-    lp1 = mat[1] * d0 + mat[4] * d1 + mat[7] * d2
-    lp2 = mat[2] * d0 + mat[5] * d1 + mat[8] * d2
-    lv0 = mat[0] * vx + mat[3] * vy
-    lv1 = mat[1] * vx + mat[4] * vy
-    lv2 = mat[2] * vx + mat[5] * vy
-    if lv2 > -_MINVAL:  # not towards the front face
-        return -1.0
-    x = -lp2 / lv2
-    if x < 0.0:
-        return -1.0
-    p0 = lp0 + x * lv0
-    p1 = lp1 + x * lv1
-    if (size[0] <= 0.0 or abs(p0) <= size[0]) and (size[1] <= 0.0 or abs(p1) <= size[1]):
-        return x
-    return -1.0
+@numba.njit(cache=True, inline="always")
+def _plane_hits(w, pos, mat, size, px, py, pz, vx, vy, j0, n, g, dist, gid):
+    """MuJoCo's ``ray_plane`` for horizontal rays (vec z = 0) ``j0 ..`` (``n`` of them, mod B),
+    keeping the nearer hit in ``dist``/``gid`` (one env's rows). The sensor's offset in the face
+    frame is the same for every beam, so it is computed once, with MuJoCo's operations."""
+    B = vx.shape[0]
+    d0, d1, d2 = px - pos[w, 0], py - pos[w, 1], pz - pos[w, 2]
+    m0, m1, m2, m3, m4, m5 = mat[w, 0], mat[w, 1], mat[w, 2], mat[w, 3], mat[w, 4], mat[w, 5]
+    lp0 = m0 * d0 + m3 * d1 + mat[w, 6] * d2
+    lp1 = m1 * d0 + m4 * d1 + mat[w, 7] * d2
+    lp2 = m2 * d0 + m5 * d1 + mat[w, 8] * d2
+    s0, s1 = size[w, 0], size[w, 1]
+    for k in range(n):
+        j = j0 + k
+        if j >= B:
+            j -= B
+        lv2 = m2 * vx[j] + m5 * vy[j]
+        if lv2 > -_MINVAL:  # not towards the front face
+            continue
+        x = -lp2 / lv2
+        if x < 0.0:
+            continue
+        p0 = lp0 + x * (m0 * vx[j] + m3 * vy[j])
+        p1 = lp1 + x * (m1 * vx[j] + m4 * vy[j])
+        if (s0 <= 0.0 or abs(p0) <= s0) and (s1 <= 0.0 or abs(p1) <= s1):
+            if dist[j] < 0.0 or x < dist[j]:
+                dist[j] = x
+                gid[j] = g
 
 
 @numba.njit(cache=True)
@@ -254,15 +262,11 @@ def cast_primitives(x, y, yaw, dirs, mount, cutoff, rows, mocap_pos, mocap_quat,
             vy[j] = s_ * dirs[j, 0] + c * dirs[j, 1]
             dist[e, j] = -1.0
             gid[e, j] = -1
+        de, ge = dist[e], gid[e]
         for w in range(W):
             j0, n = _segment_window(wends[w, 0], wends[w, 1], wends[w, 2], wends[w, 3], ox, oy,
                                     yaw[e], inc, B)  # fmt: skip
-            for k in range(n):
-                j = (j0 + k) % B
-                t = _ray_plane(wpos[w], wmat[w], wsize[w], ox, oy, mount, vx[j], vy[j])
-                if t >= 0.0 and (dist[e, j] < 0.0 or t < dist[e, j]):
-                    dist[e, j] = t
-                    gid[e, j] = wgeom[w]
+            _plane_hits(w, wpos, wmat, wsize, ox, oy, mount, vx, vy, j0, n, wgeom[w], de, ge)
         for s in range(S):
             if rows[e, s, OBS_X] != rows[e, s, OBS_X]:
                 continue  # absent
