@@ -17,10 +17,14 @@ barely disturbs; wall-clock rates are printed next to them. Scaling compares wal
 
 With ``--envs 256 1024`` (the default) every figure but the scaling is printed for each shard
 width; 1024 envs x 48 steps is the paper's shard. ``--depth`` adds the cost of the optional
-22 x 40 depth camera (sim only, same envs). ``--compare-lidar`` adds the sim with the LiDAR's other
-MuJoCo back end (``Batch.ray`` where this MuJoCo takes ``mj_multiRay``, and the reverse), so
-the two are timed in the same run: the collection regression was MuJoCo 4.2's faster
-``mj_multiRay`` (the plain loop's call) next to an unchanged ``Batch.ray``.
+22 x 40 depth camera (sim only, same envs). ``--compare-lidar`` adds the sim and the end-to-end
+collection with MuJoCo's rays (``VOPDATA_LIDAR=mujoco``: ``mj_multiRay`` per env from MuJoCo
+4.2, ``Batch.ray`` before) instead of the analytic LiDAR, timed in the same run.
+
+``--cli`` adds the command itself: ``vopdata collect sim`` (a subprocess, one worker, no
+warm-up, labels off) on 1 and on 3 shards of ``E`` envs; its **marginal rate** is the 2 extra
+shards' env-steps over the extra CPU time (start-up, imports and recipe loading cancel out),
+next to the whole 3-shard command's rate.
 
     python bench/bench_sim.py                       # mixed curriculum levels
     python bench/bench_sim.py --level 9             # every obstacle active (worst case)
@@ -34,6 +38,8 @@ import os
 import resource
 import shutil
 import statistics
+import subprocess
+import sys
 import tempfile
 import time
 from pathlib import Path
@@ -123,16 +129,25 @@ def sim_only(sc, envs: int, steps: int) -> tuple[float, float]:
     return envs * steps / t.cpu, envs * steps / t.wall
 
 
-def sim_other_lidar(sc, envs: int, steps: int) -> tuple[float, float]:
-    """:func:`sim_only` with the LiDAR back end that this MuJoCo does not pick."""
-    from vopdata.collectors.sim import lidar
+class _MujocoRays:
+    """``VOPDATA_LIDAR=mujoco`` inside the block: MuJoCo's rays instead of the analytic LiDAR."""
 
-    picked = lidar.MULTIRAY_FASTER
-    lidar.MULTIRAY_FASTER = not picked
-    try:
+    def __enter__(self):
+        self.old = os.environ.get("VOPDATA_LIDAR")
+        os.environ["VOPDATA_LIDAR"] = "mujoco"
+
+    def __exit__(self, *exc):
+        if self.old is None:
+            os.environ.pop("VOPDATA_LIDAR", None)
+        else:
+            os.environ["VOPDATA_LIDAR"] = self.old
+
+
+def sim_other_lidar(sc, envs: int, steps: int) -> tuple[float, float]:
+    """:func:`sim_only` with MuJoCo's rays (the back end this MuJoCo picks) instead of the
+    analytic LiDAR."""
+    with _MujocoRays():
         return sim_only(sc, envs, steps)
-    finally:
-        lidar.MULTIRAY_FASTER = picked
 
 
 def writer_only(sc, envs: int, steps: int) -> tuple[float, float]:
@@ -168,6 +183,34 @@ def end_to_end(level, envs, steps, shards, workers, warmup) -> tuple[float, floa
         shutil.rmtree(out, ignore_errors=True)
 
 
+def _children_cpu() -> float:
+    ch = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return ch.ru_utime + ch.ru_stime
+
+
+def cli_run(level, envs: int, steps: int, shards: int) -> float:
+    """CPU seconds of one ``vopdata collect sim`` command (the child process)."""
+    out = Path(tempfile.mkdtemp(prefix="bench_sim_cli_"))
+    try:
+        exe = Path(sys.executable).with_name("vopdata")
+        c0 = _children_cpu()
+        subprocess.run([str(exe), "collect", "sim", "--scenario", "training", "--out",
+                        str(out / "ds"), "--shards", str(shards), "--envs", str(envs), "--steps",
+                        str(steps), "--chain-shards", "1", "--warmup-steps", "0",
+                        "--initial-level", str(level), "--no-label", "--workers", "1", "--quiet"],
+                       check=True, stdout=subprocess.DEVNULL)  # fmt: skip
+        return _children_cpu() - c0
+    finally:
+        shutil.rmtree(out, ignore_errors=True)
+
+
+def cli_marginal(level, envs: int, steps: int) -> tuple[float, float]:
+    """(marginal env-steps/s of 2 more shards, whole-command rate of 3 shards), per core."""
+    c1 = cli_run(level, envs, steps, 1)
+    c3 = cli_run(level, envs, steps, 3)
+    return 2 * envs * steps / (c3 - c1), 3 * envs * steps / c3
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--level", default="uniform", help="initial curriculum level, or 'uniform'")
@@ -178,23 +221,34 @@ def main() -> None:
     ap.add_argument("--baseline-steps", type=int, default=100)
     ap.add_argument("--depth", action="store_true", help="also time the depth camera")
     ap.add_argument("--compare-lidar", action="store_true",
-                    help="also time the sim with the LiDAR back end not picked")  # fmt: skip
+                    help="also time the sim and collect() with MuJoCo's rays")  # fmt: skip
+    ap.add_argument("--cli", action="store_true",
+                    help="also time `vopdata collect sim` (marginal rate of 2 more shards)")  # fmt: skip
+    ap.add_argument("--no-scaling", action="store_true", help="skip the 1 -> 2 worker figure")
     args = ap.parse_args()
     level = args.level if args.level == "uniform" else int(args.level)
     sc = _scenario(level)
     base = []
-    per_e = {E: {"sim": [], "e2e": [], "wr": [], "depth": [], "other": []} for E in args.envs}
+    keys = ("sim", "e2e", "wr", "depth", "other", "e2e_mj", "cli", "cli_mj")
+    per_e = {E: {k: [] for k in keys} for E in args.envs}
     for _ in range(args.repeats):
         base.append(plain_loop(sc, args.baseline_envs, args.baseline_steps))
         for E, r in per_e.items():
             r["sim"].append(sim_only(sc, E, args.steps))
             if args.depth:
                 r["depth"].append(sim_only(with_depth(sc), E, args.steps))
+            shards = max(1, 512 // E)  # at least 512 x 48 env-steps per figure
             if args.compare_lidar:
                 r["other"].append(sim_other_lidar(sc, E, args.steps))
+                with _MujocoRays():
+                    r["e2e_mj"].append(end_to_end(level, E, args.steps, shards, 1, 0))
             r["wr"].append(writer_only(sc, E, args.steps))
-            shards = max(1, 512 // E)  # at least 512 x 48 env-steps per figure
             r["e2e"].append(end_to_end(level, E, args.steps, shards, 1, 0))  # every step written
+            if args.cli:
+                r["cli"].append(cli_marginal(args.level, E, args.steps))
+                if args.compare_lidar:
+                    with _MujocoRays():
+                        r["cli_mj"].append(cli_marginal(args.level, E, args.steps))
 
     def med(xs, i):
         return statistics.median(x[i] for x in xs)
@@ -212,19 +266,25 @@ def main() -> None:
         if args.compare_lidar:
             from vopdata.collectors.sim.lidar import MULTIRAY_FASTER
 
-            other = "Batch.ray" if MULTIRAY_FASTER else "mj_multiRay per env"
+            other = "mj_multiRay per env" if MULTIRAY_FASTER else "Batch.ray"
             rows.insert(1, (f"E={E}: ours, sim only, LiDAR through {other}", r["other"]))
+            rows.insert(3, (f"E={E}: ours, end to end, LiDAR through {other}", r["e2e_mj"]))
+        if args.cli:
+            rows.append((f"E={E}: vopdata collect sim, marginal | whole 3-shard command", r["cli"]))
+            if args.compare_lidar:
+                rows.append((f"E={E}:   the same with LiDAR through {other}", r["cli_mj"]))
         for name, xs in rows:
             ratio = "" if xs is r["wr"] else f"  x{med(xs, 0) / med(base, 0):.2f}"
             print(f"  {name:64s} {med(xs, 0):8.0f} | {med(xs, 1):8.0f}{ratio}")
     E = args.envs[0]
     w1, w2 = [], []
-    for _ in range(max(1, args.repeats // 2)):
+    for _ in range(0 if args.no_scaling else max(1, args.repeats // 2)):
         w1.append(end_to_end(level, E, 2 * args.steps, 4, 1, 0))
         w2.append(end_to_end(level, E, 2 * args.steps, 4, 2, 0))
-    print(f"scaling, E={E}, 4 shards end to end, wall clock: 1 worker {med(w1, 1):8.0f}, 2 workers "
-          f"{med(w2, 1):8.0f} env-steps/s (x{med(w2, 1) / med(w1, 1):.2f}); per core "
-          f"{med(w1, 0):8.0f} | {med(w2, 0):8.0f}")  # fmt: skip
+    if w1:
+        print(f"scaling, E={E}, 4 shards end to end, wall clock: 1 worker {med(w1, 1):8.0f}, "
+              f"2 workers {med(w2, 1):8.0f} env-steps/s (x{med(w2, 1) / med(w1, 1):.2f}); "
+              f"per core {med(w1, 0):8.0f} | {med(w2, 0):8.0f}")  # fmt: skip
     print(f"load average during the run: {os.getloadavg()[0]:.2f} on {os.cpu_count()} CPUs")
 
 
