@@ -13,7 +13,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from sim_helpers import sim_recipes, write_recipe
+from sim_helpers import analytic_scan, sim_recipes, write_recipe
 
 from vopdata.collectors.sim.drivers import BasicDriver
 from vopdata.collectors.sim.env import SimEnvs
@@ -83,6 +83,33 @@ def test_analytic_lidar_agrees_with_mujoco_rays_on_every_scenario(path):
         assert fallback > before  # mesh envs went to MuJoCo's rays
     else:
         assert fallback == 0  # every env was cast analytically
+
+
+@pytest.mark.parametrize("path", sim_recipes(), ids=lambda p: p.stem)
+def test_logged_scans_are_within_1mm_of_an_independent_cast_of_the_logged_rows(path):
+    # The logged-truth property on every scenario without meshes (sim_helpers' caster knows
+    # circles, boxes and segments): ranges as written against the rows as written.
+    sc = load_scenario(path)
+    if any(g.shape == "mesh" for g in sc.obstacles):
+        pytest.skip("mesh footprints: the independent caster has no POLYGON rows")
+    if sc.motion.model == "replay" and not Path(sc.motion.replay.data).is_file():
+        pytest.skip(f"{sc.motion.replay.data}: the recorded tracks are absent (../shared)")
+    E = 3
+    env = SimEnvs(_quiet(sc), E, 5, BasicDriver(E, sc.dt))
+    env.start()
+    checked = 0
+    for _ in range(8):
+        b = env.step()
+        for e in range(E):
+            if b.collision[e]:
+                continue
+            want = analytic_scan(b.robot[e], b.obstacles[e], sc.lidar.beams, sc.lidar.range_max)
+            got = b.ranges[e].astype(np.float64)
+            np.testing.assert_array_equal(np.isinf(got), np.isinf(want))
+            fin = np.isfinite(want)
+            assert fin.sum() > 30 and np.abs(got[fin] - want[fin]).max() < 1e-3
+            checked += 1
+    assert checked >= 12
 
 
 def test_mesh_envs_fall_back_per_env_and_the_rest_stay_analytic(tmp_path):
