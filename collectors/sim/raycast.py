@@ -82,17 +82,17 @@ def supported_arena(model: mujoco.MjModel, geomgroup: np.ndarray, exclude_body: 
     :func:`cast_primitives`). A geom of another kind or owner (a plug-in robot's geom outside
     the robot group, say) makes the whole arena MuJoCo's.
     """
-    walls, slots = set(np.asarray(walls).tolist()), set(np.asarray(slots).tolist())
+    faces, slot_ids = set(np.asarray(walls).tolist()), set(np.asarray(slots).tolist())
     G = mujoco.mjtGeom
     for g in range(model.ngeom):
         group = min(max(int(model.geom_group[g]), 0), len(geomgroup) - 1)
         if not geomgroup[group] or model.geom_bodyid[g] == exclude_body:
             continue
         t = int(model.geom_type[g])
-        if g in walls:
+        if g in faces:
             if t != G.mjGEOM_PLANE or model.geom_bodyid[g] != 0:
                 return False
-        elif g in slots:
+        elif g in slot_ids:
             if t not in (G.mjGEOM_CYLINDER, G.mjGEOM_BOX, G.mjGEOM_MESH):
                 return False
         else:

@@ -170,3 +170,15 @@ def test_a_bad_backend_is_one_line(monkeypatch):
     monkeypatch.setenv("VOPDATA_LIDAR", "auto")
     arena = SimEnvs(sc, 1, 0, BasicDriver(1, sc.dt)).arena
     assert not Lidar(sc.lidar, arena, 1, backend="mujoco").analytic  # the argument wins
+
+
+def test_an_arena_with_an_unknown_ray_visible_geom_goes_to_mujoco():
+    from vopdata.collectors.sim.arena import RAY_GEOMGROUP, build_arena
+    from vopdata.collectors.sim.raycast import supported_arena
+
+    a = build_arena(load_scenario("training"))
+    base = a.robot.base_body
+    assert supported_arena(a.model, RAY_GEOMGROUP, base, a.wall_geom, a.slot_geom)
+    # A geom the caster does not know about (here: a slot it was not told of) disqualifies it.
+    assert not supported_arena(a.model, RAY_GEOMGROUP, base, a.wall_geom, a.slot_geom[:-1])
+    assert not supported_arena(a.model, RAY_GEOMGROUP, base, a.wall_geom[:-1], a.slot_geom)
