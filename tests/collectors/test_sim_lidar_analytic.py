@@ -182,3 +182,30 @@ def test_an_arena_with_an_unknown_ray_visible_geom_goes_to_mujoco():
     # A geom the caster does not know about (here: a slot it was not told of) disqualifies it.
     assert not supported_arena(a.model, RAY_GEOMGROUP, base, a.wall_geom, a.slot_geom[:-1])
     assert not supported_arena(a.model, RAY_GEOMGROUP, base, a.wall_geom[:-1], a.slot_geom)
+
+
+def test_collect_sim_with_either_backend_writes_the_same_valid_samples(tmp_path, monkeypatch):
+    # Through the CLI: VOPDATA_LIDAR=auto (analytic) and =mujoco on the same recipe and seed give
+    # valid shards whose samples agree: ranges within the tolerance, every other field equal.
+    from vopdata.cli import main
+    from vopdata.io import load_samples
+
+    recipe = write_recipe(tmp_path, curriculum={"initial_level": "uniform"})
+    got = {}
+    for backend in ("auto", "mujoco"):
+        monkeypatch.setenv("VOPDATA_LIDAR", backend)
+        out = tmp_path / backend
+        rc = main(["collect", "sim", "--scenario", str(recipe), "--shards", "1", "--envs", "4",
+                   "--steps", "6", "--warmup-steps", "20", "--out", str(out), "--no-label",
+                   "--quiet"])  # fmt: skip
+        assert rc == 0
+        assert main(["validate", str(out)]) == 0
+        got[backend] = load_samples(out)
+    a, b = got["auto"], got["mujoco"]
+    assert a.scans.shape == b.scans.shape == (24, 360)
+    np.testing.assert_array_equal(np.isinf(a.scans), np.isinf(b.scans))
+    fin = np.isfinite(a.scans)
+    assert fin.sum() > 24 * 50
+    assert np.abs(a.scans[fin].astype(float) - b.scans[fin]).max() <= TOL
+    for name in ("robot", "command", "goal", "collision", "termination", "obstacles"):
+        np.testing.assert_array_equal(getattr(a, name), getattr(b, name), err_msg=name)
