@@ -78,7 +78,8 @@ def test_analytic_lidar_agrees_with_mujoco_rays_on_every_scenario(path):
     has_mesh = any(g.shape == "mesh" for g in sc.obstacles)
     before = env.lidar.fallback_envs
     hits, fallback = _compare(env, steps)
-    assert hits > E * steps * 30  # walls and obstacles in view, not an empty scene
+    # Something was compared: the replays' open plazas return ~10 beams a scan, the rest 30+.
+    assert hits > E * steps * 5
     if has_mesh:
         assert fallback > before  # mesh envs went to MuJoCo's rays
     else:
@@ -97,7 +98,7 @@ def test_logged_scans_are_within_1mm_of_an_independent_cast_of_the_logged_rows(p
     E = 3
     env = SimEnvs(_quiet(sc), E, 5, BasicDriver(E, sc.dt))
     env.start()
-    checked = 0
+    checked = seen = 0
     for _ in range(8):
         b = env.step()
         for e in range(E):
@@ -107,9 +108,11 @@ def test_logged_scans_are_within_1mm_of_an_independent_cast_of_the_logged_rows(p
             got = b.ranges[e].astype(np.float64)
             np.testing.assert_array_equal(np.isinf(got), np.isinf(want))
             fin = np.isfinite(want)
-            assert fin.sum() > 30 and np.abs(got[fin] - want[fin]).max() < 1e-3
+            assert np.abs(got[fin] - want[fin]).max(initial=0.0) < 1e-3
             checked += 1
-    assert checked >= 12
+            seen += int(fin.sum())
+    # Returns were compared: the replays' open plazas give ~10 a scan, the other scenes 30+.
+    assert checked >= 12 and seen > checked * 5
 
 
 def test_mesh_envs_fall_back_per_env_and_the_rest_stay_analytic(tmp_path):
