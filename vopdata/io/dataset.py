@@ -15,6 +15,7 @@ import re
 from collections.abc import Iterable, Mapping
 from dataclasses import asdict
 from pathlib import Path
+from typing import Any
 
 from vopdata import schema
 from vopdata.errors import DatasetError
@@ -44,7 +45,7 @@ def sha256_file(path: str | os.PathLike[str]) -> str:
     return h.hexdigest()
 
 
-def list_shards(path: str | os.PathLike[str]) -> list[Path]:
+def list_shards(path: str | os.PathLike[str]) -> list[Path] | list[str]:
     """The complete shards at ``path``: a shard file itself, or a folder's ``*.mcap``, sorted.
 
     A remote URL (``s3://``, ``gs://``, ...) gives its shards' URLs as strings, nothing fetched
@@ -68,7 +69,7 @@ def list_shards(path: str | os.PathLike[str]) -> list[Path]:
     return files
 
 
-def shard_summary(path: Path) -> dict:
+def shard_summary(path: Path) -> dict[str, Any]:
     """Sample count, size, sha256 and label sets of one shard, from its MCAP summary."""
     from vopdata.io.mcapraw import read_summary
 
@@ -94,7 +95,7 @@ def write_manifest(
     folder: str | os.PathLike[str],
     *,
     generator: GeneratorInfo | None = None,
-    label_configs=None,
+    label_configs: Mapping[str, Any] | None = None,
     groups: Mapping[str, str] | None = None,
 ) -> Path:
     """(Re)build ``manifest.json`` from the complete shards in ``folder``, atomically.
@@ -125,7 +126,9 @@ def write_manifest(
     return _write_json(folder / MANIFEST, manifest)
 
 
-def update_manifest_entry(shard: str | os.PathLike[str], *, label_configs=None) -> Path | None:
+def update_manifest_entry(
+    shard: str | os.PathLike[str], *, label_configs: Mapping[str, Any] | None = None
+) -> Path | None:
     """Refresh one shard's entry in its folder's ``manifest.json``, atomically.
 
     Labelling calls this as each shard is rewritten, so an interrupted run leaves a manifest that
@@ -155,12 +158,12 @@ def update_manifest_entry(shard: str | os.PathLike[str], *, label_configs=None) 
     return _write_json(folder / MANIFEST, manifest)
 
 
-def _with_group(entry: dict, groups: Mapping[str, str]) -> dict:
+def _with_group(entry: dict[str, Any], groups: Mapping[str, str]) -> dict[str, Any]:
     group = groups.get(entry["path"])
     return entry if group is None else {**entry, "group": str(group)}
 
 
-def manifest_groups(manifest: Mapping, names: Iterable[str]) -> dict[str, str]:
+def manifest_groups(manifest: Mapping[str, Any], names: Iterable[str]) -> dict[str, str]:
     """Shard file name -> ``group``, for those of ``names`` the manifest gives one.
 
     A manifest written before the per-shard ``group`` existed is read as its collector laid the
@@ -180,14 +183,14 @@ def manifest_groups(manifest: Mapping, names: Iterable[str]) -> dict[str, str]:
     return {n: f"chain{int(m.group(1)) // chain}" for n, m in found if m}
 
 
-def _write_json(path: Path, body: dict) -> Path:
+def _write_json(path: Path, body: dict[str, Any]) -> Path:
     """The manifest's JSON, written atomically (a full disk is one line naming it)."""
     from vopdata.io.outputs import write_bytes_atomic
 
     return write_bytes_atomic(path, (json.dumps(body, indent=2, sort_keys=True) + "\n").encode())
 
 
-def read_manifest(folder: str | os.PathLike[str]) -> dict | None:
+def read_manifest(folder: str | os.PathLike[str]) -> dict[str, Any] | None:
     """The manifest of a dataset folder, or None when it has none.
 
     Raises:
@@ -205,7 +208,7 @@ def read_manifest(folder: str | os.PathLike[str]) -> dict | None:
     return _parse_manifest(f, f.read_bytes())
 
 
-def _parse_manifest(f, data: bytes | str) -> dict:
+def _parse_manifest(f: str | Path, data: bytes | str) -> dict[str, Any]:
     """The manifest's JSON, checked for the shape its readers rely on."""
     fix = "delete it and run `vopdata label` on the folder, which rebuilds it, or re-collect"
     try:

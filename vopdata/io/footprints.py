@@ -8,6 +8,8 @@ them and :func:`vopdata.labels.labels_from_records` takes them.
 
 from __future__ import annotations
 
+import os
+
 import numba
 import numpy as np
 
@@ -21,7 +23,16 @@ _POLYGON = float(ObstacleKind.POLYGON)
 
 
 @numba.njit(cache=True)
-def _align(at, ids, counts, n_poly, xs, ys, obstacles, out):
+def _align(
+    at: np.ndarray,
+    ids: np.ndarray,
+    counts: np.ndarray,
+    n_poly: np.ndarray,
+    xs: np.ndarray,
+    ys: np.ndarray,
+    obstacles: np.ndarray,
+    out: np.ndarray,
+) -> tuple[int, int]:
     """Scatters message i's polygons into out[at[i], m] for the row m of the same id.
 
     Returns (0, 0) on success, else (1 + message, polygon): a polygon with fewer than three
@@ -50,7 +61,9 @@ def _align(at, ids, counts, n_poly, xs, ys, obstacles, out):
     return 0, 0
 
 
-def footprint_columns(cols: dict[str, np.ndarray]):
+def footprint_columns(
+    cols: dict[str, np.ndarray],
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """(ids (n, P) uint32, counts (n, P) int64, polygons per message (n,), x (n, V), y (n, V))."""
     n = len(cols["header.stamp.sec"])
     ids = np.asarray(cols.get("obstacle_id", np.zeros((n, 0))), dtype=np.float64)
@@ -63,7 +76,9 @@ def footprint_columns(cols: dict[str, np.ndarray]):
     return ids, counts, n_poly, xs, ys
 
 
-def align_footprints(path, cols: dict[str, np.ndarray], at: np.ndarray, obstacles: np.ndarray):
+def align_footprints(
+    path: str | os.PathLike[str], cols: dict[str, np.ndarray], at: np.ndarray, obstacles: np.ndarray
+) -> np.ndarray:
     """(n, M, K, 2) float32 footprints of decoded FootprintArray columns, matched at samples ``at``.
 
     Raises:

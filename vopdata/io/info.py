@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from collections import Counter
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -15,7 +16,7 @@ from vopdata.schema import Version, parse_topic
 __all__ = ["clear_cache", "dataset_info"]
 
 
-def dataset_info(path: str) -> dict:
+def dataset_info(path: str) -> dict[str, Any]:
     """Summary of a shard or dataset folder, with or without a manifest."""
     from vopdata.io import list_shards, load_shard, read_manifest, remote
 
@@ -23,22 +24,22 @@ def dataset_info(path: str) -> dict:
     url = remote.is_remote(path)
     root = path if url else Path(remote.localize(path))
     files = list_shards(root)
-    folder = not str(path).endswith(".mcap") if url else root.is_dir()
+    folder = not str(path).endswith(".mcap") if url else Path(root).is_dir()
     manifest = read_manifest(root) if folder else None
     size = 0
     entries = []
     samples = envs = episodes = ended = readable = 0
     first_error: ShardError | None = None
     topics: set[str] = set()
-    label_shards: Counter = Counter()  # label-set id -> shards that hold it
-    label_samples: Counter = Counter()  # label-set id -> samples with a label of it
-    scenario_mix: Counter = Counter()
+    label_shards: Counter[str] = Counter()  # label-set id -> shards that hold it
+    label_samples: Counter[str] = Counter()  # label-set id -> samples with a label of it
+    scenario_mix: Counter[str] = Counter()
     versions: set[str] = set()
-    fovs: set = set()
-    periods: set = set()
+    fovs: set[tuple[float, float] | None] = set()
+    periods: set[int | None] = set()
     damaged = []
     for f in files:
-        f = remote.fetch(f) if url else f
+        f = remote.fetch(str(f)) if url else Path(f)  # a URL (str) or a local Path
         size += f.stat().st_size
         entries += cache_entries(f)
         try:

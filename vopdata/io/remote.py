@@ -22,6 +22,7 @@ and gcloud's config); vopdata passes none and prints none.
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import os
 import shutil
@@ -30,7 +31,7 @@ import tempfile
 import time
 from collections.abc import Callable
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeVar
 
 from vopdata.errors import DatasetError, ShardError
 
@@ -49,6 +50,7 @@ __all__ = [
 
 BLOCK = 4 << 20  # bytes per read while fetching
 URL_FILE = ".url"  # in each cache entry: the URL it holds (entries are keyed by a hash)
+_T = TypeVar("_T")
 
 
 def _protocol(p: object) -> str | None:
@@ -74,7 +76,8 @@ def url_parent(url: str) -> str:
     return str(url).rstrip("/").rpartition("/")[0]
 
 
-def _fs(url: str):
+def _fs(url: str) -> tuple[Any, str]:
+    """The fsspec filesystem (untyped: fsspec has no stubs) and the path within it."""
     try:
         import fsspec
     except ImportError:  # pragma: no cover - fsspec comes with the remote extras
@@ -97,7 +100,7 @@ def _fail(url: str, exc: BaseException, tries: int) -> ShardError:
                       "resumes from last.pt)")  # fmt: skip
 
 
-def _retrying(url: str, fn: Callable):
+def _retrying(url: str, fn: Callable[[], _T]) -> _T:
     """``fn()`` retried on transport errors; a missing object or refused access is not retried."""
     retries = int(os.environ.get("VOPDATA_REMOTE_RETRIES", "3"))
     backoff = float(os.environ.get("VOPDATA_REMOTE_BACKOFF_S", "1.0"))
@@ -147,7 +150,7 @@ def sizes(urls: list[str]) -> list[int]:
         folder = url_parent(u)
         if folder not in by_folder:
             fs, path = _fs(folder)
-            listing = _retrying(folder, lambda fs=fs, path=path: fs.ls(path, detail=True))
+            listing = _retrying(folder, functools.partial(fs.ls, path, detail=True))
             by_folder[folder] = {url_name(e["name"]): int(e.get("size") or 0) for e in listing}
         out.append(by_folder[folder].get(url_name(u), 0))
     return out

@@ -18,11 +18,15 @@ from __future__ import annotations
 
 import json
 import os
+from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
+from types import TracebackType
+from typing import Any, BinaryIO
 
 import numba
 import numpy as np
+import numpy.typing as npt
 
 from vopdata import __version__, schema
 from vopdata.errors import OutputError, SchemaVersionError, ShardError
@@ -50,7 +54,7 @@ class GeneratorInfo:
     """What produced a dataset: recorded in every shard and in the manifest."""
 
     collector: str
-    config: dict = field(default_factory=dict)
+    config: dict[str, Any] = field(default_factory=dict)
     seed: int | None = None
     vopdata_version: str = __version__
 
@@ -60,7 +64,7 @@ def shard_name(index: int) -> str:
     return f"shard-{index:05d}.mcap"
 
 
-def _stamp(time_ns: np.ndarray) -> dict[str, np.ndarray]:
+def _stamp(time_ns: npt.ArrayLike) -> dict[str, np.ndarray]:
     t = np.asarray(time_ns, dtype=np.int64)
     return {"header.stamp.sec": t // 1_000_000_000, "header.stamp.nanosec": t % 1_000_000_000}
 
@@ -104,17 +108,17 @@ class ShardWriter:
         self._channels: dict[str, int] = {}
         self._schemas: dict[str, int] = {}
         self._by_kind: dict[str, np.ndarray] = {}  # kind -> channel id per env (-1: none yet)
-        self._templates: dict[tuple, np.ndarray] = {}
-        self._file = None
-        self._writer = None
+        self._templates: dict[tuple[Any, ...], np.ndarray] = {}
+        self._file: BinaryIO | None = None  # both open between __enter__ and __exit__
+        self._writer: BatchMcapWriter | None = None
         self.messages = 0
 
     # -- context manager ------------------------------------------------------------------
     def __enter__(self) -> ShardWriter:
         self.path.parent.mkdir(parents=True, exist_ok=True)
-        self._file = open(self.tmp_path, "wb")  # noqa: SIM115 - closed in __exit__
-        self._writer = BatchMcapWriter(self._file, chunk_size=CHUNK_SIZE)
-        self._writer.start(profile="ros2", library=f"vopdata {__version__}")
+        self._file = f = open(self.tmp_path, "wb")  # noqa: SIM115 - closed in __exit__
+        self._writer = w = BatchMcapWriter(f, chunk_size=CHUNK_SIZE)
+        w.start(profile="ros2", library=f"vopdata {__version__}")
         meta = {
             "schema_version": str(schema.SCHEMA_VERSION),
             "scenario": self.scenario,
@@ -125,21 +129,28 @@ class ShardWriter:
             meta["depth_geometry"] = json.dumps(asdict(self.depth_geometry))
         meta.update(self.extra_metadata)
         # Written first, so that a salvaged prefix of a damaged file still carries its version.
-        self._writer.add_metadata(schema.METADATA_NAME, meta)
+        w.add_metadata(schema.METADATA_NAME, meta)
         return self
 
-    def __exit__(self, exc_type, exc, tb) -> None:
+    def __exit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:
+        f, w = self._file, self._writer
+        assert f is not None and w is not None  # set by __enter__
         finished = False
         try:
             if exc_type is None:
-                self._writer.finish()
-                self._file.flush()
-                os.fsync(self._file.fileno())
+                w.finish()
+                f.flush()
+                os.fsync(f.fileno())
                 finished = True
         except OSError as err:
             exc = err
         finally:
-            self._file.close()
+            f.close()
             # Renamed only once complete: an error or Ctrl-C inside finish() itself must not
             # put a file without its footer in place of the shard.
             if finished:
@@ -154,21 +165,29 @@ class ShardWriter:
             ) from None
 
     # -- channels -------------------------------------------------------------------------
+    @property
+    def _mcap(self) -> BatchMcapWriter:
+        """The open MCAP writer; only inside the ``with`` block."""
+        assert self._writer is not None, "ShardWriter writes inside its `with` block only"
+        return self._writer
+
     def _channel(self, env: int, kind: str, msgtype: str) -> int:
         topic = schema.topic(env, kind)
         cid = self._channels.get(topic)
         if cid is None:
             sid = self._schemas.get(msgtype)
             if sid is None:
-                sid = self._writer.register_schema(
+                sid = self._mcap.register_schema(
                     name=msgtype, encoding="ros2msg", data=schema.ros2msg_schema(msgtype).encode()
                 )
                 self._schemas[msgtype] = sid
-            cid = self._writer.register_channel(topic=topic, message_encoding="cdr", schema_id=sid)
+            cid = self._mcap.register_channel(topic=topic, message_encoding="cdr", schema_id=sid)
             self._channels[topic] = cid
         return cid
 
-    def _encode(self, layout: cdr.Layout, n: int, constant: dict, varying: dict) -> np.ndarray:
+    def _encode(
+        self, layout: cdr.Layout, n: int, constant: dict[str, object], varying: dict[str, object]
+    ) -> np.ndarray:
         """Encode n messages; ``constant`` fields come from a cached template row."""
         key = (
             layout.msgtype,
@@ -180,7 +199,7 @@ class ShardWriter:
             template = self._templates[key] = cdr.encode_template(layout, constant)
         return cdr.encode_batch(layout, n, varying, template=template)
 
-    def _channel_ids(self, envs, kind: str, msgtype: str) -> np.ndarray:
+    def _channel_ids(self, envs: npt.ArrayLike, kind: str, msgtype: str) -> np.ndarray:
         table = self._by_kind.setdefault(kind, np.full(0, -1, np.int64))
         envs = np.asarray(envs, dtype=np.int64)
         top = int(envs.max()) + 1 if len(envs) else 0
@@ -193,9 +212,11 @@ class ShardWriter:
                 table[env] = self._channel(env, kind, msgtype)
         return table[envs]
 
-    def _emit(self, envs, kind: str, msgtype: str, times, blobs: np.ndarray) -> None:
+    def _emit(
+        self, envs: np.ndarray, kind: str, msgtype: str, times: npt.ArrayLike, blobs: np.ndarray
+    ) -> None:
         times = np.broadcast_to(np.asarray(times, dtype=np.int64), (len(envs),))
-        self._writer.add_messages(self._channel_ids(envs, kind, msgtype), times, blobs)
+        self._mcap.add_messages(self._channel_ids(envs, kind, msgtype), times, blobs)
         self.messages += len(envs)
 
     # -- writing --------------------------------------------------------------------------
@@ -270,8 +291,11 @@ class ShardWriter:
         )
         self._emit(batch.env_ids, "info", schema.INFO, batch.time_ns, info)
 
-    def _write_depth(self, env_ids, stamp, time_ns, depth: np.ndarray) -> None:
+    def _write_depth(
+        self, env_ids: np.ndarray, stamp: dict[str, np.ndarray], time_ns: int, depth: np.ndarray
+    ) -> None:
         g = self.depth_geometry
+        assert g is not None  # write_step calls this only for a writer with a depth_geometry
         e = len(env_ids)
         img = np.ascontiguousarray(depth, dtype="<f4")
         if img.shape != (e, g.rows, g.cols):
@@ -288,7 +312,13 @@ class ShardWriter:
         blobs = self._encode(lay, e, constant, {**stamp, "data": data})
         self._emit(env_ids, "depth", schema.IMAGE, time_ns, blobs)
 
-    def _write_obstacles(self, env_ids, stamp, time_ns, obstacles: np.ndarray) -> None:
+    def _write_obstacles(
+        self,
+        env_ids: np.ndarray,
+        stamp: dict[str, np.ndarray],
+        time_ns: int,
+        obstacles: np.ndarray,
+    ) -> None:
         obs = np.ascontiguousarray(obstacles, dtype=np.float32)  # (E, M, F)
         e, m_max = obs.shape[:2]
         # Present obstacles first, in their order; absent slots (NaN x) become zeros, which
@@ -317,7 +347,9 @@ class ShardWriter:
             blobs[:, count_at : count_at + 4] = np.frombuffer(np.uint32(m).tobytes(), np.uint8)
             self._emit(env_ids[rows], "obstacles", schema.OBSTACLES, time_ns, blobs)
 
-    def _write_footprints(self, env_ids, time_ns, obstacles, footprints) -> None:
+    def _write_footprints(
+        self, env_ids: np.ndarray, time_ns: int, obstacles: np.ndarray, footprints: np.ndarray
+    ) -> None:
         """One FootprintArray per env: its present POLYGON rows' ids and vertices, row order."""
         obs = np.asarray(obstacles)
         fp = np.asarray(footprints, dtype=np.float32)  # (E, M, K, 2)
@@ -398,7 +430,7 @@ class ShardWriter:
         self._emit(env_ids, f"label/{meta.config_id}", schema.LABEL,
                    np.asarray(time_ns)[order], blobs[order])  # fmt: skip
 
-    def copy_raw(self, raw: RawMessages, keep) -> int:
+    def copy_raw(self, raw: RawMessages, keep: Callable[[str], bool]) -> int:
         """Copy messages of another shard whose topic passes ``keep(topic)``; returns the count."""
         from vopdata.io.mcapraw import gather_rows
 
@@ -417,7 +449,7 @@ class ShardWriter:
         for part in np.split(sel, cuts):
             if len(part):
                 rows = gather_rows(raw.buffer, raw.start[part], int(raw.length[part[0]]))
-                self._writer.add_messages(target[part], raw.log_time_ns[part], rows)
+                self._mcap.add_messages(target[part], raw.log_time_ns[part], rows)
         self.messages += len(sel)
         return len(sel)
 
@@ -458,7 +490,9 @@ def _check_metadata(path: Path, meta: dict[str, str]) -> None:
         for key, cls in (("geometry", ScanGeometry), ("depth_geometry", DepthGeometry)):
             if meta.get(key):
                 value = cls(**json.loads(meta[key]))
-                if key == "geometry" and not (isinstance(value.beams, int) and value.beams >= 1):
+                if isinstance(value, ScanGeometry) and not (  # key "geometry"
+                    isinstance(value.beams, int) and value.beams >= 1
+                ):
                     raise ValueError(f"beams {value.beams!r}")
     except (ValueError, TypeError) as exc:  # JSONDecodeError is a ValueError
         raise ShardError(f"{path}: its vopdata metadata is damaged ({key}: {exc}); "
@@ -466,7 +500,7 @@ def _check_metadata(path: Path, meta: dict[str, str]) -> None:
 
 
 @numba.njit(cache=True)
-def _compact_present(obs, x_col, counts):
+def _compact_present(obs: np.ndarray, x_col: int, counts: np.ndarray) -> np.ndarray:
     """(E, M, F) rows whose ``x_col`` is not NaN moved to the front in order, zeros after them.
 
     Writes each env's number of present rows into ``counts`` (E,).
