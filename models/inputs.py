@@ -73,7 +73,7 @@ class TrainArrays:
         )
         return sum(t.element_size() * t.nelement() for t in ts)
 
-    def gather(self, idx: torch.Tensor):
+    def gather(self, idx: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]:
         """Batch of samples ``idx`` (indices into the kept samples).
 
         Returns:
@@ -91,11 +91,11 @@ class TrainArrays:
             if self.odom is not None:
                 odom = torch.from_numpy(np.take(self.odom.numpy(), hist, axis=0).reshape(b, t, 3))
             return scans, target, odom  # scans (b, T, N)
-        hist = self.history.index_select(0, idx).reshape(-1)  # (b * T,) rows
+        flat = self.history.index_select(0, idx).reshape(-1)  # (b * T,) rows
         # The same gather as scans[history[idx]], as index_select on flat row indices.
-        scans = self.scans.index_select(0, hist).reshape(b, t, -1)  # (b, T, N)
+        scans = self.scans.index_select(0, flat).reshape(b, t, -1)  # (b, T, N)
         target = self.labels.index_select(0, idx)  # (b, d, 2)
-        odom = None if self.odom is None else self.odom.index_select(0, hist).reshape(b, t, 3)
+        odom = None if self.odom is None else self.odom.index_select(0, flat).reshape(b, t, 3)
         return scans, target, odom
 
 
@@ -131,12 +131,12 @@ def make_train_arrays(
     if not 1 <= t <= t_all:
         raise ValueError(f"history={t}: the samples were loaded with T={t_all}")
     hist = arr.history[rows][:, t_all - t :]  # (S, T') the last T' frames
-    history = torch.from_numpy(np.ascontiguousarray(hist, dtype=np.int64))  # (S, T')
+    hist_t = torch.from_numpy(np.ascontiguousarray(hist, dtype=np.int64))  # (S, T')
     target = torch.from_numpy(np.ascontiguousarray(labels[rows], dtype=np.float32))  # (S, d, 2)
     odom = torch.from_numpy(odometry(arr)) if ego_motion else None
     return TrainArrays(
         scans=scans,
-        history=history,
+        history=hist_t,
         labels=target,
         odom=odom,
         rows=torch.from_numpy(rows),

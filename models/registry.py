@@ -36,14 +36,15 @@ class ModelSpec:
     Attributes:
         name: what ``--model`` takes.
         config_cls: its frozen config dataclass (``from_dict`` / ``to_dict``).
-        module_cls: the ``nn.Module`` built from that config.
+        module_cls: the module built from that config (a :class:`VOPNet`: runtime and export
+            read its ``config`` as a :class:`VOPNetConfig`).
         label_fields: config fields filled from the label set (name in ``LabelMeta``).
         summary: one line for ``--help``.
     """
 
     name: str
     config_cls: type[Any]  # a frozen config dataclass with from_dict / to_dict
-    module_cls: type
+    module_cls: type[VOPNet]
     label_fields: tuple[str, ...]
     summary: str
 
@@ -91,7 +92,7 @@ def build_named(name: str, *, label_meta: Any, **config: Any) -> nn.Module:
     return spec.module_cls(spec.config_cls.from_dict(values))
 
 
-def rebuild(name: str | None, model_config: dict[str, Any]) -> nn.Module:
+def rebuild(name: str | None, model_config: dict[str, Any]) -> VOPNet:
     """The module of a stored ``(model_name, model_config)`` pair (name None: ``vopnet``)."""
     spec = model_spec(name, "model_name")
     return spec.module_cls(spec.config_cls.from_dict(dict(model_config)))

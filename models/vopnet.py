@@ -48,7 +48,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass, fields
-from typing import Any
+from typing import Any, cast
 
 import torch
 from torch import nn
@@ -514,7 +514,9 @@ class VOPNet(nn.Module):
                 raise ValueError("odom: this model was built with ego_motion=False; pass no odom")
             x = preprocess_scans(scans, self.range_max, None, self.temporal_gain)
         # Weights may be fp16 (exported with --half); preprocessing stays fp32.
-        x = x.to(self.decoder[0].weight.dtype)  # (B, 3, T, N)
+        # decoder[0] is the nn.Linear, but nn.Sequential's indexing is typed Module; TorchScript
+        # scripts this line (no cast), and reads an ignore comment only at the end of the line.
+        x = x.to(self.decoder[0].weight.dtype)  # (B, 3, T, N)  # type: ignore[arg-type]
         # channels_last: PyTorch's CPU depthwise convs run ~15% faster in it at batch 1.
         x = self.features(x.contiguous(memory_format=torch.channels_last))  # (B, C, T, N')
         x = self.attention(x)  # (B, C, T, N')
@@ -566,7 +568,8 @@ def vopnet(
         range_max=range_max,
         ego_motion=ego_motion,
         width=width,
-        arch=tuple(tuple(row) for row in arch),
+        # Rows of 4 ints: VOPNetConfig.__post_init__ checks it (one ConfigError otherwise).
+        arch=cast("tuple[tuple[int, int, int, int], ...]", tuple(tuple(row) for row in arch)),
         **kwargs,
     )
     return VOPNet(config)

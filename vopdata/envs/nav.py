@@ -71,10 +71,10 @@ class ActionDriver(Driver):
     def act(self, obs: Observation, rng: np.random.Generator) -> np.ndarray:
         return self.action.copy()
 
-    def get_state(self) -> dict:
+    def get_state(self) -> dict[str, Any]:
         return {"action": self.action.copy()}
 
-    def set_state(self, state: dict) -> None:
+    def set_state(self, state: dict[str, Any]) -> None:
         self.action[...] = state["action"]
 
 
@@ -130,7 +130,9 @@ def _spaces(sc: Scenario) -> tuple[spaces.Box, spaces.Box]:
 class _NavCore:
     """What both envs share: the sim, its action driver, rewards and instants."""
 
-    def _init_core(self, scenario, envs: int, weights: RewardWeights | None) -> None:
+    def _init_core(
+        self, scenario: str | Path | Scenario, envs: int, weights: RewardWeights | None
+    ) -> None:
         self.scenario = _scenario(scenario)
         if int(envs) < 1:
             raise ConfigError(f"envs must be >= 1, got {envs}")
@@ -143,46 +145,57 @@ class _NavCore:
         self.step_instant: Instant | None = None  # t_{k+1} before any respawn
         self.reset_mask = np.zeros(self._E, bool)  # envs that began an episode in the last call
 
-    def _new_sim(self, seed) -> None:
+    def _new_sim(self, seed: int) -> None:
         self.sim = SimEnvs(self.scenario, self._E, np.random.SeedSequence(seed), self._driver,
                            arena=self._arena)  # fmt: skip
         self._driver.action[...] = 0.0
         self.sim.start()
         self._settle(np.ones(self._E, bool))
 
+    @property
+    def _live(self) -> SimEnvs:
+        """The sim; the first reset builds it."""
+        assert self.sim is not None, "reset() first"
+        return self.sim
+
     def _settle(self, mask: np.ndarray) -> None:
         """Re-spawn the envs of ``mask`` whose first instant is already terminal (in contact)."""
         for _ in range(_MAX_RESPAWNS):
-            codes = self.sim.pending_termination()
+            codes = self._live.pending_termination()
             bad = mask & (codes != _NONE)
             if not bad.any():
                 return
-            self.sim.end_episodes(bad, codes)
+            self._live.end_episodes(bad, codes)
         raise VopdataError(f"{_MAX_RESPAWNS} spawns in a row ended at once; check the scenario")
 
     def instant(self) -> Instant:
         """The sim's current instant (copies)."""
-        s = self.sim
+        s = self._live
         return Instant(s.observation.vector.copy(), s.current_ranges.copy(),
                        s.current_robot.copy(), s.current_obstacles.copy(),
                        s.current_footprints)  # fmt: skip
 
-    def _sim_step(self, actions: np.ndarray):
+    def _sim_step(self, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Step the sim; returns (codes (E,), rewards (E,) float64, goal distance (E,))."""
         a = np.asarray(actions, dtype=np.float64).reshape(self._E, 3)
         self._driver.action[...] = a
-        g0 = self.sim.goal_distance()
-        out = self.sim.step()
+        g0 = self._live.goal_distance()
+        out = self._live.step()
         if (out.termination != _NONE).any():  # cannot happen: ended instants are closed at once
             raise VopdataError("the sim stepped from a terminal instant")
         self.last_command = out.command
-        codes = self.sim.pending_termination()
-        g1 = self.sim.goal_distance()
+        codes = self._live.pending_termination()
+        g1 = self._live.goal_distance()
         w = self.weights
         r = w.progress_weight * (g0 - g1) - w.time_penalty
         r = r - w.collision_penalty * (codes == _COLLISION) + w.goal_bonus * (codes == _GOAL)
         self.step_instant = self.instant()
         return codes, r, g1
+
+    def _stepped(self) -> Instant:
+        """The instant the last step reached (before any respawn)."""
+        assert self.step_instant is not None  # set by every reset and step
+        return self.step_instant
 
 
 class NavEnv(_NavCore, gymnasium.Env):
@@ -205,6 +218,8 @@ class NavEnv(_NavCore, gymnasium.Env):
     """
 
     metadata = {"render_modes": []}
+    observation_space: spaces.Box  # both from _spaces
+    action_space: spaces.Box
 
     def __init__(self, scenario: str | Path | Scenario = "training", *,
                  progress_weight: float = 1.0, collision_penalty: float = 10.0,
@@ -218,21 +233,25 @@ class NavEnv(_NavCore, gymnasium.Env):
         self._ended = True
         self._code = _NONE
 
-    def reset(self, *, seed: int | None = None, options: dict | None = None):
+    def reset(
+        self, *, seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[np.ndarray, dict[str, Any]]:
         super().reset(seed=seed)
         if seed is not None or self.sim is None:
             # Unseeded first reset: draw from Gymnasium's own (randomly seeded) generator.
             s = seed if seed is not None else int(self.np_random.integers(2**63))
             self._new_sim(s)
         else:
-            self.sim.end_episodes(np.ones(1, bool), np.array([self._code], np.int8))
+            self._live.end_episodes(np.ones(1, bool), np.array([self._code], np.int8))
             self._settle(np.ones(1, bool))
         self._ended, self._code = False, _NONE
         self.reset_mask = np.ones(1, bool)
         self.step_instant = self.instant()
-        return self.sim.observation.vector[0].copy(), self._info(self.sim.goal_distance(), _NONE)
+        return self._live.observation.vector[0].copy(), self._info(
+            self._live.goal_distance(), _NONE
+        )
 
-    def step(self, action):
+    def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
         if self._ended:
             raise VopdataError("step() after the episode ended: call reset() first")
         codes, r, g = self._sim_step(action)
@@ -240,7 +259,7 @@ class NavEnv(_NavCore, gymnasium.Env):
         self._code = code
         self._ended = code != _NONE
         self.reset_mask = np.zeros(1, bool)
-        obs = self.step_instant.vector[0]
+        obs = self._stepped().vector[0]
         terminated = code in (_GOAL, _COLLISION)
         truncated = code == _TIMEOUT
         return obs, float(r[0]), terminated, truncated, self._info(g, code)
@@ -270,6 +289,8 @@ class NavVectorEnv(_NavCore, VectorEnv):
     """
 
     metadata = {"render_modes": [], "autoreset_mode": AutoresetMode.SAME_STEP}
+    single_observation_space: spaces.Box  # both from _spaces
+    single_action_space: spaces.Box
 
     def __init__(self, scenario: str | Path | Scenario = "training", num_envs: int = 1, *,
                  progress_weight: float = 1.0, collision_penalty: float = 10.0,
@@ -282,7 +303,9 @@ class NavVectorEnv(_NavCore, VectorEnv):
         self.action_space = batch_space(self.single_action_space, self.num_envs)
         self.render_mode = None
 
-    def reset(self, *, seed: int | None = None, options: dict | None = None):
+    def reset(
+        self, *, seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[np.ndarray, dict[str, Any]]:
         """Start every env afresh; ``seed`` (an int) rebuilds the sim's streams from it."""
         if seed is not None and not isinstance(seed, (int, np.integer)):
             raise ConfigError(f"NavVectorEnv.reset takes one int seed, got {seed!r}")
@@ -291,10 +314,12 @@ class NavVectorEnv(_NavCore, VectorEnv):
         self._new_sim(s)
         self.reset_mask = np.ones(self._E, bool)
         self.step_instant = self.instant()
-        g = self.sim.goal_distance()
-        return self.sim.observation.vector.copy(), self._infos(g, np.zeros(self._E, np.int8))
+        g = self._live.goal_distance()
+        return self._live.observation.vector.copy(), self._infos(g, np.zeros(self._E, np.int8))
 
-    def step(self, actions):
+    def step(
+        self, actions: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict[str, Any]]:
         if self.sim is None:
             raise VopdataError("step() before reset()")
         codes, r, g = self._sim_step(actions)
@@ -306,18 +331,18 @@ class NavVectorEnv(_NavCore, VectorEnv):
         if done.any():
             final = np.full(self._E, None, dtype=object)
             for i in np.flatnonzero(done).tolist():
-                final[i] = self.step_instant.vector[i]
+                final[i] = self._stepped().vector[i]
             infos["final_obs"], infos["_final_obs"] = final, done.copy()
             infos["final_info"] = {k: v.copy() for k, v in infos.items() if k[0] != "_"
                                    and k != "final_obs"}  # fmt: skip
             infos["final_info"].update({"_" + k: done.copy() for k in list(infos["final_info"])})
             infos["_final_info"] = done.copy()
-            self.sim.end_episodes(done, codes)
+            self._live.end_episodes(done, codes)
             self._settle(done)
             # As SyncVectorEnv: the top-level info of a reset env is its new episode's.
             infos["termination"][done] = _NONE
-            infos["goal_distance"][done] = self.sim.goal_distance()[done]
-        obs = self.sim.observation.vector.copy()
+            infos["goal_distance"][done] = self._live.goal_distance()[done]
+        obs = self._live.observation.vector.copy()
         return obs, r.astype(np.float64), terminated, truncated, infos
 
     def _infos(self, g: np.ndarray, codes: np.ndarray) -> dict[str, Any]:

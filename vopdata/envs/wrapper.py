@@ -16,6 +16,8 @@ of their own instant.
 
 from __future__ import annotations
 
+from typing import Any
+
 import gymnasium
 import numpy as np
 import torch
@@ -26,7 +28,7 @@ from gymnasium.vector.utils import batch_space
 from vopdata.envs.nav import Instant, NavEnv, NavVectorEnv
 from vopdata.errors import ConfigError
 from vopdata.labels import LabelConfig, labels_from_records
-from vopdata.policy import HistoryBuffer, vo_reward
+from vopdata.policy import HistoryBuffer, Predictor, vo_reward
 from vopdata.records import LabelMeta
 
 __all__ = ["VOPNetVectorWrapper", "VOPNetWrapper"]
@@ -35,13 +37,23 @@ __all__ = ["VOPNetVectorWrapper", "VOPNetWrapper"]
 class _VOPCore:
     """Region bookkeeping shared by the single and the vector wrapper."""
 
-    def _init_vop(self, env, predictor, reward_weight, ground_truth, k, label_config) -> None:
+    def _init_vop(
+        self,
+        env: Any,
+        predictor: Predictor | None,
+        reward_weight: float,
+        ground_truth: bool,
+        k: int,
+        label_config: LabelConfig | None,
+    ) -> None:
         base = env.unwrapped
         if not isinstance(base, (NavEnv, NavVectorEnv)):
             raise ConfigError(f"VOPNetWrapper needs a NavEnv or NavVectorEnv, got {type(base)}")
         self._base = base
         self._E = 1 if isinstance(base, NavEnv) else base.num_envs
         self.predictor = predictor
+        self.history: HistoryBuffer | None
+        self.label_config: LabelConfig | None
         self.reward_weight = float(reward_weight)
         self.ground_truth = bool(ground_truth)
         self.k = int(k)
@@ -64,7 +76,8 @@ class _VOPCore:
             raise ConfigError(f"k must be in 1..{d}, got {k}")
         self.directions = int(d)
         self._region = np.zeros((self._E, d, 2), np.float32)  # the region the agent sees now
-        base_space = base.observation_space if self._E == 1 and isinstance(base, NavEnv) else (
+        # A NavEnv is one env (E = 1), a NavVectorEnv has its single-env space.
+        base_space = base.observation_space if isinstance(base, NavEnv) else (
             base.single_observation_space)  # fmt: skip
         low = np.concatenate([base_space.low, np.zeros(2 * d, np.float32)])
         high = np.concatenate([base_space.high, np.full(2 * d, v_max, np.float32)])
@@ -77,6 +90,7 @@ class _VOPCore:
             fp = None if inst.footprints is None else inst.footprints[m]  # mesh pieces
             return labels_from_records(inst.robot[m], inst.obstacles[m], self.label_config, fp)
         h = self.history
+        assert h is not None and self.predictor is not None  # both set without ground_truth
         poses = h.poses[m] if h.poses is not None else None
         return self.predictor.predict(h.scans[m], poses).astype(np.float32, copy=False)
 
@@ -93,13 +107,16 @@ class _VOPCore:
         self._region = self._regions(inst)
         return self._augment(vector.reshape(self._E, -1), self._region)
 
-    def _advance(self, vector: np.ndarray, reward: np.ndarray):
+    def _advance(
+        self, vector: np.ndarray, reward: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
         """After a base step; returns (obs (E, D'), reward (E,), final obs (E, D') or None)."""
         b = self._base
         cmd = torch.from_numpy(np.ascontiguousarray(b.last_command[:, :2]))  # (E, 2) robot frame
         r_vo = vo_reward(torch.from_numpy(self._region), cmd, self.k).double().numpy()  # (E,)
         reward = np.asarray(reward, np.float64).reshape(self._E) + self.reward_weight * r_vo
         inst = b.step_instant  # t_{k+1} before any respawn
+        assert inst is not None  # every base step sets it
         if self.history is not None:
             self.history.push(inst.ranges, inst.poses)
         region = self._regions(inst)
