@@ -44,6 +44,7 @@ import math
 import time as _time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -51,6 +52,10 @@ from vopdata.collectors.bag.cloud import CLOUD_TYPE, LIVOX_TYPES
 from vopdata.collectors.bag.stamps import stamp_ns as _stamp_ns
 from vopdata.collectors.bag.tracks import MAX_TRACK_SPEED, bag_typestore
 from vopdata.errors import ConfigError, DatasetError, ShardError, VopdataError
+
+if TYPE_CHECKING:
+    from vopdata.collectors.bag.tf import Mount
+    from vopdata.records import DepthGeometry
 
 __all__ = [
     "BagConfig",
@@ -191,7 +196,7 @@ class BagData:
     info: dict = field(default_factory=dict)
     obstacles: list[np.ndarray] | None = None  # per sample (M_i, OBSTACLE_FIELDS); None: untracked
     depth: np.ndarray | None = None  # (S, rows, cols) float32 z-depth, m
-    depth_geometry: object | None = None  # its DepthGeometry
+    depth_geometry: DepthGeometry | None = None
 
 
 @dataclass
@@ -420,6 +425,7 @@ def _read_depth(reader, conns, path: Path, cfg: BagConfig) -> dict:
     from vopdata.records import DepthGeometry
 
     topic = cfg.depth_topic
+    assert topic is not None  # read only with --depth-topic
     image_c = [c for c in conns if c.topic == topic]
     if not image_c or image_c[0].msgtype != IMAGE_TYPE:
         what = f"is {image_c[0].msgtype}" if image_c else "does not exist"
@@ -443,6 +449,7 @@ def _read_depth(reader, conns, path: Path, cfg: BagConfig) -> dict:
         if why:
             dropped[why] = dropped.get(why, 0) + 1
             continue
+        assert z is not None  # decode_depth gives an image or a reason
         times.append(_stamp_ns(msg.header.stamp) if cfg.time == "header" else int(t_rec))
         images.append(fill_and_downsample(z, g.rows, g.cols, g.range_max))
     if not images:
@@ -793,7 +800,7 @@ def convert_one(path: str | Path, cfg: BagConfig) -> tuple[dict, BagData | None]
     times, ranges = times[keep], ranges[keep]
 
     st, sx = raw["state_time_ns"], raw["state_xyq"]
-    state_info = {"messages": int(len(st))}
+    state_info: dict[str, Any] = {"messages": int(len(st))}
     if len(st):
         skeep, sdup, sback = _monotonic(st)
         state_info["dropped"] = {k: v for k, v in (("duplicate stamp", sdup),
@@ -944,7 +951,15 @@ def _secs(ns) -> str:
     return f"{sign}{ns // 10**9}.{ns % 10**9 // 10**6:03d}"
 
 
-def resample_mounted(ranges, angle_min, angle_increment, range_min, range_max, beams, mount):
+def resample_mounted(
+    ranges: np.ndarray,
+    angle_min: float,
+    angle_increment: float,
+    range_min: float,
+    range_max: float,
+    beams: int,
+    mount: Mount,
+) -> tuple[np.ndarray, tuple[float, float] | None]:
     """Scans of a sensor mounted off the base (:class:`~vopdata.collectors.bag.tf.Mount`).
 
     Each return becomes a point in the base frame (a planar scanner mounted level: only the
@@ -1056,6 +1071,7 @@ def _write_shards(data: BagData, cfg: BagConfig, first_index: int, generator) ->
     extra = {SAMPLE_PERIOD_KEY: str(data.info["sample_period_ns"])}
     if data.info["scan_fov"] is not None:
         extra[SCAN_FOV_KEY] = json.dumps(data.info["scan_fov"])
+    assert cfg.out is not None  # convert_bags: check() requires --out but on a dry run
     for k, lo in enumerate(range(0, n, size)):
         path = Path(cfg.out) / shard_name(first_index + k)
         with ShardWriter(path, scenario=scenario, geometry=geometry, generator=generator,
@@ -1102,6 +1118,7 @@ def convert_bags(cfg: BagConfig) -> ConvertResult:
             f"({'; '.join(f'{lo:g} to {hi:g} m' for lo, hi in sorted(ranges))}); convert "
             "each bag into its own --out folder (a dataset has one scan geometry)"
         )
+    assert cfg.out is not None  # check() requires --out but on a dry run
     out = Path(cfg.out)
     for stale in out.glob("shard-*.mcap.tmp*"):  # a killed run's temp files; shards are intact
         stale.unlink(missing_ok=True)
@@ -1117,6 +1134,7 @@ def convert_bags(cfg: BagConfig) -> ConvertResult:
             resumed += 1
         else:
             _, data = convert_one(p, cfg)
+            assert data is not None  # None only on a dry run
             info = data.info
             # Each shard records its own bag, so a resumed run can recognise it.
             gen = GeneratorInfo(collector="bag", config={**config, "sources": [info]}, seed=None)

@@ -137,9 +137,10 @@ def read_tracks(reader, conns, msgtype: str, scan_frame: str, use_header: bool) 
             for k, name in enumerate(names):
                 tracks.setdefault(name, []).append((t, xy[k], None))
     else:
-        for t, xy, v, names in dets:
-            for k, name in enumerate(names):
-                tracks.setdefault(name, []).append((t, xy[k], None if v is None else v[k]))
+        for t, pos, vel, named in dets:
+            assert named is not None  # People and PoseStamped detections name their tracks
+            for k, name in enumerate(named):
+                tracks.setdefault(name, []).append((t, pos[k], None if vel is None else vel[k]))
     out, repeated = [], 0
     for name, obs in tracks.items():
         times = np.array([o[0] for o in obs], np.int64)

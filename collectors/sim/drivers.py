@@ -51,11 +51,15 @@ import importlib
 import warnings
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING, Any, Protocol
 
 import numba
 import numpy as np
 
 from vopdata.errors import ConfigError
+
+if TYPE_CHECKING:
+    from vopdata.policy.layout import ObservationLayout
 
 __all__ = [
     "Observation",
@@ -261,8 +265,9 @@ class BasicDriver(Driver):
         self.prev = np.full((envs, int(self.p.sectors)), np.nan)
         self.ou = np.zeros((envs, 3))
         self._out = np.zeros((envs, 3))
-        self._tables = None
-        self._cos_d = self._sin_d = None
+        self._tables: int | None = None  # the beam count the angle tables are for
+        self._cos_d: np.ndarray | None = None
+        self._sin_d: np.ndarray | None = None
 
     def _angle_tables(self, beams: int) -> None:
         n_sec, n_cand = int(self.p.sectors), int(self.p.candidates)
@@ -358,7 +363,8 @@ class TorchScriptDriver(CallableDriver):
             ) from None
         module.eval()
         self.layout = ObservationLayout.from_extra_files(extra, str(path))
-        self._given = None  # (layout, words) of what this run feeds, set before the first step
+        # (layout, words) of what this run feeds, set before the first step
+        self._given: tuple[ObservationLayout, str] | None = None
         self._first = True
 
         def fn(vec: np.ndarray) -> np.ndarray:
@@ -367,7 +373,7 @@ class TorchScriptDriver(CallableDriver):
 
         super().__init__(fn, name=str(path))
 
-    def expect(self, given, words: str) -> None:
+    def expect(self, given: ObservationLayout, words: str) -> None:
         """Refuse, in one line, a run whose observation the policy was not trained on.
 
         Args:
@@ -405,6 +411,7 @@ class TorchScriptDriver(CallableDriver):
                 raise
             lines = [ln.strip() for ln in str(exc).strip().splitlines() if ln.strip()]
             said = lines[-1].removeprefix("RuntimeError: ") if lines else type(exc).__name__
+            assert self._given is not None  # expect() set it just above, if not before
             given, words = self._given
             raise ConfigError(
                 f"{self.name}: the policy cannot take this run's {given.size}-value observations "
@@ -575,6 +582,18 @@ def erode_region(region: np.ndarray, half: int) -> np.ndarray:
     lo = region[..., 0][:, idx].max(axis=2)  # (E, d)
     hi = region[..., 1][:, idx].min(axis=2)
     return np.stack([lo, hi], axis=2)
+
+
+class _RegionSource(Protocol):
+    """Where a driver's safe-velocity regions come from: a model, a baseline or the labels."""
+
+    def regions(self, obs: Observation, new: np.ndarray) -> np.ndarray:
+        """(E, d, 2) m/s regions at ``obs``; ``new`` (E,) marks envs starting an episode."""
+        ...
+
+    def get_state(self) -> dict[str, Any]: ...
+
+    def set_state(self, state: dict[str, Any]) -> None: ...
 
 
 class _ModelRegions:
@@ -756,6 +775,7 @@ class VODriver(Driver):
         self.p = params
         src = params.predictor
         config = LabelConfig(robot_radius=float(radius))
+        self.source: _RegionSource
         if src == "gt":
             self.source = _GroundTruthRegions(config)
             self.wants_footprints = True
@@ -805,16 +825,18 @@ def make_driver(kind: str, path: str | None, params: dict, *, envs: int, dt: flo
         p = dict(params)
         p.setdefault("radius", radius)
         return BasicDriver(envs, dt, BasicDriverParams(**p))
-    if kind == "torchscript":
-        return TorchScriptDriver(path)
-    if kind == "callable":
-        return CallableDriver(load_callable(path), name=path)
-    if kind == "policy":
+    if kind in ("torchscript", "callable", "policy"):
+        if path is None:  # the recipe reader refuses this already; a direct call gets one line
+            raise ConfigError(f"driver.path: a {kind} driver needs a path, got None")
+        if kind == "torchscript":
+            return TorchScriptDriver(path)
+        if kind == "callable":
+            return CallableDriver(load_callable(path), name=path)
         return PolicyDriver(path, params["predictor"], envs)
     if kind == "vo":
         try:
-            p = VODriverParams(**params)
+            vp = VODriverParams(**params)
         except (TypeError, ValueError) as exc:
             raise ConfigError(f"driver.params: {exc}") from None
-        return VODriver(p, envs, dt, radius)
+        return VODriver(vp, envs, dt, radius)
     raise ConfigError(f"driver.kind: unknown driver {kind!r}")

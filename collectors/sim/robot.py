@@ -20,7 +20,9 @@ jump. Stiff velocity servos (integrated implicitly) make the joints follow the r
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, replace
+from typing import Any
 
 import mujoco
 import numpy as np
@@ -55,6 +57,12 @@ def builtin_robot_xml(radius: float) -> str:
 </mujoco>"""
 
 
+def _per_joint(f: Callable[[str], Any]) -> tuple[int, int, int]:
+    """``int(f(name))`` of the planar x, y and yaw joints, in that order."""
+    x, y, yaw = (int(f(j)) for j in _JOINTS)
+    return x, y, yaw
+
+
 @dataclass(frozen=True)
 class RobotHandles:
     """Ids of the robot in a compiled model (``bind`` fills them in)."""
@@ -67,9 +75,9 @@ class RobotHandles:
 
     def bind(self, model: mujoco.MjModel) -> RobotHandles:
         """Resolve ids and set the servo gains from the effective masses of the planar dofs."""
-        qadr = tuple(int(model.jnt_qposadr[model.joint(j).id]) for j in _JOINTS)
-        dadr = tuple(int(model.jnt_dofadr[model.joint(j).id]) for j in _JOINTS)
-        acts = tuple(int(model.actuator(f"{j}_servo").id) for j in _JOINTS)
+        qadr = _per_joint(lambda j: model.jnt_qposadr[model.joint(j).id])
+        dadr = _per_joint(lambda j: model.jnt_dofadr[model.joint(j).id])
+        acts = _per_joint(lambda j: model.actuator(f"{j}_servo").id)
         data = mujoco.MjData(model)
         mujoco.mj_forward(model, data)
         full = np.zeros((model.nv, model.nv))

@@ -76,6 +76,7 @@ import functools
 import math
 import operator
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from numba import njit
@@ -253,7 +254,8 @@ def _flatten(per_env: list, names: list) -> _Flat:
     ``"polygons[3][p]"``). Python touches each polygon once (its shape); everything else is
     vectorised over all of them.
     """
-    arrays, env = [], []
+    arrays: list[np.ndarray] = []
+    env_list: list[int] = []
     for e, polys in enumerate(per_env):
         if polys is None:
             continue
@@ -270,9 +272,9 @@ def _flatten(per_env: list, names: list) -> _Flat:
                     f"{a.shape}"
                 )
             arrays.append(a)
-            env.append(e)
+            env_list.append(e)
     size = np.array([a.shape[0] for a in arrays], dtype=np.int64)
-    env = np.array(env, dtype=np.int64)
+    env = np.array(env_list, dtype=np.int64)
     P = size.shape[0]
     if P == 0:
         z2, z1, zi = np.zeros((0, 2)), np.zeros(0), np.zeros(0, np.int64)
@@ -639,11 +641,14 @@ def _orca_lines(sc: _Scene, i: int, obst_range: float, nd: float, mn: int, sees_
 
     # Agent neighbours: the mn nearest strictly within nd; the robot is index n.
     n = len(sc.pos)
+    # j == n (the robot) is reached only when sees_robot, which needs a robot (react is all
+    # False without one).
+    robot: tuple[Any, ...] = () if sc.robot is None else sc.robot
     near = []
     for j in range(n + 1):
         if j == i or (j == n and not sees_robot):
             continue
-        ox, oy = sc.pos[j] if j < n else sc.robot[:2]
+        ox, oy = sc.pos[j] if j < n else robot[:2]
         d = (px - ox) ** 2 + (py - oy) ** 2
         if d < nd * nd:
             near.append((d, j))
@@ -652,7 +657,7 @@ def _orca_lines(sc: _Scene, i: int, obst_range: float, nd: float, mn: int, sees_
         if j < n:
             other = (*sc.pos[j], *sc.vel[j], sc.radius[j])
         else:
-            other = sc.robot
+            other = robot
         lines.append(_agent_line(sc, i, j, other, 0.5 if j < n else 1.0))
     return lines, n_obst
 

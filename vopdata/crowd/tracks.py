@@ -571,9 +571,10 @@ def place(
             f"radius: must be > 0 m, one value or one per track ({tracks.n_tracks} tracks)"
         )
     if region is not None:
-        region = tuple(float(v) for v in region)
-        if len(region) != 4 or not (region[0] < region[1] and region[2] < region[3]):
-            raise ConfigError(f"region={region}: must be (x0, x1, y0, y1) with x0 < x1, y0 < y1")
+        r = tuple(float(v) for v in region)
+        if len(r) != 4 or not (r[0] < r[1] and r[2] < r[3]):
+            raise ConfigError(f"region={r}: must be (x0, x1, y0, y1) with x0 < x1, y0 < y1")
+        region = (r[0], r[1], r[2], r[3])
 
     t_ns = np.arange(n_steps, dtype=np.int64) * dt_ns  # (T,) since window start
     world = sample_ns(tracks, start_ns + t_ns)
