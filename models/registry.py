@@ -79,7 +79,7 @@ def model_spec(name: str | None, what: str = "model") -> ModelSpec:
     return MODELS[name]
 
 
-def build_named(name: str, *, label_meta: Any, **config: Any) -> nn.Module:
+def build_named(name: str, *, label_meta: Any, **config: Any) -> VOPNet:
     """Builds model ``name``: ``config`` holds its config fields, ``label_meta`` the rest.
 
     Raises:

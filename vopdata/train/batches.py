@@ -29,6 +29,7 @@ if TYPE_CHECKING:
     from vopdata.io.select import ShardSplit
     from vopdata.models.inputs import TrainArrays
     from vopdata.train.config import TrainConfig
+    from vopdata.train.stream import StreamBatches
 
 __all__ = [
     "Batches",
@@ -82,6 +83,9 @@ class MemoryBatches:
     """Batches gathered from training arrays held in memory, by a :class:`BatchPlan`."""
 
     kind = "in-memory"
+    train_samples: int | None  # as Batches declares them (all known here)
+    dropped: int | None
+    steps_per_epoch: int | None
 
     def __init__(self, data: TrainArrays, config: TrainConfig, dist: Distributed) -> None:
         from vopdata.train.data import BatchPlan
@@ -116,11 +120,11 @@ class StreamedBatches:
     """Batches streamed from the training shards (:class:`~vopdata.train.stream.StreamBatches`)."""
 
     kind = "stream"
-    train_samples = None  # a stream learns its sample count only as it reads
-    dropped = None
-    steps_per_epoch = None
+    train_samples: int | None = None  # a stream learns its sample count only as it reads
+    dropped: int | None = None
+    steps_per_epoch: int | None = None
 
-    def __init__(self, inner, config: StreamConfig, global_batch: int, world: int,
+    def __init__(self, inner: StreamBatches, config: StreamConfig, global_batch: int, world: int,
                  warn: Callable[[str], None]) -> None:  # fmt: skip
         self.inner, self.config, self.world = inner, config, world
         self.global_batch = global_batch
@@ -182,7 +186,9 @@ class Loader(Protocol):
         """(training, validation) shards read before the run starts."""
         ...
 
-    def place(self, train: TrainArrays, val: TrainArrays, device: torch.device):
+    def place(
+        self, train: TrainArrays, val: TrainArrays, device: torch.device
+    ) -> tuple[TrainArrays, TrainArrays]:
         """The arrays, moved to ``device`` where this loader gathers batches there."""
         ...
 
@@ -198,10 +204,14 @@ class InMemoryLoader:
     def stream_config(self) -> None:
         return None
 
-    def setup_shards(self, split, val_max_samples):
+    def setup_shards(
+        self, split: ShardSplit, val_max_samples: int | None
+    ) -> tuple[list[str], list[str]]:
         return list(split.train), list(split.val)
 
-    def place(self, train, val, device):
+    def place(
+        self, train: TrainArrays, val: TrainArrays, device: torch.device
+    ) -> tuple[TrainArrays, TrainArrays]:
         import torch
 
         if device.type == "cuda":
@@ -225,13 +235,17 @@ class StreamLoader:
     def stream_config(self) -> dict[str, int]:
         return self.config.to_dict()
 
-    def setup_shards(self, split, val_max_samples):
+    def setup_shards(
+        self, split: ShardSplit, val_max_samples: int | None
+    ) -> tuple[list[str], list[str]]:
         from vopdata.train.stream import val_shards
 
         # Only the first training shard: the label set and the model's shapes.
         return list(split.train[:1]), val_shards(split.val, val_max_samples)
 
-    def place(self, train, val, device):
+    def place(
+        self, train: TrainArrays, val: TrainArrays, device: torch.device
+    ) -> tuple[TrainArrays, TrainArrays]:
         return train, val
 
     def open(self, args: OpenArgs) -> StreamedBatches:

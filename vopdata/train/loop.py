@@ -39,7 +39,7 @@ from collections.abc import Callable
 from contextlib import nullcontext
 from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import torch
@@ -67,6 +67,9 @@ from vopdata.train.dist import (
 from vopdata.train.log import RunLog
 from vopdata.train.loss import vop_loss_terms
 from vopdata.train.stream import check_resume as check_loader
+
+if TYPE_CHECKING:
+    from vopdata.models.vopnet import VOPNet
 
 __all__ = [
     "TrainResult",
@@ -127,7 +130,7 @@ def learning_rate(config: TrainConfig, step: int, elapsed_s: float = 0.0) -> flo
     return floor + (config.lr - floor) * 0.5 * (1.0 + math.cos(math.pi * progress))
 
 
-def build_model(config: TrainConfig, arrays: TrainArrays, geometry) -> torch.nn.Module:
+def build_model(config: TrainConfig, arrays: TrainArrays, geometry: ScanGeometry) -> VOPNet:
     """The ``config.model_name`` network for this data: beams/range from the scans, d/v_max
     (and, for the static prior, r_A and tau) from the label set."""
     from vopdata.models import build_named
@@ -350,8 +353,8 @@ class Run:
     latest and the best validation metrics, the model, the optimizer and the RNG states.
     """
 
-    model: torch.nn.Module
-    net: torch.nn.Module  # the module stepped: model, or its DDP / compiled wrapper
+    model: VOPNet
+    net: Callable[..., Any]  # the module stepped: model, or its DDP / compiled wrapper
     optimizer: torch.optim.Optimizer
     augment: Augmentation | None
     train_data: TrainArrays
