@@ -79,7 +79,7 @@ def test_every_verb_registers_without_heavy_imports():
         assert r["heavy"] == [], f"vopdata {' '.join(r['argv'])} imported {r['heavy']}"
 
 
-FACES = ("vopdata.io", "vopdata.labels", "vopdata.evaluate", "vopdata.export")
+FACES = ("vopdata.io", "vopdata.labels", "vopdata.evaluate", "vopdata.export", "vopdata.train")
 
 
 def test_package_faces_import_their_modules_on_first_use_only():

@@ -6,32 +6,13 @@
 >>> result = train(TrainConfig(max_steps=500), split, "runs/half")    # doctest: +SKIP
 
 ``vopdata train`` and ``train_vopnet.py`` run exactly this (see :mod:`vopdata.train.cli`).
-The names below are imported on first use, so that ``vopdata.train.cli`` (and with it every
-``vopdata`` command line) registers its flags without importing torch.
+The names are imported on first use (:mod:`vopdata.lazy`), so that ``vopdata.train.cli`` (and
+with it every ``vopdata`` command line) registers its flags without importing torch.
 """
 
-from __future__ import annotations
+from typing import TYPE_CHECKING
 
-import importlib
-from typing import Any
-
-# name -> the module that defines (or re-exports) it
-_WHERE = {
-    "save_checkpoint": "vopdata.train.checkpoint",
-    "TrainConfig": "vopdata.train.config",
-    "load_config_file": "vopdata.train.config",
-    "resolve_config": "vopdata.train.config",
-    "BatchPlan": "vopdata.train.data",
-    "TrainArrays": "vopdata.models.inputs",
-    "make_train_arrays": "vopdata.models.inputs",
-    "ShardSplit": "vopdata.io.select",
-    "choose_label_set": "vopdata.io.select",
-    "expand_paths": "vopdata.io.select",
-    "split_shards": "vopdata.io.select",
-    "TrainResult": "vopdata.train.loop",
-    "learning_rate": "vopdata.train.loop",
-    "train": "vopdata.train.loop",
-}
+from vopdata.lazy import lazy_face
 
 __all__ = [
     "BatchPlan",
@@ -49,15 +30,12 @@ __all__ = [
     "split_shards",
     "train",
 ]
+__getattr__, __dir__ = lazy_face(__name__, __file__)
 
-
-def __getattr__(name: str) -> Any:
-    if name not in _WHERE:
-        raise AttributeError(f"module 'vopdata.train' has no attribute {name!r}")
-    value = getattr(importlib.import_module(_WHERE[name]), name)
-    globals()[name] = value  # later lookups skip this function
-    return value
-
-
-def __dir__() -> list[str]:
-    return sorted(set(globals()) | set(_WHERE))
+if TYPE_CHECKING:
+    from vopdata.io.select import ShardSplit, choose_label_set, expand_paths, split_shards
+    from vopdata.models.inputs import TrainArrays, make_train_arrays
+    from vopdata.train.checkpoint import save_checkpoint
+    from vopdata.train.config import TrainConfig, load_config_file, resolve_config
+    from vopdata.train.data import BatchPlan
+    from vopdata.train.loop import TrainResult, learning_rate, train

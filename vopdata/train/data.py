@@ -2,9 +2,10 @@
 
 Which shards train and validate, the label set and the labelled rows are chosen by
 :mod:`vopdata.io.select` (torch-free); the samples become tensors in
-:mod:`vopdata.models.inputs`. Both are re-exported here for the trainer's callers. The plan
-below says which of those samples each process trains on at each step; gathering a batch
-stays far below the model's step time (``bench/bench_loader.py`` measures both).
+:mod:`vopdata.models.inputs`; the functions of both that benchmarks and tests import from
+here are re-exported. The plan below says which of those samples each process trains on at
+each step; gathering a batch stays far below the model's step time (``bench/bench_loader.py``
+measures both).
 """
 
 from __future__ import annotations
@@ -12,27 +13,18 @@ from __future__ import annotations
 import torch
 
 from vopdata.errors import ConfigError
-from vopdata.io.select import (
-    ShardSplit,
-    choose_label_set,
-    expand_paths,
-    shard_groups,
-    split_shards,
-)
-from vopdata.models.inputs import TrainArrays, make_train_arrays, odometry
+from vopdata.io.select import choose_label_set, expand_paths, shard_groups, split_shards
+from vopdata.models.inputs import make_train_arrays
 
 __all__ = [
-    "ShardSplit",
     "expand_paths",
     "split_shards",
     "shard_groups",
     "choose_label_set",
-    "TrainArrays",
     "make_train_arrays",
     "epoch_permutation",
     "BatchPlan",
     "rank_batch",
-    "odometry",
 ]
 
 
