@@ -99,8 +99,12 @@ MESSAGE_TYPES = (SCAN, ROBOT, OBSTACLES, INFO, LABEL, IMAGE, FOOTPRINTS)
 
 # -- topics and metadata ---------------------------------------------------------------------
 
-# ``/env_KKKK/KIND``: group 1 the env, group 2 the kind, group 3 a label set's id.
-TOPIC_RE = re.compile(r"^/env_(\d+)/(scan|robot|obstacles|info|depth|footprints|label/(.+))$")
+# ``/env_KKKK/KIND``: group 1 the env, group 2 the kind, group 3 a label set's id. An
+# ``estimates/ID`` kind (since 1.3.0) holds the obstacle states a label set ID was made from,
+# estimated (hindsight tracks), never logged truth.
+TOPIC_RE = re.compile(
+    r"^/env_(\d+)/(scan|robot|obstacles|info|depth|footprints|label/(.+)|estimates/[^/]+)$"
+)
 METADATA_NAME = "vopdata"  # the MCAP metadata record holding the version, scenario, geometry
 
 
@@ -113,7 +117,8 @@ class TopicParts(NamedTuple):
     """A parsed vopdata topic: ``topic(env, kind)`` gives it back."""
 
     env: int
-    kind: str  # "scan", "robot", "obstacles", "info", "depth", "footprints" or "label/ID"
+    kind: str  # "scan", "robot", "obstacles", "info", "depth", "footprints", "label/ID" or
+    # "estimates/ID"
     label_set: str | None  # the ID of a "label/ID" topic
 
 

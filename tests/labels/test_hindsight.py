@@ -166,3 +166,100 @@ def test_the_compiled_smoother_equals_the_dense_reference():
     np.testing.assert_allclose(fast.v, ref.v, atol=1e-9)
     assert fast.radius == ref.radius == 0.3 and fast.detections == ref.detections == 50
     assert abs(np.median(fast.v[:, 0]) - 0.8) < 0.1  # and it is a velocity, not noise
+
+
+def test_hindsight_estimates_are_written_apart_from_the_truth_and_read_back(tmp_path, capsys):
+    """`vopdata label --hindsight` writes the tracks on /env_*/estimates/ID: our reader,
+    rosbags and mcap_ros2 read them back; the logged truth stays as it was; validate checks."""
+    from mcap.reader import make_reader
+    from mcap_ros2.decoder import DecoderFactory
+    from rosbags.highlevel import AnyReader
+
+    from vopdata import schema
+    from vopdata.cli import main
+    from vopdata.io import load_samples
+    from vopdata.io.reader import read_estimates
+    from vopdata.io.validate import validate
+    from vopdata.labels.hindsight import estimated_rows, shard_obstacles
+
+    time_ns, scans, robot, truth = _scene()
+    sim = _write(tmp_path / "sim", time_ns, scans, robot, truth)
+    shard = sim / "shard-00000.mcap"
+    assert main(["label", str(sim), "--directions", "72", "--hindsight", "--quiet"]) == 0
+    cid = f"{LabelConfig(directions=72).config_id}_hindsight"
+    est = read_estimates(shard)
+    assert est.label_set == cid and est.unmatched == 0
+    assert est.provenance["source"] == "hindsight"
+    assert est.provenance["parameters"]["gate_m"] == 0.5
+    a = load_samples(sim, cache=False)
+    want = estimated_rows(shard_obstacles({"env": a.env, "episode": a.episode, "time_ns":
+                                           a.time_ns, "scans": a.scans, "robot": a.robot}, 10.0))  # fmt: skip
+    assert want.shape[1] == 1 and est.obstacles.shape == want.shape
+    np.testing.assert_array_equal(est.obstacles, want.astype(np.float32))
+    assert (est.obstacles[~np.isnan(est.obstacles[..., OBS_X]), OBS_DYNAMIC] == 1).all()
+    np.testing.assert_array_equal(a.obstacles, truth.astype(np.float32))  # the truth untouched
+    topic = f"/env_0000/estimates/{cid}"
+    with AnyReader([shard], default_typestore=schema.typestore()) as reader:
+        (conn,) = [c for c in reader.connections if c.topic == topic]
+        assert conn.msgtype == schema.OBSTACLES
+        msgs = [(t, reader.deserialize(raw, conn.msgtype))
+                for _, t, raw in reader.messages(connections=[conn])]  # fmt: skip
+    assert [t for t, _ in msgs] == time_ns.tolist()
+    f = np.flatnonzero(~np.isnan(want[:, 0, OBS_X]))[FRAMES // 4]
+    (o,) = msgs[f][1].obstacles
+    assert o.dynamic and (o.x, o.vx) == tuple(want[f, 0, [OBS_X, OBS_VX]].astype(np.float32))
+    with open(shard, "rb") as fh:
+        got = [(m.log_time, len(d.obstacles)) for _, _, m, d in make_reader(
+            fh, decoder_factories=[DecoderFactory()]).iter_decoded_messages(topics=[topic])]  # fmt: skip
+    assert got == [(int(t), int(k)) for t, k in zip(time_ns, (~np.isnan(want[:, :, OBS_X])).sum(1),
+                                                    strict=True)]  # fmt: skip
+    # --replace with the exact labels drops the estimates with every other label set.
+    assert main(["label", str(sim), "--directions", "72", "--replace", "--quiet"]) == 0
+    capsys.readouterr()
+    from vopdata.io import open_raw
+
+    assert not any("estimates" in c.topic for c in open_raw(shard).channels.values())
+    with pytest.raises(Exception, match="holds estimates of label sets \\[\\]"):
+        read_estimates(shard)
+    assert validate(str(sim)) == []
+
+
+def test_validate_names_estimates_without_labels_and_bad_rows(tmp_path):
+    from vopdata.io import GeneratorInfo, ShardWriter
+    from vopdata.io.validate import validate_shard
+    from vopdata.records import ScanGeometry, StepBatch
+
+    time_ns, scans, robot, truth = _scene()
+    path = tmp_path / "s.mcap"
+    z, every = np.zeros(1, np.int64), np.zeros(FRAMES, np.int64)
+    est = truth[:, :1].copy()
+    est[5, 0, OBS_VX] = np.nan  # one row without a velocity
+
+    def write(est_times, labels):
+        path.unlink(missing_ok=True)
+        with ShardWriter(path, scenario="t", generator=GeneratorInfo(collector="test"),
+                         geometry=ScanGeometry(beams=360, range_max=10.0)) as w:  # fmt: skip
+            for f in range(FRAMES):
+                w.write_step(StepBatch(
+                    time_ns=int(time_ns[f]), env_ids=z, episode_ids=z, steps=np.array([f]),
+                    ranges=scans[f : f + 1].astype(np.float32), robot=robot[f : f + 1],
+                    command=np.full((1, 3), np.nan), goal=np.full((1, 2), np.nan),
+                    collision=np.zeros(1, bool), termination=np.zeros(1, np.int8),
+                    curriculum_level=z, obstacles=None,
+                ))  # fmt: skip
+            w.write_estimates(every, est_times, "x_hindsight", est)
+            if labels:
+                meta = LabelConfig(directions=8).to_meta()
+                w.write_labels(every, time_ns, meta, np.zeros((FRAMES, 8, 2)))
+        return validate_shard(path)
+
+    orphan = ("s.mcap: estimates/x_hindsight has no label set x_hindsight beside it (estimates "
+              "go with the labels made from them); relabel with `vopdata label --hindsight "
+              "--replace`")  # fmt: skip
+    bad = ("s.mcap: estimates/x_hindsight: 1 rows are not moving circles with finite position, "
+           "velocity and size > 0")  # fmt: skip
+    assert write(time_ns + 1, False) == [
+        orphan,
+        f"s.mcap: estimates/x_hindsight: {FRAMES} messages match no sample's env and time",
+    ]
+    assert write(time_ns, True) == [orphan, bad]  # an exact set is not the estimates' set

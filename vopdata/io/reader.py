@@ -43,16 +43,19 @@ from vopdata.schema import (
 __all__ = [
     "CACHE_VERSION",
     "ShardColumns",
+    "ShardEstimates",
     "cache_dir",
     "cache_enabled",
     "cache_entries",
     "damage_message",
     "damage_summary",
     "decode_messages",
+    "decode_estimates",
     "decode_shard",
     "history_indices",
     "load_samples",
     "load_shard",
+    "read_estimates",
 ]
 
 CACHE_VERSION = 3  # 3: scan_fov and sample_period_ns (schema 1.2.0)
@@ -722,3 +725,69 @@ def _measured_period(a: dict) -> int | None:
     same = (env[1:] == env[:-1]) & (ep[1:] == ep[:-1]) & (step[1:] == step[:-1] + 1)
     d = np.diff(t.astype(np.int64))[same]
     return int(np.median(d)) if d.size else None
+
+
+@dataclass(frozen=True)
+class ShardEstimates:
+    """A label set's estimated obstacle states (``/env_*/estimates/ID``, since 1.3.0).
+
+    Attributes:
+        label_set: the label set they were made for (its labels are ``label/ID``).
+        obstacles: (n, M, OBSTACLE_FIELDS) float32 world-frame rows, NaN-padded, in the row
+            order of :func:`decode_shard` (sorted by env, time); a sample without a message
+            is all NaN.
+        provenance: how they were made, as the shard's metadata records it (``source``,
+            ``parameters``); empty if it records none.
+        unmatched: estimates messages whose (env, time) is no sample's (a fault).
+    """
+
+    label_set: str
+    obstacles: np.ndarray
+    provenance: dict = field(default_factory=dict)
+    unmatched: int = 0
+
+
+def read_estimates(path: str | os.PathLike[str], label_set: str | None = None) -> ShardEstimates:
+    """A shard's estimated obstacle states (hindsight tracks), apart from its logged ones.
+
+    Args:
+        path: the shard.
+        label_set: the label set whose estimates to read; None: the only one the shard holds.
+
+    Raises:
+        DatasetError: the shard holds no estimates, or several and none is named.
+    """
+    path = Path(path)
+    raw = open_raw(path)
+    kinds = {t.kind for ch in raw.channels.values() if (t := parse_topic(ch.topic))}
+    sets = sorted(k.split("/", 1)[1] for k in kinds if k.startswith("estimates/"))
+    if label_set is None and len(sets) == 1:
+        label_set = sets[0]
+    if label_set not in sets:
+        raise DatasetError(f"{path}: holds estimates of label sets {sets}, not {label_set!r}; "
+                           "name one of them (made by `vopdata label --hindsight`)")  # fmt: skip
+    return decode_estimates(raw, decode_shard(path, raw), label_set)
+
+
+def decode_estimates(raw: RawMessages, cols: ShardColumns, label_set: str) -> ShardEstimates:
+    """:func:`read_estimates` of a shard already read (``raw``) and decoded (``cols``); the
+    estimates messages matching no sample are counted in ``unmatched``."""
+    path = raw.path
+    env, t = cols.arrays["env"].astype(np.int64), cols.arrays["time_ns"]
+    env_of = np.full(65536, -1, dtype=np.int64)
+    for cid, ch in raw.channels.items():
+        if (p := parse_topic(ch.topic)) and p.kind == f"estimates/{label_set}":
+            env_of[cid] = p.env
+    rows = np.flatnonzero(env_of[raw.channel] >= 0)
+    rows = rows[np.lexsort((raw.log_time_ns[rows], env_of[raw.channel[rows]]))]
+    found = len(rows)
+    rows, at = _join(path, env, t, env_of[raw.channel[rows]], raw.log_time_ns[rows], rows)
+    oc = decode_messages(raw, schema.OBSTACLES, rows)
+    m = oc["obstacles.x"].shape[1] if "obstacles.x" in oc else 0
+    obs = np.full((len(t), m, OBSTACLE_FIELDS), np.nan, np.float32)
+    if m:
+        valid = np.arange(m)[None, :] < oc["obstacles#len"].astype(np.int64)[:, None]
+        for col, name in OBSTACLE_MSG_FIELDS.items():
+            obs[at, :, col] = np.where(valid, oc[f"obstacles.{name}"].astype(np.float32), np.nan)
+    prov = json.loads(raw.metadata[METADATA_NAME].get(f"estimates/{label_set}") or "{}")
+    return ShardEstimates(label_set, obs, prov, found - len(rows))

@@ -288,7 +288,9 @@ class ShardWriter:
         blobs = self._encode(lay, e, constant, {**stamp, "data": data})
         self._emit(env_ids, "depth", schema.IMAGE, time_ns, blobs)
 
-    def _write_obstacles(self, env_ids, stamp, time_ns, obstacles: np.ndarray) -> None:
+    def _write_obstacles(
+        self, env_ids, stamp, time_ns, obstacles: np.ndarray, kind: str = "obstacles"
+    ) -> None:
         obs = np.ascontiguousarray(obstacles, dtype=np.float32)  # (E, M, F)
         e, m_max = obs.shape[:2]
         # Present obstacles first, in their order; absent slots (NaN x) become zeros, which
@@ -315,7 +317,7 @@ class ShardWriter:
             ).size
             blobs = full[rows, :size]  # (e, size)
             blobs[:, count_at : count_at + 4] = np.frombuffer(np.uint32(m).tobytes(), np.uint8)
-            self._emit(env_ids[rows], "obstacles", schema.OBSTACLES, time_ns, blobs)
+            self._emit(env_ids[rows], kind, schema.OBSTACLES, time_ns, blobs)
 
     def _write_footprints(self, env_ids, time_ns, obstacles, footprints) -> None:
         """One FootprintArray per env: its present POLYGON rows' ids and vertices, row order."""
@@ -397,6 +399,22 @@ class ShardWriter:
         env_ids = np.asarray(env_ids)[order]
         self._emit(env_ids, f"label/{meta.config_id}", schema.LABEL,
                    np.asarray(time_ns)[order], blobs[order])  # fmt: skip
+
+    def write_estimates(
+        self, env_ids: np.ndarray, time_ns: np.ndarray, label_set: str, obstacles: np.ndarray
+    ) -> None:
+        """Write estimated obstacle states (n, M, OBSTACLE_FIELDS), NaN-padded, of samples
+        (env_ids[i], time_ns[i]) on ``/env_KKKK/estimates/<label_set>`` (since 1.3.0), apart
+        from any logged ``obstacles`` topic."""
+        env_ids, time_ns = np.asarray(env_ids), np.asarray(time_ns, np.int64)
+        order = np.lexsort((env_ids, time_ns))  # time order, like scans
+        t = time_ns[order]
+        cuts = np.flatnonzero(np.diff(t)) + 1
+        for part in np.split(order, cuts):  # one instant at a time, as write_step does
+            if len(part):
+                tp = time_ns[part[0]]
+                self._write_obstacles(env_ids[part], _stamp(tp), tp, obstacles[part],
+                                      kind=f"estimates/{label_set}")  # fmt: skip
 
     def copy_raw(self, raw: RawMessages, keep) -> int:
         """Copy messages of another shard whose topic passes ``keep(topic)``; returns the count."""

@@ -82,6 +82,7 @@ def validate_shard(path: Path) -> list[str]:
         if bad.any():
             out.append(f"{name}: label {cid}: {int(bad.sum())} intervals outside "
                        f"0 <= v_lo <= v_hi <= v_max={meta.v_max}")  # fmt: skip
+    out += _check_estimates(name, raw, cols)
     # Rows are sorted by (env, time): episode runs per env, without a loop over envs.
     env, ep, step = a["env"].astype(np.int64), a["episode"], a["step"]
     new_env = np.r_[True, env[1:] != env[:-1]]  # (n,)
@@ -102,6 +103,43 @@ def validate_shard(path: Path) -> list[str]:
             out.append(f"{name}: env {e}: {int(late[k])} episodes do not start at step 0")
         if gaps[k]:
             out.append(f"{name}: env {e}: {int(gaps[k])} step gaps inside episodes")
+    return out
+
+
+def _check_estimates(name: str, raw, cols) -> list[str]:
+    """Estimated obstacle states (``estimates/ID``, since 1.3.0): each set goes with its label
+    set, every message is a sample's, every row a moving circle with finite state."""
+    from vopdata.io.reader import decode_estimates
+    from vopdata.schema import (
+        OBS_DYNAMIC,
+        OBS_KIND,
+        OBS_SIZE_X,
+        OBS_VX,
+        OBS_VY,
+        OBS_X,
+        OBS_Y,
+        parse_topic,
+    )
+
+    kinds = {k for k in (parse_topic(ch.topic) for ch in raw.channels.values()) if k}
+    out = []
+    for kind in sorted({k.kind for k in kinds if k.kind.startswith("estimates/")}):
+        cid = kind.split("/", 1)[1]
+        if cid not in cols.label_meta:
+            out.append(f"{name}: {kind} has no label set {cid} beside it (estimates go with "
+                       "the labels made from them); relabel with `vopdata label --hindsight "
+                       "--replace`")  # fmt: skip
+        est = decode_estimates(raw, cols, cid)
+        if est.unmatched:
+            out.append(f"{name}: {kind}: {est.unmatched} messages match no sample's env and time")
+        o = est.obstacles
+        row = ~np.isnan(o[..., OBS_X])
+        state = o[..., [OBS_X, OBS_Y, OBS_VX, OBS_VY, OBS_SIZE_X]][row]
+        bad = ~np.isfinite(state).all(axis=1) | (state[:, 4] <= 0)
+        bad |= (o[..., OBS_DYNAMIC][row] != 1) | (o[..., OBS_KIND][row] != 0)
+        if bad.any():
+            out.append(f"{name}: {kind}: {int(bad.sum())} rows are not moving circles with "
+                       "finite position, velocity and size > 0")  # fmt: skip
     return out
 
 

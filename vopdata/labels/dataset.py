@@ -9,6 +9,7 @@ resume where it stopped. Shards run in parallel on local processes or as Ray tas
 from __future__ import annotations
 
 import contextlib
+import json
 import os
 from collections.abc import Callable
 from concurrent.futures import ProcessPoolExecutor, as_completed
@@ -108,9 +109,17 @@ def label_shard(
     if cols.scan_fov is not None:  # directions the LiDAR never saw are not safe (1.2.0)
         labels = clear_unseen(labels, fov_beam_mask(*cols.scan_fov, cols.geometry.beams))
     shard_meta = dict(raw.metadata[METADATA_NAME])  # copied as it is, version included
+    if replace:
+        shard_meta = {k: v for k, v in shard_meta.items() if not k.startswith("estimates/")}
+    if hindsight is not None:  # the estimates' provenance, in the shard beside them
+        from vopdata.labels.hindsight import provenance
+
+        shard_meta[f"estimates/{meta.config_id}"] = json.dumps(provenance(hindsight))
 
     def keep(topic: str) -> bool:
         p = parse_topic(topic)
+        if p is not None and p.kind.startswith("estimates/"):  # goes with its label set
+            return not replace and p.kind != f"estimates/{meta.config_id}"
         if p is None or not p.label_set:
             return True
         return not replace and p.label_set != meta.config_id
@@ -123,6 +132,11 @@ def label_shard(
     ) as w:
         w.copy_raw(raw, keep)
         w.write_labels(cols.arrays["env"], cols.arrays["time_ns"], meta, labels)
+        if hindsight is not None:
+            from vopdata.labels.hindsight import estimated_rows
+
+            w.write_estimates(cols.arrays["env"], cols.arrays["time_ns"], meta.config_id,
+                              estimated_rows(obstacles))  # fmt: skip
     return ShardLabelResult(str(path), "labelled", n)
 
 

@@ -43,8 +43,8 @@ if TYPE_CHECKING:
     from vopdata.records import LabelMeta
 
 __all__ = [
-    "HindsightConfig", "HindsightTrack", "hindsight_meta", "hindsight_obstacles",
-    "provenance", "shard_obstacles", "track_detections",
+    "HindsightConfig", "HindsightTrack", "estimated_rows", "hindsight_meta",
+    "hindsight_obstacles", "provenance", "shard_obstacles", "track_detections",
 ]  # fmt: skip
 
 STATIC_ID_BASE = 100_000  # static point ids: base + beam index, as the bag collector's
@@ -376,6 +376,27 @@ def hindsight_obstacles(
     out = np.full((f_n, m, OBSTACLE_FIELDS), np.nan)
     out[frame, slot] = np.concatenate([dyn, st])[order]
     return out, tracks
+
+
+def estimated_rows(obstacles: np.ndarray) -> np.ndarray:
+    """The estimated obstacles of hindsight rows: their moving tracks, without the static points.
+
+    What ``vopdata label --hindsight`` writes on ``/env_*/estimates/ID`` (the static points are
+    the scan's own returns, so they are not stored twice).
+
+    Args:
+        obstacles: (n, M, OBSTACLE_FIELDS) rows of :func:`shard_obstacles` (tracks first).
+
+    Returns:
+        (n, K, OBSTACLE_FIELDS) the dynamic rows, NaN-padded, K the most in one sample.
+    """
+    from vopdata.schema import OBS_DYNAMIC
+
+    dyn = obstacles[..., OBS_DYNAMIC] == 1  # (n, M); NaN padding compares False
+    k = int(dyn.sum(axis=1).max()) if len(dyn) else 0
+    out = np.array(obstacles[:, :k], np.float64)  # tracks come first in every sample
+    out[~dyn[:, :k]] = np.nan
+    return out
 
 
 def hindsight_meta(config: LabelConfig) -> LabelMeta:
