@@ -10,14 +10,17 @@ collection, on the same samples:
   world), as ``vopdata eval --baselines`` computes them;
 
 and prints IoU, MSE, FS and FU overall and where the nearest obstacle moves, and the time of
-the hindsight tracking and of its labelling, in samples/s, one process.
+the hindsight tracking, of its labelling and of both, in samples/s, one process (median of
+``--repeats`` runs after one that compiles; the load average is printed with them).
 
     python bench/bench_hindsight.py [--out /tmp/vopdata_hindsight] [--envs 4] [--steps 200]
+        [--repeats 5]
 """
 
 from __future__ import annotations
 
 import argparse
+import os
 import subprocess
 import time
 from pathlib import Path
@@ -40,28 +43,28 @@ def collect(out: Path, scenario: str, seed: int, extra: list[str], envs: int, st
 
 
 def hindsight_labels(a, meta, cfg=None):
-    """(n, d, 2) hindsight labels of every sample of ``a``, and the seconds of both steps."""
+    """(n, d, 2) hindsight labels of every sample of ``a``, the CPU seconds of tracking and of
+    labelling, and the moving tracks' count, as ``vopdata label --hindsight`` makes them (still
+    points beyond the label's reach left out)."""
     from vopdata.labels import LabelConfig, labels_from_records
-    from vopdata.labels.hindsight import hindsight_obstacles
-    from vopdata.schema import OBSTACLE_FIELDS
+    from vopdata.labels.hindsight import shard_obstacles
+    from vopdata.schema import OBS_DYNAMIC, OBS_ID
 
-    t0 = time.perf_counter()
-    key = a.shard.astype(np.int64) << 40 | a.env.astype(np.int64) << 20 | a.episode
-    parts, tracks = [], 0
-    for k in np.unique(key):
-        rows = np.flatnonzero(key == k)
-        rows = rows[np.argsort(a.time_ns[rows], kind="stable")]
-        ob, tr = hindsight_obstacles(a.time_ns[rows], a.scans[rows], a.robot[rows],
-                                     a.geometry.range_max, cfg)  # fmt: skip
-        parts.append((rows, ob))
-        tracks += len(tr)
-    m = max(ob.shape[1] for _, ob in parts)
-    obstacles = np.full((len(a), m, OBSTACLE_FIELDS), np.nan)
-    for rows, ob in parts:
-        obstacles[rows, : ob.shape[1]] = ob
-    t1 = time.perf_counter()
-    lab = labels_from_records(a.robot.astype(np.float64), obstacles, LabelConfig.from_meta(meta))
-    return lab, t1 - t0, time.perf_counter() - t1, tracks, len(parts)
+    config = LabelConfig.from_meta(meta)
+    reach = config.v_max * config.horizon + config.robot_radius + 0.05  # as label_shard's
+    arrays = {"env": a.shard.astype(np.int64) << 20 | a.env, "episode": a.episode,
+              "time_ns": a.time_ns, "scans": a.scans, "robot": a.robot}  # fmt: skip
+    # CPU seconds of this process (one core: the kernels are single-threaded), not wall time,
+    # so that other load on a shared machine does not count
+    t0 = time.process_time()
+    obstacles = shard_obstacles(arrays, a.geometry.range_max, cfg, reach)
+    t1 = time.process_time()
+    lab = labels_from_records(a.robot.astype(np.float64), obstacles, config)
+    t2 = time.process_time()
+    dyn = obstacles[..., OBS_DYNAMIC] == 1
+    key = np.c_[np.broadcast_to(arrays["env"][:, None], dyn.shape)[dyn],
+                np.broadcast_to(a.episode[:, None], dyn.shape)[dyn], obstacles[..., OBS_ID][dyn]]  # fmt: skip
+    return lab, t1 - t0, t2 - t1, len(np.unique(key, axis=0))
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -73,6 +76,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--out", type=Path, default=Path("/tmp/vopdata_hindsight"))
     p.add_argument("--envs", type=int, default=4)
     p.add_argument("--steps", type=int, default=200)
+    p.add_argument("--repeats", type=int, default=5, help="timed runs per set (median)")
     args = p.parse_args(argv)
     print("| set | labels | IoU | MSE | FS | FU | IoU moving | samples (moving) |")
     print("| --- | --- | --- | --- | --- | --- | --- | --- |")
@@ -83,8 +87,13 @@ def main(argv: list[str] | None = None) -> int:
         ((cid, gt),) = a.labels.items()
         meta = a.label_meta[cid]
         rows = np.arange(len(a))
-        lab, t_track, t_label, tracks, episodes = hindsight_labels(a, meta)
-        speed.append((scenario, len(a), t_track, t_label, tracks, episodes))
+        hindsight_labels(a, meta)  # compiles the kernels (cached on disk after the first run)
+        runs_t = [hindsight_labels(a, meta) for _ in range(args.repeats)]
+        lab, tracks = runs_t[0][0], runs_t[0][3]
+        t_track = float(np.median([r[1] for r in runs_t]))
+        t_label = float(np.median([r[2] for r in runs_t]))
+        t_all = float(np.median([r[1] + r[2] for r in runs_t]))
+        speed.append((scenario, len(a), t_track, t_label, t_all, tracks))
         runs = (("hindsight", lab),
                 ("baseline 2 (cluster-track-VO)", cluster_track_labels(a, rows, meta)),
                 ("baseline 3 (static world)", static_world_labels(a, rows, meta)))  # fmt: skip
@@ -94,10 +103,12 @@ def main(argv: list[str] | None = None) -> int:
             print(f"| {scenario} (seed {seed}) | {name} | {r['iou']:.3f} | {r['mse']:.3f} | "
                   f"{r['fs']:.3f} | {r['fu']:.3f} | {mv['iou']:.3f} | {len(a)} ({mv['samples']}) |",
                   flush=True)  # fmt: skip
-    for scenario, n, t_track, t_label, tracks, episodes in speed:
-        print(f"{scenario}: {tracks} moving tracks in {episodes} episodes; tracking "
-              f"{n / t_track:.0f} samples/s, labelling {n / t_label:.0f} samples/s "
-              f"(one process, {n} samples)")  # fmt: skip
+    for scenario, n, t_track, t_label, t_all, tracks in speed:
+        print(f"{scenario}: {tracks} moving tracks; median of {args.repeats} runs, CPU time, "
+              f"{a.scans.shape[1]}-beam scans, {n} samples: tracking {n / t_track:.0f} samples/s, "
+              f"labelling {n / t_label:.0f} samples/s, hindsight labels end to end "
+              f"{n / t_all:.0f} samples/s")  # fmt: skip
+    print("load:", os.getloadavg(), f"({os.cpu_count()} cores)")
     return 0
 
 

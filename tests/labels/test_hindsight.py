@@ -263,3 +263,80 @@ def test_validate_names_estimates_without_labels_and_bad_rows(tmp_path):
         f"s.mcap: estimates/x_hindsight: {FRAMES} messages match no sample's env and time",
     ]
     assert write(time_ns, True) == [orphan, bad]  # an exact set is not the estimates' set
+
+
+def _random_detections(seed=5, frames=120):
+    """Walkers crossing, appearing and vanishing, plus clutter: per-frame (k, 3) detections."""
+    rng = np.random.default_rng(seed)
+    t_s = np.cumsum(rng.uniform(0.015, 0.05, frames))
+    p0, v = rng.uniform(-3, 3, (9, 2)), rng.uniform(-1.5, 1.5, (9, 2))
+    life = np.sort(rng.integers(0, frames, (9, 2)), axis=1)
+    dets = []
+    for f in range(frames):
+        on = (life[:, 0] <= f) & (f <= life[:, 1]) & (rng.random(9) > 0.15)  # missed at times
+        xy = p0[on] + v[on] * t_s[f] + rng.normal(0, 0.03, (on.sum(), 2))
+        clutter = rng.uniform(-4, 4, (rng.integers(0, 3), 2))
+        z = np.r_[xy, clutter]
+        dets.append(np.c_[z, rng.uniform(0.1, 0.4, len(z))][rng.permutation(len(z))])
+    dets[7] = dets[7][:0]  # a frame without detections
+    return t_s, dets
+
+
+def test_the_compiled_association_equals_the_reference():
+    from vopdata.labels.hindsight import _associate, _associate_reference
+
+    for seed in (5, 6, 7):
+        t_s, dets = _random_detections(seed)
+        for cfg in (HindsightConfig(), HindsightConfig(gate_m=0.2, max_miss_s=0.1)):
+            ref = _associate_reference(t_s, dets, cfg)
+            fast = _associate(t_s, dets, cfg)
+            assert len(fast) == len(ref) > 9
+            for a, b in zip(fast, ref, strict=True):
+                np.testing.assert_array_equal(a, np.asarray(b, np.float64))
+
+
+def test_the_batch_smoother_and_the_compiled_rows_equal_their_references():
+    from vopdata.labels.hindsight import (
+        _associate,
+        _rows,
+        _rows_reference,
+        _smooth_reference,
+        track_detections,
+    )
+
+    cfg = HindsightConfig()
+    t_s, dets = _random_detections(8)
+    chains = [c for c in _associate(t_s, dets, cfg) if len(c) >= cfg.min_frames]
+    tracks = track_detections(t_s, dets, cfg)
+    assert len(tracks) == len(chains) > 5
+    for tr, c in zip(tracks, chains, strict=True):
+        ref = _smooth_reference(t_s, [(int(o[0]), *o[1:]) for o in c], cfg)
+        np.testing.assert_array_equal(tr.frames, ref.frames)
+        np.testing.assert_allclose(np.c_[tr.xy, tr.v], np.c_[ref.xy, ref.v], atol=1e-9)
+        assert tr.radius == ref.radius and tr.detections == ref.detections
+        assert abs(tr.speed - ref.speed) < 1e-9
+    time_ns, scans, robot, _ = _scene()
+    robot[:, 0:3] = (0.3, -0.2, 0.7)  # a turned, moved robot: the frame change is exercised
+    _, tracks = hindsight_obstacles(time_ns, scans, robot, range_max=10.0)
+    poses = robot[:, :3].astype(np.float64)
+    for reach in (np.inf, 2.0):
+        fast = _rows(poses, scans, 10.0, tracks, 0.1, reach)
+        ref = _rows_reference(poses, scans, 10.0, tracks, 0.1, reach)
+        assert fast.shape == ref.shape
+        np.testing.assert_allclose(fast, ref, atol=1e-12, equal_nan=True)
+    assert fast.shape[1] < _rows(poses, scans, 10.0, tracks, 0.1, np.inf).shape[1]
+
+
+def test_still_points_beyond_the_label_s_reach_change_no_label():
+    from vopdata.labels.hindsight import shard_obstacles
+
+    time_ns, scans, robot, _ = _scene()
+    arrays = {"env": np.zeros(FRAMES), "episode": np.zeros(FRAMES), "time_ns": time_ns,
+              "scans": scans, "robot": robot}  # fmt: skip
+    config = LabelConfig(directions=72, v_max=0.8, horizon=1.0)
+    reach = config.v_max * config.horizon + config.robot_radius + 0.05  # as label_shard's
+    near, every = shard_obstacles(arrays, 10.0, None, reach), shard_obstacles(arrays, 10.0)
+    static = ~np.isnan(every[..., OBS_X]) & (every[..., OBS_DYNAMIC] == 0)
+    assert static.sum() > 10 * FRAMES and near.shape[1] < every.shape[1]  # the post is left out
+    np.testing.assert_array_equal(labels_from_records(robot, near, config),
+                                  labels_from_records(robot, every, config))  # fmt: skip

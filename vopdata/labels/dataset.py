@@ -94,7 +94,9 @@ def label_shard(
     if hindsight is not None:
         from vopdata.labels.hindsight import shard_obstacles
 
-        obstacles = shard_obstacles(cols.arrays, cols.geometry.range_max, hindsight)
+        # Still points out of the label's reach cannot change it: left out, for speed.
+        reach = config.v_max * config.horizon + config.robot_radius + 0.05
+        obstacles = shard_obstacles(cols.arrays, cols.geometry.range_max, hindsight, reach)
     else:
         obstacles = np.asarray(cols.arrays["obstacles"], dtype=np.float64)
     try:

@@ -28,6 +28,7 @@ two people walking close together (one cluster), and structure seen only in othe
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
@@ -36,6 +37,20 @@ import numba
 import numpy as np
 
 from vopdata.errors import ConfigError
+from vopdata.schema import (
+    OBS_DYNAMIC,
+    OBS_ID,
+    OBS_KIND,
+    OBS_SIZE_X,
+    OBS_SIZE_Y,
+    OBS_VISIBLE,
+    OBS_VX,
+    OBS_VY,
+    OBS_X,
+    OBS_Y,
+    OBSTACLE_FIELDS,
+    ObstacleKind,
+)
 
 if TYPE_CHECKING:
     from vopdata.detect import ClusterTrackConfig
@@ -48,6 +63,7 @@ __all__ = [
 ]  # fmt: skip
 
 STATIC_ID_BASE = 100_000  # static point ids: base + beam index, as the bag collector's
+CIRCLE = int(ObstacleKind.CIRCLE)  # a compile-time constant for the kernels
 SUFFIX = "_hindsight"  # a hindsight label set's id: the label config's id and this
 
 
@@ -102,15 +118,99 @@ class HindsightTrack:
     v: np.ndarray  # (L, 2)
     radius: float
     detections: int
-
-    @property
-    def speed(self) -> float:
-        """Median smoothed speed, m/s."""
-        return float(np.median(np.hypot(self.v[:, 0], self.v[:, 1])))
+    speed: float  # median smoothed speed, m/s
 
 
-def _associate(t_s: np.ndarray, dets: list[np.ndarray], cfg: HindsightConfig) -> list[list[Any]]:
-    """Detections chained into tracks: lists of (frame, x, y, r)."""
+@numba.njit(cache=True)
+def _associate_kernel(
+    t_s: np.ndarray, start: np.ndarray, z: np.ndarray, gate: float, max_miss: float
+) -> tuple[np.ndarray, np.ndarray]:  # pragma: no cover - compiled
+    """:func:`_associate_reference` compiled. Detections of frame ``f`` are ``z[start[f]:
+    start[f + 1]]`` (x, y, r). Returns each detection's track and each track's end rank (the
+    reference's order of chains: tracks in the order they end, then those still live)."""
+    n_det = z.shape[0]
+    track = np.full(n_det, -1, np.int64)
+    px, py = np.empty(n_det), np.empty(n_det)  # at the track's last detection
+    vx, vy, tl = np.empty(n_det), np.empty(n_det), np.empty(n_det)
+    rank = np.full(n_det, -1, np.int64)
+    live = np.empty(n_det, np.int64)  # live tracks, in the order they started
+    n_live, n_tracks, n_ended = 0, 0, 0
+    for f in range(len(t_s)):
+        t = t_s[f]
+        keep = 0
+        for q in range(n_live):  # tracks unmatched too long end, in live order
+            j = live[q]
+            if t - tl[j] > max_miss:
+                rank[j] = n_ended
+                n_ended += 1
+            else:
+                live[keep] = j
+                keep += 1
+        n_live = keep
+        a, b = start[f], start[f + 1]
+        k = b - a
+        if n_live and k:
+            # Candidate pairs within the gate, nearest first (ties: the reference's flat order).
+            dist = np.empty(k * n_live)
+            flat = np.empty(k * n_live, np.int64)
+            m = 0
+            for i in range(k):
+                for q in range(n_live):
+                    j = live[q]
+                    dt = t - tl[j]
+                    d = math.hypot(z[a + i, 0] - (px[j] + vx[j] * dt),
+                                   z[a + i, 1] - (py[j] + vy[j] * dt))  # fmt: skip
+                    if d <= gate:
+                        dist[m], flat[m] = d, i * n_live + q
+                        m += 1
+            order = np.argsort(dist[:m], kind="mergesort")
+            used = np.zeros(n_live, np.bool_)
+            for o in order:
+                i, q = flat[o] // n_live, flat[o] % n_live
+                if track[a + i] >= 0 or used[q]:
+                    continue
+                used[q] = True
+                j = live[q]
+                track[a + i] = j
+                dt = max(t - tl[j], 1e-6)
+                vx[j] = 0.5 * vx[j] + 0.5 * (z[a + i, 0] - px[j]) / dt
+                vy[j] = 0.5 * vy[j] + 0.5 * (z[a + i, 1] - py[j]) / dt
+                px[j], py[j], tl[j] = z[a + i, 0], z[a + i, 1], t
+        for i in range(k):  # an unmatched detection starts a track
+            if track[a + i] < 0:
+                j = n_tracks
+                n_tracks += 1
+                track[a + i] = j
+                px[j], py[j], vx[j], vy[j], tl[j] = z[a + i, 0], z[a + i, 1], 0.0, 0.0, t
+                live[n_live] = j
+                n_live += 1
+    for q in range(n_live):
+        rank[live[q]] = n_ended
+        n_ended += 1
+    return track, rank[:n_tracks]
+
+
+def _associate(t_s: np.ndarray, dets: list[np.ndarray], cfg: HindsightConfig) -> list[np.ndarray]:
+    """Detections chained into tracks (compiled): per track a (K, 4) array of frame, x, y, r,
+    in frame order; tracks in the order :func:`_associate_reference` gives them."""
+    counts = np.array([len(d) for d in dets], np.int64)
+    start = np.r_[0, np.cumsum(counts)]
+    z = np.concatenate([np.asarray(d, np.float64).reshape(-1, 3) for d in dets]) if dets else (
+        np.zeros((0, 3)))  # fmt: skip
+    track, rank = _associate_kernel(np.ascontiguousarray(t_s, np.float64), start,
+                                    np.ascontiguousarray(z), cfg.gate_m, cfg.max_miss_s)  # fmt: skip
+    frame = np.repeat(np.arange(len(dets)), counts)
+    order = np.lexsort((np.arange(len(z)), rank[track])) if len(z) else np.zeros(0, np.int64)
+    obs = np.column_stack([frame, z])[order]  # (D, 4) grouped by track, frame order within
+    cuts = np.flatnonzero(np.diff(rank[track][order])) + 1
+    return np.split(obs, cuts) if len(z) else []
+
+
+def _associate_reference(
+    t_s: np.ndarray, dets: list[np.ndarray], cfg: HindsightConfig
+) -> list[list[Any]]:
+    """Detections chained into tracks: lists of (frame, x, y, r). The plain reference of
+    :func:`_associate`."""
     live: list[dict[str, Any]] = []  # obs, position and velocity at its last detection, last time
     done: list[list[Any]] = []
     for f, z in enumerate(dets):
@@ -201,22 +301,13 @@ def _kf_rts_axis(
 
 
 def _smooth(t_s: np.ndarray, obs: list[Any], cfg: HindsightConfig) -> HindsightTrack:
-    """The track's smoothed states over its span (compiled, per axis)."""
-    f0, f1 = obs[0][0], obs[-1][0]
-    frames = np.arange(f0, f1 + 1)
+    """One track's smoothed states over its span (:func:`_smooth_kernel` of one chain)."""
     o = np.asarray(obs, np.float64)  # (K, 4) frame, x, y, r
-    has = np.zeros(len(frames), np.bool_)
-    z = np.zeros((len(frames), 2))
-    idx = o[:, 0].astype(np.int64) - f0
-    has[idx], z[idx] = True, o[:, 1:3]
-    t = np.ascontiguousarray(np.asarray(t_s, np.float64)[frames])
-    out = np.empty((2, len(frames), 2))
-    for ax in range(2):
-        _kf_rts_axis(t, np.ascontiguousarray(z[:, ax]), has, cfg.accel_sigma**2,
-                     cfg.meas_sigma**2, 1.0, out[ax])  # fmt: skip
-    xy = np.stack([out[0, :, 0], out[1, :, 0]], axis=1)
-    v = np.stack([out[0, :, 1], out[1, :, 1]], axis=1)
-    return HindsightTrack(frames, xy, v, float(np.median(o[:, 3])), len(obs))
+    at, frames, state, radius, speed = _smooth_kernel(np.ascontiguousarray(t_s, np.float64), o,
+                                               np.array([0, len(o)]), cfg.accel_sigma**2,
+                                               cfg.meas_sigma**2, 1.0)  # fmt: skip
+    return HindsightTrack(frames, state[:, :2], state[:, 2:], float(radius[0]), len(o),
+                          float(speed[0]))  # fmt: skip
 
 
 def _smooth_reference(t_s: np.ndarray, obs: list[Any], cfg: HindsightConfig) -> HindsightTrack:
@@ -256,7 +347,8 @@ def _smooth_reference(t_s: np.ndarray, obs: list[Any], cfg: HindsightConfig) -> 
         xs[k] = xs[k] + c @ (xs[k + 1] - xp[k + 1])
         ps[k] = ps[k] + c @ (ps[k + 1] - pp[k + 1]) @ c.T
     radius = float(np.median([o[3] for o in obs]))
-    return HindsightTrack(frames, xs[:, :2], xs[:, 2:], radius, len(obs))
+    speed = float(np.median(np.hypot(xs[:, 2], xs[:, 3])))
+    return HindsightTrack(frames, xs[:, :2], xs[:, 2:], radius, len(obs), speed)
 
 
 def track_detections(t_s: np.ndarray, dets: list[np.ndarray],
@@ -272,8 +364,51 @@ def track_detections(t_s: np.ndarray, dets: list[np.ndarray],
         Every track of at least ``cfg.min_frames`` detections (moving or not).
     """
     cfg = cfg or HindsightConfig()
-    chains = _associate(np.asarray(t_s, np.float64), dets, cfg)
-    return [_smooth(t_s, c, cfg) for c in chains if len(c) >= cfg.min_frames]
+    t_s = np.ascontiguousarray(t_s, np.float64)
+    chains = [c for c in _associate(t_s, dets, cfg) if len(c) >= cfg.min_frames]
+    if not chains:
+        return []
+    obs = np.ascontiguousarray(np.concatenate(chains))
+    starts = np.r_[0, np.cumsum([len(c) for c in chains])]
+    at, frames, state, radius, speed = _smooth_kernel(t_s, obs, starts, cfg.accel_sigma**2,
+                                                      cfg.meas_sigma**2, 1.0)  # fmt: skip
+    return [HindsightTrack(frames[a:b], state[a:b, :2], state[a:b, 2:], float(radius[k]),
+                           int(starts[k + 1] - starts[k]), float(speed[k]))
+            for k, (a, b) in enumerate(zip(at[:-1], at[1:], strict=True))]  # fmt: skip
+
+
+@numba.njit(cache=True)
+def _smooth_kernel(t_s, obs, starts, accel_var, meas_var, v_var):  # pragma: no cover - compiled
+    """:func:`_smooth` of every chain at once: chain ``k`` is ``obs[starts[k]:starts[k + 1]]``
+    (frame, x, y, r rows in frame order). Returns span offsets, frames, (x, y, vx, vy) per
+    frame of each span, and each track's median radius."""
+    n_tr = len(starts) - 1
+    at = np.zeros(n_tr + 1, np.int64)
+    for k in range(n_tr):
+        at[k + 1] = at[k] + int(obs[starts[k + 1] - 1, 0]) - int(obs[starts[k], 0]) + 1
+    frames = np.empty(at[-1], np.int64)
+    state = np.empty((at[-1], 4))
+    radius, speed = np.empty(n_tr), np.empty(n_tr)
+    for k in range(n_tr):
+        a, b = starts[k], starts[k + 1]
+        f0 = int(obs[a, 0])
+        n = at[k + 1] - at[k]
+        has = np.zeros(n, np.bool_)
+        zx, zy = np.zeros(n), np.zeros(n)
+        for i in range(a, b):
+            q = int(obs[i, 0]) - f0
+            has[q], zx[q], zy[q] = True, obs[i, 1], obs[i, 2]
+        t = t_s[f0 : f0 + n].copy()
+        out = np.empty((n, 2))
+        _kf_rts_axis(t, zx, has, accel_var, meas_var, v_var, out)
+        state[at[k] : at[k + 1], 0], state[at[k] : at[k + 1], 2] = out[:, 0], out[:, 1]
+        _kf_rts_axis(t, zy, has, accel_var, meas_var, v_var, out)
+        state[at[k] : at[k + 1], 1], state[at[k] : at[k + 1], 3] = out[:, 0], out[:, 1]
+        frames[at[k] : at[k + 1]] = np.arange(f0, f0 + n)
+        radius[k] = np.median(obs[a:b, 3])
+        sl = state[at[k] : at[k + 1]]
+        speed[k] = np.median(np.sqrt(sl[:, 2] ** 2 + sl[:, 3] ** 2))
+    return at, frames, state, radius, speed
 
 
 def _detect(
@@ -301,6 +436,7 @@ def hindsight_obstacles(
     robot: np.ndarray,
     range_max: float,
     cfg: HindsightConfig | None = None,
+    reach: float = math.inf,
 ) -> tuple[np.ndarray, list[HindsightTrack]]:
     """World-frame obstacle rows of one episode, estimated from its scans and poses alone.
 
@@ -311,29 +447,15 @@ def hindsight_obstacles(
         robot: (F, ROBOT_FIELDS) world-frame robot rows (x, y, yaw used).
         range_max: m, the scan's range limit.
         cfg: the :class:`HindsightConfig`.
+        reach: static returns farther than this from the robot (m) are left out: a label of
+            speeds up to ``v_max`` over ``horizon`` never meets a still point farther than
+            ``v_max * horizon + robot_radius``, so they cannot change it (and cost time).
 
     Returns:
         ``(rows, tracks)``: (F, M, OBSTACLE_FIELDS) float64 rows, NaN-padded (moving tracks as
         dynamic CIRCLEs first, then static points), and the moving :class:`HindsightTrack` list.
     """
-    from vopdata.schema import (
-        OBS_DYNAMIC,
-        OBS_ID,
-        OBS_KIND,
-        OBS_SIZE_X,
-        OBS_SIZE_Y,
-        OBS_VISIBLE,
-        OBS_VX,
-        OBS_VY,
-        OBS_X,
-        OBS_Y,
-        OBSTACLE_FIELDS,
-        ROBOT_X,
-        ROBOT_Y,
-        ROBOT_YAW,
-        ObstacleKind,
-        beam_angles,
-    )
+    from vopdata.schema import ROBOT_X, ROBOT_Y, ROBOT_YAW
 
     cfg = cfg or HindsightConfig()
     time_ns = np.asarray(time_ns, np.int64)
@@ -341,14 +463,89 @@ def hindsight_obstacles(
     poses = np.asarray(robot, np.float64)[:, [ROBOT_X, ROBOT_Y, ROBOT_YAW]]
     dets = _detect(scans, poses, range_max, cfg)
     tracks = [t for t in track_detections(t_s, dets, cfg) if t.speed >= cfg.moving_speed]
-    f_n, n_beams = len(time_ns), scans.shape[1]
+    return _rows(poses, scans, range_max, tracks, cfg.static_margin, reach), tracks
+
+
+def _track_arrays(tracks: list[HindsightTrack]) -> tuple[np.ndarray, ...]:
+    """The tracks' rows flat: frame, track index, x, y, vx, vy; and each track's radius."""
+    if not tracks:
+        return np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros((0, 4)), np.zeros(0)
+    frame = np.concatenate([tr.frames for tr in tracks]).astype(np.int64)
+    k = np.repeat(np.arange(len(tracks)), [len(tr.frames) for tr in tracks])
+    state = np.concatenate([np.concatenate([tr.xy, tr.v], axis=1) for tr in tracks])
+    return frame, k, np.ascontiguousarray(state), np.array([tr.radius for tr in tracks])
+
+
+def _rows(poses, scans, range_max, tracks, margin, reach) -> np.ndarray:
+    """The episode's obstacle rows (compiled; :func:`_rows_reference` is its plain version)."""
+    frame, k, state, radius = _track_arrays(tracks)
+    return _rows_kernel(np.ascontiguousarray(poses), np.ascontiguousarray(scans, np.float64),
+                        float(range_max), frame, k, state, radius, float(margin), float(reach))  # fmt: skip
+
+
+@numba.njit(cache=True)
+def _rows_kernel(
+    poses, r, range_max, frame, k, state, radius, margin, reach
+) -> np.ndarray:  # pragma: no cover - compiled
+    """Rows per frame: the tracks in track order, then the static returns in beam order."""
+    f_n, n_beams = r.shape
+    ang = -np.pi + np.arange(n_beams) * (2.0 * np.pi / n_beams)  # schema.beam_angles
+    cos_b, sin_b = np.cos(ang), np.sin(ang)
+    px, py = np.empty((f_n, n_beams)), np.empty((f_n, n_beams))
+    static = np.zeros((f_n, n_beams), np.bool_)
+    for f in range(f_n):
+        c, s = np.cos(poses[f, 2]), np.sin(poses[f, 2])
+        for j in range(n_beams):  # robot frame -> world: p_w = R(yaw) p_r + (x, y)
+            px[f, j] = poses[f, 0] + r[f, j] * (c * cos_b[j] - s * sin_b[j])
+            py[f, j] = poses[f, 1] + r[f, j] * (s * cos_b[j] + c * sin_b[j])
+            static[f, j] = np.isfinite(r[f, j]) and r[f, j] < range_max and r[f, j] <= reach
+    count = np.zeros(f_n, np.int64)
+    for d in range(len(frame)):  # returns that are this obstacle are no static points
+        f = frame[d]
+        count[f] += 1
+        lim = radius[k[d]] + margin
+        dc = math.hypot(state[d, 0] - poses[f, 0], state[d, 1] - poses[f, 1])
+        for j in range(n_beams):  # |r - dc| > lim: too near or far to be within lim
+            if static[f, j] and abs(r[f, j] - dc) <= lim:
+                if math.hypot(px[f, j] - state[d, 0], py[f, j] - state[d, 1]) <= lim:
+                    static[f, j] = False
+    m = 1
+    for f in range(f_n):
+        m = max(m, count[f] + static[f].sum())
+    out = np.full((f_n, m, OBSTACLE_FIELDS), np.nan)
+    fill = np.zeros(f_n, np.int64)
+    # track rows are grouped by track, in frame order: slots follow the track order per frame
+    for d in range(len(frame)):
+        f = frame[d]
+        o = out[f, fill[f]]
+        o[:] = 0.0  # fields a circle does not use (yaw) are 0
+        o[OBS_ID], o[OBS_KIND] = k[d], CIRCLE
+        o[OBS_X], o[OBS_Y] = state[d, 0], state[d, 1]
+        o[OBS_SIZE_X] = o[OBS_SIZE_Y] = 2.0 * radius[k[d]]
+        o[OBS_VX], o[OBS_VY], o[OBS_DYNAMIC] = state[d, 2], state[d, 3], 1.0
+        o[OBS_VISIBLE] = np.nan  # not judged
+        fill[f] += 1
+    for f in range(f_n):
+        for j in range(n_beams):
+            if static[f, j]:
+                o = out[f, fill[f]]
+                o[:] = 0.0  # a still point: size, velocity, yaw 0
+                o[OBS_ID], o[OBS_KIND] = STATIC_ID_BASE + j, CIRCLE
+                o[OBS_X], o[OBS_Y], o[OBS_VISIBLE] = px[f, j], py[f, j], 1.0
+                fill[f] += 1
+    return out
+
+
+def _rows_reference(poses, scans, range_max, tracks, margin, reach) -> np.ndarray:
+    """:func:`_rows` in numpy: rows as flat (frame, rank) lists, ordered and scattered."""
+    from vopdata.schema import beam_angles
+
+    f_n, n_beams = scans.shape
     r = np.asarray(scans, np.float64)
     a = poses[:, 2:3] + beam_angles(n_beams)[None, :]  # (F, N) world-frame beam directions
     with np.errstate(invalid="ignore"):
         px, py = poses[:, 0:1] + r * np.cos(a), poses[:, 1:2] + r * np.sin(a)  # (F, N)
-    static = np.isfinite(r) & (r < range_max)  # (F, N) returns
-    # Rows as flat (frame, rank) lists, never (frames x tracks): a long recording has many
-    # tracks, each present in few frames. Rank orders a frame's rows: tracks, then beams.
+        static = np.isfinite(r) & (r < range_max) & (r <= reach)  # (F, N) returns
     n_dyn = sum(len(tr.frames) for tr in tracks)
     dyn = np.zeros((n_dyn, OBSTACLE_FIELDS))  # fields a circle does not use (yaw) are 0
     d_frame, d_rank = np.zeros(n_dyn, np.int64), np.zeros(n_dyn, np.int64)
@@ -362,7 +559,7 @@ def hindsight_obstacles(
         dyn[sl, OBS_VX], dyn[sl, OBS_VY], dyn[sl, OBS_DYNAMIC] = tr.v[:, 0], tr.v[:, 1], 1
         dyn[sl, OBS_VISIBLE] = np.nan  # not judged
         at += len(f)
-        near = np.hypot(px[f] - tr.xy[:, :1], py[f] - tr.xy[:, 1:]) <= tr.radius + cfg.static_margin
+        near = np.hypot(px[f] - tr.xy[:, :1], py[f] - tr.xy[:, 1:]) <= tr.radius + margin
         static[f] &= ~near
     fi, j = np.nonzero(static)
     st = np.zeros((len(fi), OBSTACLE_FIELDS))  # a still point: size, velocity, yaw 0
@@ -375,7 +572,7 @@ def hindsight_obstacles(
     m = int(slot.max()) + 1 if len(slot) else 1
     out = np.full((f_n, m, OBSTACLE_FIELDS), np.nan)
     out[frame, slot] = np.concatenate([dyn, st])[order]
-    return out, tracks
+    return out
 
 
 def estimated_rows(obstacles: np.ndarray) -> np.ndarray:
@@ -390,8 +587,6 @@ def estimated_rows(obstacles: np.ndarray) -> np.ndarray:
     Returns:
         (n, K, OBSTACLE_FIELDS) the dynamic rows, NaN-padded, K the most in one sample.
     """
-    from vopdata.schema import OBS_DYNAMIC
-
     dyn = obstacles[..., OBS_DYNAMIC] == 1  # (n, M); NaN padding compares False
     k = int(dyn.sum(axis=1).max()) if len(dyn) else 0
     out = np.array(obstacles[:, :k], np.float64)  # tracks come first in every sample
@@ -416,7 +611,10 @@ def provenance(cfg: HindsightConfig) -> dict[str, Any]:
 
 
 def shard_obstacles(
-    arrays: Mapping[str, np.ndarray], range_max: float, cfg: HindsightConfig | None = None
+    arrays: Mapping[str, np.ndarray],
+    range_max: float,
+    cfg: HindsightConfig | None = None,
+    reach: float = math.inf,
 ) -> np.ndarray:
     """Hindsight obstacle rows of every sample of a decoded shard (its logged ones unread).
 
@@ -427,23 +625,23 @@ def shard_obstacles(
             ``robot``).
         range_max: m, the shard's scan range limit.
         cfg: the :class:`HindsightConfig`.
+        reach: static returns farther than this from the robot are left out
+            (:func:`hindsight_obstacles`).
 
     Returns:
         (n, M, OBSTACLE_FIELDS) float64 world-frame rows in the shard's row order, NaN-padded.
     """
-    from vopdata.schema import OBSTACLE_FIELDS
-
     env = np.asarray(arrays["env"], np.int64)
     ep = np.asarray(arrays["episode"], np.int64)
     t = np.asarray(arrays["time_ns"], np.int64)
-    key = env << 32 | ep
+    scans, robot = np.asarray(arrays["scans"]), np.asarray(arrays["robot"])
+    order = np.lexsort((t, ep, env))  # one sort, then each (env, episode) run in time order
+    cuts = np.flatnonzero((np.diff(env[order]) != 0) | (np.diff(ep[order]) != 0)) + 1
     parts = []
-    for k in np.unique(key):
-        rows = np.flatnonzero(key == k)
-        rows = rows[np.argsort(t[rows], kind="stable")]
-        ob, _ = hindsight_obstacles(t[rows], np.asarray(arrays["scans"])[rows],
-                                    np.asarray(arrays["robot"])[rows], range_max, cfg)  # fmt: skip
-        parts.append((rows, ob))
+    for rows in np.split(order, cuts):
+        if len(rows):
+            ob, _ = hindsight_obstacles(t[rows], scans[rows], robot[rows], range_max, cfg, reach)
+            parts.append((rows, ob))
     m = max((ob.shape[1] for _, ob in parts), default=1)
     out = np.full((len(t), m, OBSTACLE_FIELDS), np.nan)
     for rows, ob in parts:
