@@ -148,7 +148,7 @@ def test_label_hindsight_through_the_cli_with_and_without_obstacle_states(tmp_pa
     assert got["iou"] > 0.99
     sets = json.loads((sim / "manifest.json").read_text())["label_sets"]
     assert sets[f"{cid}_hindsight"]["source"] == "hindsight"
-    assert sets[f"{cid}_hindsight"]["parameters"]["gate_m"] == 0.5
+    assert sets[f"{cid}_hindsight"]["parameters"]["gate_m"] == 0.1
     assert "source" not in sets[cid]
 
 
@@ -190,7 +190,7 @@ def test_hindsight_estimates_are_written_apart_from_the_truth_and_read_back(tmp_
     est = read_estimates(shard)
     assert est.label_set == cid and est.unmatched == 0
     assert est.provenance["source"] == "hindsight"
-    assert est.provenance["parameters"]["gate_m"] == 0.5
+    assert est.provenance["parameters"]["gate_m"] == 0.1
     a = load_samples(sim, cache=False)
     want = estimated_rows(shard_obstacles({"env": a.env, "episode": a.episode, "time_ns":
                                            a.time_ns, "scans": a.scans, "robot": a.robot}, 10.0))  # fmt: skip
@@ -340,3 +340,23 @@ def test_still_points_beyond_the_label_s_reach_change_no_label():
     assert static.sum() > 10 * FRAMES and near.shape[1] < every.shape[1]  # the post is left out
     np.testing.assert_array_equal(labels_from_records(robot, near, config),
                                   labels_from_records(robot, every, config))  # fmt: skip
+
+
+def test_static_structure_is_cut_out_before_detection_when_asked():
+    from vopdata.labels.hindsight import _static_returns
+
+    time_ns, scans, robot, truth = _scene()
+    t_s = (time_ns - time_ns[0]) * 1e-9
+    poses = robot[:, :3].astype(np.float64)
+    still = _static_returns(poses, scans.astype(np.float64), t_s, 10.0, 0.05, 1.0)
+    a = beam_angles(360)[None, :]
+    with np.errstate(invalid="ignore"):  # no return (+inf) along an axis
+        px, py = scans * np.cos(a), scans * np.sin(a)
+    on_post = np.isfinite(scans) & (np.hypot(px - POST[0], py - POST[1]) < POST[2] + 0.01)
+    on_person = np.isfinite(scans) & ~on_post
+    assert on_post.sum() > 10 * FRAMES and on_person.sum() > 10 * FRAMES
+    assert still[on_post].all()  # seen for 3 s: structure
+    assert still[on_person].mean() < 0.05  # walking past at 1 m/s: no cell holds it 1 s
+    # The tracker on the cut scans finds the same person.
+    rows, tracks = hindsight_obstacles(time_ns, scans, robot, 10.0, HindsightConfig(static_s=1.0))
+    assert len(tracks) == 1 and abs(np.median(tracks[0].v[:, 0]) - PERSON[2]) < 0.05

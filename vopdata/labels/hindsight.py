@@ -6,7 +6,9 @@ frames before it. Offline the whole episode is there, so each moving obstacle is
 
 1. **Detect**: every scan is cut into clusters at range jumps and a circle is fitted to each
    small cluster (baseline 2's detection step, :func:`~vopdata.detect.cluster_scan`,
-   compiled and batched), moved into the world frame by the robot pose of its frame.
+   compiled and batched, with finer jumps), moved into the world frame by the robot pose of its
+   frame. Optionally (``static_s`` > 0) the returns in world cells hit for ``static_s`` seconds
+   over the episode are cut out first, so moving clusters never touch static structure.
 2. **Associate** over the episode, frame by frame: each live track's constant-velocity
    prediction takes its nearest detection within ``gate_m`` (greedy, nearest pairs first); an
    unmatched detection starts a track; a track unmatched for ``max_miss_s`` ends.
@@ -15,8 +17,8 @@ frames before it. Offline the whole episode is there, so each moving obstacle is
    ``meas_sigma``) over every frame of its span (frames without a detection are predicted) and
    smoothed backward by Rauch-Tung-Striebel: position and velocity at every frame of its span,
    the radius the median fitted radius.
-4. **Static structure**: a track whose median smoothed speed is below ``moving_speed`` is not an
-   obstacle of its own; the static world is the scan's returns, kept as static points (CIRCLE of
+4. **Static structure**: a track whose median smoothed speed is below ``moving_speed``, or that
+   ends less than ``min_travel`` from where it began, is not an obstacle of its own; the static world is the scan's returns, kept as static points (CIRCLE of
    diameter 0, as ``vopdata collect bag`` does) wherever they lie farther than ``radius +
    static_margin`` from every moving track of that frame.
 
@@ -70,7 +72,9 @@ SUFFIX = "_hindsight"  # a hindsight label set's id: the label config's id and t
 def _cluster_config() -> ClusterTrackConfig:
     from vopdata.detect import ClusterTrackConfig
 
-    return ClusterTrackConfig()
+    # Finer range jumps than baseline 2's (0.2 m + 5 %): people walking close to one another
+    # or to a post stay clusters of their own (tuned on held-out dev sets, docs/labels.md).
+    return ClusterTrackConfig(jump_abs=0.1, jump_rel=0.03)
 
 
 @dataclass(frozen=True)
@@ -85,24 +89,34 @@ class HindsightConfig:
         accel_sigma: white-acceleration noise of the constant-velocity model, m/s^2.
         meas_sigma: detection noise of a fitted circle's centre, m.
         static_margin: returns this close to a moving track's circle are that obstacle, m.
+        static_s: a world cell (``static_cell`` m square) whose returns add up to this long
+            over the episode (s) is static structure: its returns are cut from the scans
+            before detection, so a person passing a wall is a cluster of their own. 0: off.
+        static_cell: side of those cells, m (a return is static when its cell or one of the
+            8 around it is).
+        min_travel: a moving obstacle's smoothed track also ends at least this far from where
+            it began, m (a piece of wall or a fidgeting leg wanders, but goes nowhere).
         cluster: baseline 2's :class:`~vopdata.detect.ClusterTrackConfig` (the
             detection step's jumps, cluster sizes and radius bounds).
     """
 
-    gate_m: float = 0.5
+    gate_m: float = 0.1
     max_miss_s: float = 0.5
     min_frames: int = 5
     moving_speed: float = 0.2
-    accel_sigma: float = 2.0
+    accel_sigma: float = 1.0
     meas_sigma: float = 0.05
     static_margin: float = 0.1
+    static_s: float = 0.0
+    static_cell: float = 0.05
+    min_travel: float = 0.5
     cluster: ClusterTrackConfig = field(default_factory=_cluster_config)
 
     def __post_init__(self) -> None:
-        for name in ("gate_m", "max_miss_s", "accel_sigma", "meas_sigma"):
+        for name in ("gate_m", "max_miss_s", "accel_sigma", "meas_sigma", "static_cell"):
             if not getattr(self, name) > 0:
                 raise ConfigError(f"HindsightConfig.{name} must be > 0, got {getattr(self, name)}")
-        for name in ("moving_speed", "static_margin"):
+        for name in ("moving_speed", "static_margin", "static_s", "min_travel"):
             if not getattr(self, name) >= 0:
                 raise ConfigError(f"HindsightConfig.{name} must be >= 0, got {getattr(self, name)}")
         if self.min_frames < 2:
@@ -461,9 +475,68 @@ def hindsight_obstacles(
     time_ns = np.asarray(time_ns, np.int64)
     t_s = (time_ns - time_ns[0]).astype(np.float64) * 1e-9
     poses = np.asarray(robot, np.float64)[:, [ROBOT_X, ROBOT_Y, ROBOT_YAW]]
-    dets = _detect(scans, poses, range_max, cfg)
-    tracks = [t for t in track_detections(t_s, dets, cfg) if t.speed >= cfg.moving_speed]
+    seen = scans
+    if cfg.static_s > 0:  # static structure cut out: +inf is "no return" to the detector
+        still = _static_returns(poses, np.ascontiguousarray(scans, np.float64), t_s,
+                                float(range_max), cfg.static_cell, cfg.static_s)  # fmt: skip
+        seen = np.where(still, np.inf, scans)
+    dets = _detect(seen, poses, range_max, cfg)
+    tracks = [t for t in track_detections(t_s, dets, cfg) if t.speed >= cfg.moving_speed
+              and math.dist(t.xy[0], t.xy[-1]) >= cfg.min_travel]  # fmt: skip
     return _rows(poses, scans, range_max, tracks, cfg.static_margin, reach), tracks
+
+
+@numba.njit(cache=True)
+def _static_returns(poses, r, t_s, range_max, cell, static_s):  # pragma: no cover - compiled
+    """(F, N) bool: returns in world cells hit for ``static_s`` seconds or more in all.
+
+    Each frame counts its duration (to the next frame, at most 0.2 s) once per cell it hits;
+    a return is static when its cell or one of the 8 around it reaches ``static_s``. A person
+    standing still that long becomes structure too (right geometry, no motion).
+    """
+    f_n, n_beams = r.shape
+    ang = -np.pi + np.arange(n_beams) * (2.0 * np.pi / n_beams)  # schema.beam_angles
+    cos_b, sin_b = np.cos(ang), np.sin(ang)
+    ix, iy = np.zeros((f_n, n_beams), np.int64), np.zeros((f_n, n_beams), np.int64)
+    ok = np.zeros((f_n, n_beams), np.bool_)
+    x0, y0, x1, y1 = np.inf, np.inf, -np.inf, -np.inf
+    for f in range(f_n):
+        c, s = np.cos(poses[f, 2]), np.sin(poses[f, 2])
+        for j in range(n_beams):
+            if np.isfinite(r[f, j]) and r[f, j] < range_max:
+                x = poses[f, 0] + r[f, j] * (c * cos_b[j] - s * sin_b[j])
+                y = poses[f, 1] + r[f, j] * (s * cos_b[j] + c * sin_b[j])
+                ix[f, j], iy[f, j] = int(np.floor(x / cell)), int(np.floor(y / cell))
+                ok[f, j] = True
+                x0, y0 = min(x0, ix[f, j]), min(y0, iy[f, j])
+                x1, y1 = max(x1, ix[f, j]), max(y1, iy[f, j])
+    still = np.zeros((f_n, n_beams), np.bool_)
+    if x1 < x0:
+        return still
+    nx, ny = int(x1 - x0) + 3, int(y1 - y0) + 3  # a border cell each side for the 3 x 3 look
+    if nx * ny > 50_000_000:  # a sparse, huge extent: no cell holds still returns long enough
+        return still
+    dur = np.zeros((nx, ny))
+    last = np.full((nx, ny), -1, np.int64)
+    for f in range(f_n):
+        w = min(t_s[f + 1] - t_s[f], 0.2) if f + 1 < f_n else (
+            min(t_s[f] - t_s[f - 1], 0.2) if f else 0.0)  # fmt: skip
+        for j in range(n_beams):
+            if ok[f, j]:
+                a, b = ix[f, j] - int(x0) + 1, iy[f, j] - int(y0) + 1
+                if last[a, b] != f:
+                    last[a, b] = f
+                    dur[a, b] += w
+    for f in range(f_n):
+        for j in range(n_beams):
+            if ok[f, j]:
+                a, b = ix[f, j] - int(x0) + 1, iy[f, j] - int(y0) + 1
+                m = 0.0
+                for da in range(-1, 2):
+                    for db in range(-1, 2):
+                        m = max(m, dur[a + da, b + db])
+                still[f, j] = m >= static_s
+    return still
 
 
 def _track_arrays(tracks: list[HindsightTrack]) -> tuple[np.ndarray, ...]:
