@@ -14,7 +14,7 @@ the hindsight tracking, of its labelling and of both, in samples/s, one process 
 ``--repeats`` runs after one that compiles; the load average is printed with them).
 
     python bench/bench_hindsight.py [--out /tmp/vopdata_hindsight] [--envs 4] [--steps 200]
-        [--repeats 5]
+        [--repeats 5] [--seeds 101,102]
 """
 
 from __future__ import annotations
@@ -28,11 +28,14 @@ from pathlib import Path
 import numpy as np
 
 SETS = (("training", 101, ["--initial-level", "uniform"]), ("square", 102, []))
+# The hindsight parameters were tuned on dev sets of seeds 201 (training) and 202 (square),
+# 4 envs x 500 steps; the README's table is on seeds 301 and 302 (--seeds 301,302), which no
+# tuning looked at.
 
 
 def collect(out: Path, scenario: str, seed: int, extra: list[str], envs: int, steps: int) -> Path:
     """The collection's folder, collected (and exactly labelled) unless already there."""
-    d = out / scenario
+    d = out / f"{scenario}_{seed}"
     if not (d / "manifest.json").is_file():
         cmd = ["vopdata", "collect", "sim", "--scenario", scenario, "--out", str(d), "--shards",
                "1", "--envs", str(envs), "--steps", str(steps), "--seed", str(seed), "--quiet",
@@ -77,11 +80,14 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--envs", type=int, default=4)
     p.add_argument("--steps", type=int, default=200)
     p.add_argument("--repeats", type=int, default=5, help="timed runs per set (median)")
+    p.add_argument("--seeds", default="101,102", help="the training and square sets' seeds")
     args = p.parse_args(argv)
+    seeds = [int(x) for x in args.seeds.split(",")]
+    sets = [(name, seed, extra) for (name, _, extra), seed in zip(SETS, seeds, strict=True)]
     print("| set | labels | IoU | MSE | FS | FU | IoU moving | samples (moving) |")
     print("| --- | --- | --- | --- | --- | --- | --- | --- |")
     speed = []
-    for scenario, seed, extra in SETS:
+    for scenario, seed, extra in sets:
         d = collect(args.out, scenario, seed, extra, args.envs, args.steps)
         a = load_samples(d, history=5, cache=False)
         ((cid, gt),) = a.labels.items()

@@ -92,8 +92,10 @@ def test_hindsight_labels_are_close_to_the_exact_labels():
 
 
 def test_bad_parameters_are_named():
-    with pytest.raises(ConfigError, match="HindsightConfig.gate_m must be > 0, got 0"):
-        HindsightConfig(gate_m=0)
+    with pytest.raises(ConfigError, match="HindsightConfig.gate_m must be >= 0, got -1"):
+        HindsightConfig(gate_m=-1)
+    with pytest.raises(ConfigError, match="gate_m \\+ gate_speed must be > 0"):
+        HindsightConfig(gate_speed=0)
     with pytest.raises(ConfigError, match="min_frames must be >= 2"):
         HindsightConfig(min_frames=1)
 
@@ -148,7 +150,7 @@ def test_label_hindsight_through_the_cli_with_and_without_obstacle_states(tmp_pa
     assert got["iou"] > 0.99
     sets = json.loads((sim / "manifest.json").read_text())["label_sets"]
     assert sets[f"{cid}_hindsight"]["source"] == "hindsight"
-    assert sets[f"{cid}_hindsight"]["parameters"]["gate_m"] == 0.1
+    assert sets[f"{cid}_hindsight"]["parameters"]["gate_speed"] == 5.0
     assert "source" not in sets[cid]
 
 
@@ -190,7 +192,7 @@ def test_hindsight_estimates_are_written_apart_from_the_truth_and_read_back(tmp_
     est = read_estimates(shard)
     assert est.label_set == cid and est.unmatched == 0
     assert est.provenance["source"] == "hindsight"
-    assert est.provenance["parameters"]["gate_m"] == 0.1
+    assert est.provenance["parameters"]["gate_speed"] == 5.0
     a = load_samples(sim, cache=False)
     want = estimated_rows(shard_obstacles({"env": a.env, "episode": a.episode, "time_ns":
                                            a.time_ns, "scans": a.scans, "robot": a.robot}, 10.0))  # fmt: skip
@@ -287,7 +289,7 @@ def test_the_compiled_association_equals_the_reference():
 
     for seed in (5, 6, 7):
         t_s, dets = _random_detections(seed)
-        for cfg in (HindsightConfig(), HindsightConfig(gate_m=0.2, max_miss_s=0.1)):
+        for cfg in (HindsightConfig(), HindsightConfig(gate_m=0.2, gate_speed=0, max_miss_s=0.1)):
             ref = _associate_reference(t_s, dets, cfg)
             fast = _associate(t_s, dets, cfg)
             assert len(fast) == len(ref) > 9

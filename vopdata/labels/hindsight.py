@@ -82,7 +82,10 @@ class HindsightConfig:
     """Parameters of the hindsight tracker (recorded with what it produces).
 
     Attributes:
-        gate_m: association gate around a track's predicted position, m.
+        gate_m: association gate around a track's predicted position, m, plus
+            ``gate_speed`` times the frame period.
+        gate_speed: m/s, see ``gate_m``. The default gate is all of this kind, so it fits the
+            frame rate: 0.1 m at the sim's 50 Hz, 0.5 m at a 10 Hz LiDAR.
         max_miss_s: a track unmatched this long ends, s.
         min_frames: tracks with fewer detections are clutter (their returns stay static points).
         moving_speed: median smoothed speed above which a track is a moving obstacle, m/s.
@@ -100,7 +103,8 @@ class HindsightConfig:
             detection step's jumps, cluster sizes and radius bounds).
     """
 
-    gate_m: float = 0.1
+    gate_m: float = 0.0
+    gate_speed: float = 5.0
     max_miss_s: float = 0.5
     min_frames: int = 5
     moving_speed: float = 0.2
@@ -113,12 +117,15 @@ class HindsightConfig:
     cluster: ClusterTrackConfig = field(default_factory=_cluster_config)
 
     def __post_init__(self) -> None:
-        for name in ("gate_m", "max_miss_s", "accel_sigma", "meas_sigma", "static_cell"):
+        for name in ("max_miss_s", "accel_sigma", "meas_sigma", "static_cell"):
             if not getattr(self, name) > 0:
                 raise ConfigError(f"HindsightConfig.{name} must be > 0, got {getattr(self, name)}")
-        for name in ("moving_speed", "static_margin", "static_s", "min_travel"):
+        for name in ("moving_speed", "static_margin", "static_s", "min_travel", "gate_m",
+                     "gate_speed"):  # fmt: skip
             if not getattr(self, name) >= 0:
                 raise ConfigError(f"HindsightConfig.{name} must be >= 0, got {getattr(self, name)}")
+        if not self.gate_m + self.gate_speed > 0:
+            raise ConfigError("HindsightConfig.gate_m + gate_speed must be > 0, got 0")
         if self.min_frames < 2:
             raise ConfigError(f"HindsightConfig.min_frames must be >= 2, got {self.min_frames}")
 
@@ -137,7 +144,12 @@ class HindsightTrack:
 
 @numba.njit(cache=True)
 def _associate_kernel(
-    t_s: np.ndarray, start: np.ndarray, z: np.ndarray, gate: float, max_miss: float
+    t_s: np.ndarray,
+    start: np.ndarray,
+    z: np.ndarray,
+    gate: float,
+    gate_speed: float,
+    max_miss: float,
 ) -> tuple[np.ndarray, np.ndarray]:  # pragma: no cover - compiled
     """:func:`_associate_reference` compiled. Detections of frame ``f`` are ``z[start[f]:
     start[f + 1]]`` (x, y, r). Returns each detection's track and each track's end rank (the
@@ -163,6 +175,7 @@ def _associate_kernel(
         n_live = keep
         a, b = start[f], start[f + 1]
         k = b - a
+        g = gate + gate_speed * (t - t_s[f - 1] if f else 0.0)  # the gate at this frame rate
         if n_live and k:
             # Candidate pairs within the gate, nearest first (ties: the reference's flat order).
             dist = np.empty(k * n_live)
@@ -174,7 +187,7 @@ def _associate_kernel(
                     dt = t - tl[j]
                     d = math.hypot(z[a + i, 0] - (px[j] + vx[j] * dt),
                                    z[a + i, 1] - (py[j] + vy[j] * dt))  # fmt: skip
-                    if d <= gate:
+                    if d <= g:
                         dist[m], flat[m] = d, i * n_live + q
                         m += 1
             order = np.argsort(dist[:m], kind="mergesort")
@@ -212,7 +225,8 @@ def _associate(t_s: np.ndarray, dets: list[np.ndarray], cfg: HindsightConfig) ->
     z = np.concatenate([np.asarray(d, np.float64).reshape(-1, 3) for d in dets]) if dets else (
         np.zeros((0, 3)))  # fmt: skip
     track, rank = _associate_kernel(np.ascontiguousarray(t_s, np.float64), start,
-                                    np.ascontiguousarray(z), cfg.gate_m, cfg.max_miss_s)  # fmt: skip
+                                    np.ascontiguousarray(z), cfg.gate_m, cfg.gate_speed,
+                                    cfg.max_miss_s)  # fmt: skip
     frame = np.repeat(np.arange(len(dets)), counts)
     order = np.lexsort((np.arange(len(z)), rank[track])) if len(z) else np.zeros(0, np.int64)
     obs = np.column_stack([frame, z])[order]  # (D, 4) grouped by track, frame order within
@@ -235,10 +249,11 @@ def _associate_reference(
         if live and len(z):
             pred = np.array([tr["p"] + tr["v"] * (t - tr["t"]) for tr in live])  # (L, 2)
             d = np.hypot(z[:, None, 0] - pred[None, :, 0], z[:, None, 1] - pred[None, :, 1])
+            gate = cfg.gate_m + cfg.gate_speed * (t - t_s[f - 1] if f else 0.0)
             used = np.zeros(len(live), bool)
-            for flat in np.argsort(d, axis=None).tolist():
+            for flat in np.argsort(d, axis=None, kind="stable").tolist():
                 i, j = divmod(flat, len(live))
-                if d[i, j] > cfg.gate_m:
+                if d[i, j] > gate:
                     break
                 if taken[i] or used[j]:
                     continue
