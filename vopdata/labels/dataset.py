@@ -175,13 +175,14 @@ def label_dataset(
     for s in shards:  # temp files of a killed relabel; the shards themselves are intact
         for stale in Path(s).parent.glob(Path(s).name + ".tmp*"):
             stale.unlink(missing_ok=True)
-    bar = tqdm(total=len(shards), desc=f"label {config.config_id}", disable=not progress)
-    done: dict[str, ShardLabelResult] = {}
     configs = {config.config_id: config.to_dict()}
     if hindsight is not None:
         from vopdata.labels.hindsight import hindsight_meta, provenance
 
         configs = {hindsight_meta(config).config_id: {**config.to_dict(), **provenance(hindsight)}}
+    (set_id,) = configs
+    bar = tqdm(total=len(shards), desc=f"label {set_id}", disable=not progress)
+    done: dict[str, ShardLabelResult] = {}
 
     def finished(r: ShardLabelResult) -> None:
         # Each rewritten shard is recorded at once: a run stopped later (Ctrl-C, a crash)
