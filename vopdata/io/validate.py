@@ -118,6 +118,7 @@ def _check_estimates(name: str, raw, cols) -> list[str]:
         OBS_VY,
         OBS_X,
         OBS_Y,
+        ObstacleKind,
         parse_topic,
     )
 
@@ -136,7 +137,7 @@ def _check_estimates(name: str, raw, cols) -> list[str]:
         row = ~np.isnan(o[..., OBS_X])
         state = o[..., [OBS_X, OBS_Y, OBS_VX, OBS_VY, OBS_SIZE_X]][row]
         bad = ~np.isfinite(state).all(axis=1) | (state[:, 4] <= 0)
-        bad |= (o[..., OBS_DYNAMIC][row] != 1) | (o[..., OBS_KIND][row] != 0)
+        bad |= (o[..., OBS_DYNAMIC][row] != 1) | (o[..., OBS_KIND][row] != ObstacleKind.CIRCLE)
         if bad.any():
             out.append(f"{name}: {kind}: {int(bad.sum())} rows are not moving circles with "
                        "finite position, velocity and size > 0")  # fmt: skip
