@@ -407,7 +407,14 @@ def track_detections(t_s: np.ndarray, dets: list[np.ndarray],
 
 
 @numba.njit(cache=True)
-def _smooth_kernel(t_s, obs, starts, accel_var, meas_var, v_var):  # pragma: no cover - compiled
+def _smooth_kernel(
+    t_s: np.ndarray,
+    obs: np.ndarray,
+    starts: np.ndarray,
+    accel_var: float,
+    meas_var: float,
+    v_var: float,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:  # pragma: no cover
     """:func:`_smooth` of every chain at once: chain ``k`` is ``obs[starts[k]:starts[k + 1]]``
     (frame, x, y, r rows in frame order). Returns span offsets, frames, (x, y, vx, vy) per
     frame of each span, and each track's median radius."""
@@ -502,7 +509,14 @@ def hindsight_obstacles(
 
 
 @numba.njit(cache=True)
-def _static_returns(poses, r, t_s, range_max, cell, static_s):  # pragma: no cover - compiled
+def _static_returns(
+    poses: np.ndarray,
+    r: np.ndarray,
+    t_s: np.ndarray,
+    range_max: float,
+    cell: float,
+    static_s: float,
+) -> np.ndarray:  # pragma: no cover - compiled
     """(F, N) bool: returns in world cells hit for ``static_s`` seconds or more in all.
 
     Each frame counts its duration (to the next frame, at most 0.2 s) once per cell it hits;
@@ -564,7 +578,14 @@ def _track_arrays(tracks: list[HindsightTrack]) -> tuple[np.ndarray, ...]:
     return frame, k, np.ascontiguousarray(state), np.array([tr.radius for tr in tracks])
 
 
-def _rows(poses, scans, range_max, tracks, margin, reach) -> np.ndarray:
+def _rows(
+    poses: np.ndarray,
+    scans: np.ndarray,
+    range_max: float,
+    tracks: list[HindsightTrack],
+    margin: float,
+    reach: float,
+) -> np.ndarray:
     """The episode's obstacle rows (compiled; :func:`_rows_reference` is its plain version)."""
     frame, k, state, radius = _track_arrays(tracks)
     return _rows_kernel(np.ascontiguousarray(poses), np.ascontiguousarray(scans, np.float64),
@@ -573,7 +594,15 @@ def _rows(poses, scans, range_max, tracks, margin, reach) -> np.ndarray:
 
 @numba.njit(cache=True)
 def _rows_kernel(
-    poses, r, range_max, frame, k, state, radius, margin, reach
+    poses: np.ndarray,
+    r: np.ndarray,
+    range_max: float,
+    frame: np.ndarray,
+    k: np.ndarray,
+    state: np.ndarray,
+    radius: np.ndarray,
+    margin: float,
+    reach: float,
 ) -> np.ndarray:  # pragma: no cover - compiled
     """Rows per frame: the tracks in track order, then the static returns in beam order."""
     f_n, n_beams = r.shape
@@ -624,7 +653,14 @@ def _rows_kernel(
     return out
 
 
-def _rows_reference(poses, scans, range_max, tracks, margin, reach) -> np.ndarray:
+def _rows_reference(
+    poses: np.ndarray,
+    scans: np.ndarray,
+    range_max: float,
+    tracks: list[HindsightTrack],
+    margin: float,
+    reach: float,
+) -> np.ndarray:
     """:func:`_rows` in numpy: rows as flat (frame, rank) lists, ordered and scattered."""
     from vopdata.schema import beam_angles
 
