@@ -16,6 +16,7 @@ from vopdata.records import ScanGeometry, StepBatch
 from vopdata.schema import (
     OBS_ID,
     OBS_KIND,
+    OBS_OBJECT,
     OBS_SIZE_X,
     OBS_VX,
     OBS_VY,
@@ -40,8 +41,9 @@ def synthetic_batch(rng, step: int, envs: int, beams: int, m: int, episode_len: 
     obs[:, :k, 7:9] = rng.uniform(-1, 1, (envs, k, 2))
     obs[:, :k, 9] = 1
     obs[:, :k, 10] = 1.0
+    obs[:, :k, OBS_OBJECT] = np.arange(k)  # one-piece obstacles: their own object
     if m:
-        obs[:, m - 1] = [99, ObstacleKind.SEGMENT, 0.0, 2.5, 0.0, 10.0, 0.0, 0, 0, 0, 1.0]
+        obs[:, m - 1] = [99, ObstacleKind.SEGMENT, 0.0, 2.5, 0.0, 10.0, 0.0, 0, 0, 0, 1.0, 99]
     return StepBatch(
         time_ns=step * 20_000_000,
         env_ids=np.arange(envs),

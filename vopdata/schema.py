@@ -45,6 +45,7 @@ __all__ = [
     "OBS_DYNAMIC",
     "OBS_ID",
     "OBS_KIND",
+    "OBS_OBJECT",
     "OBS_SIZE_X",
     "OBS_SIZE_Y",
     "OBS_VISIBLE",
@@ -70,6 +71,7 @@ __all__ = [
     "TOPIC_RE",
     "Termination",
     "TopicParts",
+    "UPGRADES",
     "Version",
     "beam_angles",
     "check_readable",
@@ -79,9 +81,11 @@ __all__ = [
     "fov_beam_mask",
     "migrate",
     "msg_text",
+    "object_rows",
     "parse_scan_fov",
     "parse_topic",
     "register_migration",
+    "register_upgrade",
     "ros2msg_schema",
     "topic",
     "typestore",
@@ -226,13 +230,33 @@ class Termination(IntEnum):
 # Column layout of an obstacle row, shape (..., M, OBSTACLE_FIELDS); an all-NaN row is absent.
 OBS_ID, OBS_KIND, OBS_X, OBS_Y, OBS_YAW, OBS_SIZE_X, OBS_SIZE_Y = range(7)
 OBS_VX, OBS_VY, OBS_DYNAMIC, OBS_VISIBLE = range(7, 11)
-OBSTACLE_FIELDS = 11
+# The id of the object the row is a part of (since 1.3.0): its object's first row's id, so a
+# one-piece obstacle has OBS_OBJECT == OBS_ID and a mesh's POLYGON pieces share one. A producer
+# may leave it NaN for "its own object"; the shard writer then stores the row's id.
+OBS_OBJECT = 11
+OBSTACLE_FIELDS = 12
 # Column -> field of ``vopdata_msgs/msg/Obstacle``, for the shard writer and reader alike.
 OBSTACLE_MSG_FIELDS = {
     OBS_ID: "id", OBS_KIND: "kind", OBS_X: "x", OBS_Y: "y", OBS_YAW: "yaw",
     OBS_SIZE_X: "size_x", OBS_SIZE_Y: "size_y", OBS_VX: "vx", OBS_VY: "vy",
-    OBS_DYNAMIC: "dynamic", OBS_VISIBLE: "visible_fraction",
+    OBS_DYNAMIC: "dynamic", OBS_VISIBLE: "visible_fraction", OBS_OBJECT: "object_id",
 }  # fmt: skip
+
+
+def object_rows(obstacles: np.ndarray) -> np.ndarray:
+    """(..., M) int64: per row, the index along M of its object's first row (its own index for
+    a one-piece obstacle); -1 for absent rows and for rows whose object is not in the message.
+
+    Args:
+        obstacles: (..., M, OBSTACLE_FIELDS) rows of one message per leading index.
+    """
+    ob = np.asarray(obstacles)
+    ids, objs = ob[..., OBS_ID], ob[..., OBS_OBJECT]  # (..., M)
+    same = (objs[..., :, None] == ids[..., None, :]) & ~np.isnan(ob[..., None, :, OBS_X])
+    first = np.argmax(same, axis=-1)  # (..., M) the first row whose id is the object's
+    ok = same.any(axis=-1) & ~np.isnan(ob[..., OBS_X])
+    return np.where(ok, first, -1).astype(np.int64)
+
 
 # Column layout of a robot state row: world-frame pose and world-frame velocity.
 ROBOT_X, ROBOT_Y, ROBOT_YAW, ROBOT_VX, ROBOT_VY, ROBOT_WZ = range(6)
@@ -298,16 +322,29 @@ def _full_name(pkg: str, typ: str) -> str:
     return typ if b.startswith("msg/") else f"{a}/msg/{b}"
 
 
-def fields(msgtype: str) -> list[tuple[str, str]]:
+_SINCE = re.compile(r"#\s*since (\d+\.\d+\.\d+)")
+
+
+def fields(msgtype: str, version: Version | None = None) -> list[tuple[str, str]]:
     """The (type, name) pairs of a message definition, constants and comments dropped.
 
     Types are normalised: nested types to ``pkg/msg/Type``, arrays keep their ``[]``/``[N]``.
+
+    Args:
+        msgtype: ``pkg/msg/Name``.
+        version: the definition as written under this schema version: a field whose line ends
+            in ``# since X.Y.Z`` with X.Y.Z newer than it is left out (minor versions only
+            append fields). None: the current definition.
     """
     pkg = msgtype.split("/")[0]
     out = []
     for raw in msg_text(msgtype).splitlines():
-        line = raw.split("#", 1)[0].strip()
+        line, _, comment = raw.partition("#")
+        line = line.strip()
         if not line or "=" in line:
+            continue
+        since = _SINCE.match("#" + comment) if comment else None
+        if version is not None and since and Version.parse(since.group(1)) > version:
             continue
         typ, name = line.split()[:2]
         match = re.fullmatch(r"([\w/]+)(\[\d*\])?", typ)
@@ -396,8 +433,37 @@ def check_readable(version: Version, source: str) -> None:
         )
 
 
+# An upgrade fills in, for a shard written before minor version ``since`` of the current major,
+# the decoded columns of the fields ``since`` added (its messages decode without them).
+UPGRADES: dict[Version, Migration] = {}
+
+
+def register_upgrade(since: str) -> Callable[[Migration], Migration]:
+    """Decorator registering the column upgrade of shards older than version ``since``."""
+
+    def deco(fn: Migration) -> Migration:
+        UPGRADES[Version.parse(since)] = fn
+        return fn
+
+    return deco
+
+
 def migrate(columns: dict[str, Any], version: Version) -> dict[str, Any]:
-    """Apply the registered migrations from ``version.major`` up to the current major."""
+    """Apply the registered migrations from ``version.major`` up to the current major, then
+    the upgrades of every minor version newer than ``version``, oldest first."""
     for major in range(version.major, SCHEMA_VERSION.major):
         columns = MIGRATIONS[major](columns)
+    for since in sorted(UPGRADES):
+        if version < since <= SCHEMA_VERSION:
+            columns = UPGRADES[since](columns)
     return columns
+
+
+@register_upgrade("1.3.0")
+def _one_object_per_row(columns: dict[str, Any]) -> dict[str, Any]:
+    """Before 1.3.0 no row named its object: each row (a mesh's piece too) is its own."""
+    if "obstacles" not in columns:
+        return columns
+    ob = np.array(columns["obstacles"])  # a copy: cached columns may be read-only
+    ob[..., OBS_OBJECT] = ob[..., OBS_ID]  # NaN stays NaN on absent rows
+    return dict(columns, obstacles=ob)

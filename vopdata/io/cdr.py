@@ -76,8 +76,11 @@ def _align(pos: int, n: int) -> int:
 class _Walker:
     """Walks a message definition, laying out fields; lengths come from ``length(path, pos)``."""
 
-    def __init__(self, length: Callable[[str, int], int]) -> None:
+    def __init__(
+        self, length: Callable[[str, int], int], version: schema.Version | None = None
+    ) -> None:
         self.length = length
+        self.version = version  # lay out the definitions as written under this schema version
         self.leaves: dict[str, list[Any]] = {}
         self.lengths: list[tuple[str, int]] = []
         self.element_prefixes: set[str] = set()
@@ -87,7 +90,7 @@ class _Walker:
         entry[1].append(pos)
 
     def walk(self, msgtype: str, pos: int, prefix: str, generic: str) -> int:
-        for typ, fname in schema.fields(msgtype):
+        for typ, fname in schema.fields(msgtype, self.version):
             path, gpath = f"{prefix}{fname}", f"{generic}{fname}"
             base, arr = (typ.split("[", 1) + [""])[:2]
             if not arr:
@@ -143,8 +146,12 @@ def _finish(msgtype: str, walker: _Walker, end: int) -> Layout:
     return Layout(msgtype, 4 + end, leaves, tuple(walker.lengths))
 
 
-def layout_of_message(msgtype: str, data: bytes) -> Layout:
-    """The layout of one serialised message, reading its lengths from the bytes."""
+def layout_of_message(msgtype: str, data: bytes, version: schema.Version | None = None) -> Layout:
+    """The layout of one serialised message, reading its lengths from the bytes.
+
+    ``version``: the schema version the message was written under (None: the current one);
+    fields added after it (``# since`` in the ``.msg``) are not in its bytes.
+    """
     if data[:4] != CDR_LE_HEADER:
         raise CdrError(f"data: not little-endian CDR (header {data[:4].hex()})")
     body = memoryview(data)[4:]
@@ -157,7 +164,7 @@ def layout_of_message(msgtype: str, data: bytes) -> Layout:
                            f"{len(data)}-byte message")  # fmt: skip
         return n
 
-    w = _Walker(length)
+    w = _Walker(length, version)
     layout = _finish(msgtype, w, w.walk(msgtype, 0, "", ""))
     if layout.size > len(data):  # decoding would read past the message
         raise CdrError(f"a {layout.size}-byte layout in a {len(data)}-byte message")

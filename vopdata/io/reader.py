@@ -22,6 +22,7 @@ from vopdata.errors import (
     DamagedDataError,
     DamagedShardError,
     DatasetError,
+    SchemaVersionError,
     ShardError,
 )
 from vopdata.io import cdr
@@ -55,7 +56,7 @@ __all__ = [
     "load_shard",
 ]
 
-CACHE_VERSION = 3  # 3: scan_fov and sample_period_ns (schema 1.2.0)
+CACHE_VERSION = 4  # 3: scan_fov and sample_period_ns (schema 1.2.0); 4: OBS_OBJECT (1.3.0)
 
 
 @dataclass(frozen=True)
@@ -75,8 +76,13 @@ class ShardColumns:
     sample_period_ns: int | None = None  # as the metadata records it (1.2.0); None: not recorded
 
 
-def decode_messages(raw: RawMessages, msgtype: str, rows: np.ndarray) -> dict[str, np.ndarray]:
+def decode_messages(
+    raw: RawMessages, msgtype: str, rows: np.ndarray, version: schema.Version | None = None
+) -> dict[str, np.ndarray]:
     """Decode messages ``rows`` (indices into ``raw``) of one type into columns.
+
+    ``version``: the shard's schema version; an older one's messages lack the fields added
+    since (``# since`` in the ``.msg``), which are then absent from the columns.
 
     Rows are grouped by payload size; each group decodes vectorised, and rows whose lengths
     differ from their group's first row are re-grouped under their own layout.
@@ -92,7 +98,7 @@ def decode_messages(raw: RawMessages, msgtype: str, rows: np.ndarray) -> dict[st
         todo = np.flatnonzero(lengths == size)
         while todo.size:
             try:
-                layout = cdr.layout_of_message(msgtype, raw.payload(rows[todo[0]]))
+                layout = cdr.layout_of_message(msgtype, raw.payload(rows[todo[0]]), version)
             except cdr.CdrError as exc:  # its chunk passed its CRC: damage outside chunks
                 raise ShardError(f"{raw.path}: a {msgtype} message is malformed ({exc}); the "
                                  "shard is damaged: re-collect it") from None  # fmt: skip
@@ -138,6 +144,11 @@ def decode_shard(path: str | os.PathLike[str], raw: RawMessages | None = None) -
     path = Path(path)
     raw = open_raw(path) if raw is None else raw
     meta = raw.metadata[METADATA_NAME]
+    version = schema.Version.parse(meta["schema_version"])
+    # Older shards' messages are laid out as their version defined them (``# since``).
+    written = version if version < schema.SCHEMA_VERSION else None
+    if version > schema.SCHEMA_VERSION:
+        _check_newer_minor(path, raw, version)
     geometry = ScanGeometry(**json.loads(meta.get("geometry", "{}") or "{}"))
     try:
         scan_fov = schema.parse_scan_fov(meta)
@@ -176,7 +187,7 @@ def decode_shard(path: str | os.PathLike[str], raw: RawMessages | None = None) -
     env = msg_env[scan_rows]
     t = raw.log_time_ns[scan_rows]
     n = len(scan_rows)
-    sc = decode_messages(raw, schema.SCAN, scan_rows)
+    sc = decode_messages(raw, schema.SCAN, scan_rows, written)
     arrays: dict[str, np.ndarray] = {
         "time_ns": t.astype(np.int64),
         "env": env.astype(np.int32),
@@ -194,7 +205,7 @@ def decode_shard(path: str | os.PathLike[str], raw: RawMessages | None = None) -
     robot = np.full((n, ROBOT_FIELDS), np.nan, np.float32)
     command = np.full((n, 3), np.nan, np.float32)
     if len(rows):
-        rc = decode_messages(raw, schema.ROBOT, rows)
+        rc = decode_messages(raw, schema.ROBOT, rows, written)
         robot[at] = np.stack([rc[k] for k in ROBOT_MSG_FIELDS], axis=1)
         command[at] = np.stack([rc[k] for k in COMMAND_MSG_FIELDS], axis=1)
     arrays["robot"], arrays["command"] = robot, command
@@ -209,7 +220,7 @@ def decode_shard(path: str | os.PathLike[str], raw: RawMessages | None = None) -
     scen_index = np.zeros(n, np.int16)
     names: tuple[str, ...] = (meta.get("scenario", ""),)
     if len(rows):
-        ic = decode_messages(raw, schema.INFO, rows)
+        ic = decode_messages(raw, schema.INFO, rows, written)
         episode[at] = ic["episode_id"].astype(np.int64)
         step[at] = ic["step"]
         level[at] = ic["curriculum_level"]
@@ -230,7 +241,7 @@ def decode_shard(path: str | os.PathLike[str], raw: RawMessages | None = None) -
     has_obstacles = "obstacles" in by_kind
     if has_obstacles:
         rows, at = match("obstacles")
-        oc = decode_messages(raw, schema.OBSTACLES, rows)
+        oc = decode_messages(raw, schema.OBSTACLES, rows, written)
         m = oc["obstacles.x"].shape[1] if "obstacles.x" in oc else 0
         full = _covers_all(at, n)
         obs = np.empty((n, m, OBSTACLE_FIELDS), np.float32)
@@ -240,12 +251,15 @@ def decode_shard(path: str | os.PathLike[str], raw: RawMessages | None = None) -
             count = oc["obstacles#len"].astype(np.int64)
             valid = np.arange(m)[None, :] < count[:, None]  # (n_msgs, m)
             for col, name in OBSTACLE_MSG_FIELDS.items():
+                if f"obstacles.{name}" not in oc:  # a field added since (filled by migrate)
+                    obs[:, :, col] = np.nan
+                    continue
                 v = oc[f"obstacles.{name}"].astype(np.float32)
                 obs[at, :, col] = np.where(valid, v, np.nan)
         arrays["obstacles"] = obs
         if "footprints" in by_kind:  # POLYGON rows' vertices (since 1.2.0)
             rows, at = match("footprints")
-            fc = decode_messages(raw, schema.FOOTPRINTS, rows)
+            fc = decode_messages(raw, schema.FOOTPRINTS, rows, written)
             arrays["footprints"] = align_footprints(path, fc, at, obs)
 
     depth_geometry = None
@@ -260,7 +274,7 @@ def decode_shard(path: str | os.PathLike[str], raw: RawMessages | None = None) -
         rows, at = match(kind)
         if len(rows) == 0:  # its messages were all in a lost chunk
             continue
-        lc = decode_messages(raw, schema.LABEL, rows)
+        lc = decode_messages(raw, schema.LABEL, rows, written)
         d = lc["v_lo"].shape[1]
         if _covers_all(at, n):
             lab = np.stack([lc["v_lo"], lc["v_hi"]], axis=-1)  # (n, d, 2)
@@ -277,13 +291,27 @@ def decode_shard(path: str | os.PathLike[str], raw: RawMessages | None = None) -
             robot_radius=float(lc["robot_radius"][0]),
             box_model=_s(lc["box_model"][0]),
         )
-    version = schema.Version.parse(meta["schema_version"])
-    if version.major < schema.SCHEMA_VERSION.major:
+    if version < schema.SCHEMA_VERSION:
         arrays = schema.migrate(arrays, version)
     topics = tuple(sorted(ch.topic for ch in raw.channels.values()))
     return ShardColumns(arrays, label_meta, names, geometry, has_obstacles, damage,
                         meta["schema_version"], topics, depth_geometry, scan_fov,
                         period)  # fmt: skip
+
+
+def _check_newer_minor(path: Path, raw: RawMessages, version: schema.Version) -> None:
+    """Refuse a newer minor's shard whose vopdata messages differ from the ones we decode.
+
+    A newer minor may add fields; one appended to a nested message (``Obstacle``) moves the
+    bytes of every element after the first, so such a shard cannot be read with our layout.
+    """
+    for sc in raw.schemas.values():
+        if sc.name in schema.MESSAGE_TYPES and sc.name.startswith("vopdata_msgs/"):
+            if sc.data.decode("utf-8", "replace") != schema.ros2msg_schema(sc.name):
+                raise SchemaVersionError(
+                    f"{path}: written with schema {version}, whose {sc.name} differs from this "
+                    f"vopdata's schema {schema.SCHEMA_VERSION}; upgrade vopdata to read it"
+                )
 
 
 def _complete_samples(path, raw, by_kind, msg_env, scan_rows) -> tuple[np.ndarray, str]:

@@ -34,6 +34,7 @@ from vopdata.schema import (
     COMMAND_MSG_FIELDS,
     OBS_ID,
     OBS_KIND,
+    OBS_OBJECT,
     OBS_X,
     OBSTACLE_MSG_FIELDS,
     ROBOT_MSG_FIELDS,
@@ -154,15 +155,16 @@ class ShardWriter:
             ) from None
 
     # -- channels -------------------------------------------------------------------------
-    def _channel(self, env: int, kind: str, msgtype: str) -> int:
+    def _channel(self, env: int, kind: str, msgtype: str, text: bytes | None = None) -> int:
+        """The channel of a topic; ``text``: its schema's text (a copied shard's own, whose
+        messages may be of an older version), else the current one."""
         topic = schema.topic(env, kind)
         cid = self._channels.get(topic)
         if cid is None:
             sid = self._schemas.get(msgtype)
             if sid is None:
-                sid = self._writer.register_schema(
-                    name=msgtype, encoding="ros2msg", data=schema.ros2msg_schema(msgtype).encode()
-                )
+                data = text if text is not None else schema.ros2msg_schema(msgtype).encode()
+                sid = self._writer.register_schema(name=msgtype, encoding="ros2msg", data=data)
                 self._schemas[msgtype] = sid
             cid = self._writer.register_channel(topic=topic, message_encoding="cdr", schema_id=sid)
             self._channels[topic] = cid
@@ -294,7 +296,10 @@ class ShardWriter:
         # Present obstacles first, in their order; absent slots (NaN x) become zeros, which
         # integer fields can hold, and are cut off below.
         counts = np.empty(e, np.int64)
-        obs = _compact_present(obs, OBS_X, counts)  # (E, M, F)
+        obs = _compact_present(obs, OBS_X, counts)  # (E, M, F), a new array
+        # A row without an object (NaN, e.g. from a producer before 1.3.0) is its own object.
+        own = np.isnan(obs[..., OBS_OBJECT])
+        obs[..., OBS_OBJECT][own] = obs[..., OBS_ID][own]
         cols = (
             {f"obstacles.{name}": obs[..., col] for col, name in OBSTACLE_MSG_FIELDS.items()}
             if m_max
@@ -406,8 +411,8 @@ class ShardWriter:
         for cid, ch in raw.channels.items():
             t = schema.parse_topic(ch.topic)
             if t is not None and keep(ch.topic):
-                msgtype = raw.schemas[ch.schema_id].name
-                new_id[cid] = self._channel(t.env, t.kind, msgtype)
+                sc = raw.schemas[ch.schema_id]  # its text kept: the bytes are of its version
+                new_id[cid] = self._channel(t.env, t.kind, sc.name, sc.data)
         target = new_id[raw.channel]
         sel = np.flatnonzero(target >= 0)
         sel = sel[np.argsort(raw.log_time_ns[sel], kind="stable")]  # keep time order

@@ -14,3 +14,6 @@ float32 size_y
 float32 vx
 float32 vy
 float32 visible_fraction
+# The object this row is a part of: the id of its object's first row, so a one-piece
+# obstacle has object_id == id and a mesh's convex POLYGON pieces share one. Since 1.3.0.
+uint32 object_id  # since 1.3.0
