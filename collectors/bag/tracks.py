@@ -315,6 +315,7 @@ def sample_obstacles(tracks, time_ns, robot, scans, scan_valid, track_radius, st
         OBS_DYNAMIC,
         OBS_ID,
         OBS_KIND,
+        OBS_OBJECT,
         OBS_SIZE_X,
         OBS_SIZE_Y,
         OBS_VISIBLE,
@@ -366,5 +367,7 @@ def sample_obstacles(tracks, time_ns, robot, scans, scan_valid, track_radius, st
             st[:, OBS_ID], st[:, OBS_KIND] = STATIC_ID_BASE + j, ObstacleKind.CIRCLE
             st[:, OBS_X], st[:, OBS_Y], st[:, OBS_VISIBLE] = px, py, 1.0
             rows.extend(st)
-        out.append(np.array(rows, np.float64).reshape(-1, OBSTACLE_FIELDS))
+        rows_i = np.array(rows, np.float64).reshape(-1, OBSTACLE_FIELDS)
+        rows_i[:, OBS_OBJECT] = rows_i[:, OBS_ID]  # every track and point is its own object
+        out.append(rows_i)
     return out

@@ -238,7 +238,9 @@ class SimEnvs:
         if self.depth is not None:
             self._depth = self.depth.cast(self.batch, x, y, yaw)
         rows = self.obstacles.rows()
-        rows[..., OBS_VISIBLE] = self.lidar.visible(dist, gid, x, y, yaw, rows)
+        # The POLYGON rows (mesh pieces) need their vertices for their object's span.
+        fp = self.obstacles.footprints()
+        rows[..., OBS_VISIBLE] = self.lidar.visible(dist, gid, x, y, yaw, rows, fp)
         self._rows = rows
         self._robot = robot
         c, s = np.cos(yaw), np.sin(yaw)

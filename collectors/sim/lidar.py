@@ -35,7 +35,7 @@ import numpy as np
 
 from vopdata.collectors.sim.arena import RAY_GEOMGROUP, ArenaModel
 from vopdata.collectors.sim.scenario import LidarConfig
-from vopdata.schema import OBS_KIND, ObstacleKind, beam_angles
+from vopdata.schema import OBS_ID, OBS_KIND, OBS_OBJECT, OBS_X, ObstacleKind, beam_angles
 
 __all__ = ["MULTIRAY_FASTER", "Lidar", "fill_rays"]
 
@@ -153,19 +153,27 @@ class Lidar:
                        float(miss), out, vec, near)  # fmt: skip
         return out
 
-    def visible(self, dist, gid, x, y, yaw, rows) -> np.ndarray:
+    def visible(self, dist, gid, x, y, yaw, rows, footprints=None) -> np.ndarray:
         """Visible fraction (E, M) of each obstacle row: beams that hit it / beams it spans.
 
         The span is the exact angular interval the obstacle's shape covers from the sensor; an
-        obstacle entirely beyond ``range_max`` is 0 and absent rows are NaN, as are the POLYGON
-        rows of mesh pieces (one mesh geom is hit for all its pieces).
+        obstacle entirely beyond ``range_max`` is 0 and absent rows are NaN. A POLYGON row
+        carries its *object's* fraction (OBS_OBJECT): the beams that hit the object's geom (a
+        mesh is one geom for all its pieces) over the beams its pieces' union spans. POLYGON
+        rows are NaN without ``footprints``.
+
+        Args:
+            footprints: (E, M, K, 2) world-frame vertices of the POLYGON rows (NaN-padded), as
+                :meth:`ObstacleField.footprints`; None: no polygons.
         """
         out = np.full(rows.shape[:2], np.nan)
+        fp = _NO_VERTS if footprints is None else np.ascontiguousarray(footprints, np.float64)
         _visible_kernel(dist, gid, self.arena.geom_row, float(self.cfg.range_max), x, y, yaw,
-                        rows, out)  # fmt: skip
+                        rows, fp, out)  # fmt: skip
         return out
 
 
+_NO_VERTS = np.zeros((1, 1, 0, 2))  # no polygon vertices: POLYGON rows stay NaN
 _NO_RNG = np.random.default_rng(0)  # never drawn from: sigma = dropout = 0 without a stream
 
 
@@ -244,11 +252,50 @@ def _wrap(a):
 
 
 @numba.njit(cache=True)
-def _visible_kernel(dist, gid, geom_row, range_max, xs, ys, yaws, rows, out):
+def _polygon_span(vx, vy, k, ox, oy, yaw, inc, beams, cover):
+    """Mark in ``cover`` (B,) the beams of a sensor at (ox, oy, yaw) that cross the convex ccw
+    polygon ``vx[:k], vy[:k]`` (world frame); returns (inside, distance to it)."""
+    inside = True
+    near = 1e18
+    for i in range(k):
+        ax, ay = vx[i], vy[i]
+        bx, by = vx[(i + 1) % k], vy[(i + 1) % k]
+        ex, ey = bx - ax, by - ay
+        qx, qy = ox - ax, oy - ay
+        if ex * qy - ey * qx < 0.0:  # right of a ccw edge: outside
+            inside = False
+        ll = ex * ex + ey * ey
+        t = 0.0 if ll <= 0.0 else max(0.0, min(1.0, (qx * ex + qy * ey) / ll))
+        near = min(near, math.hypot(qx - t * ex, qy - t * ey))
+    if inside:
+        return True, 0.0
+    mx, my = 0.0, 0.0
+    for i in range(k):
+        mx += vx[i] / k
+        my += vy[i] / k
+    mid = _wrap(_rel_angle(mx, my, ox, oy, yaw))
+    lo, hi = 1e9, -1e9
+    for i in range(k):  # a convex polygon not holding the sensor spans less than pi
+        a = _wrap(_rel_angle(vx[i], vy[i], ox, oy, yaw) - mid)
+        lo, hi = min(lo, a), max(hi, a)
+    j0 = math.ceil((mid + lo + math.pi) / inc)
+    j1 = math.floor((mid + hi + math.pi) / inc)
+    for j in range(j0, j1 + 1):
+        cover[j % beams] = True
+    return False, near
+
+
+@numba.njit(cache=True)
+def _visible_kernel(dist, gid, geom_row, range_max, xs, ys, yaws, rows, verts, out):
     E, B = dist.shape
     M = rows.shape[1]
     inc = 2.0 * math.pi / B
     hits = np.zeros(M)
+    obj = np.full(M, -1, np.int64)  # per POLYGON row, the row of its object's first piece
+    cover = np.zeros((M, B), np.bool_)  # per object row, the beams its pieces span
+    obj_full = np.zeros(M, np.bool_)
+    obj_near = np.zeros(M)
+    obj_hits = np.zeros(M)
     for e in range(E):
         hits[:] = 0.0
         for j in range(B):
@@ -258,6 +305,35 @@ def _visible_kernel(dist, gid, geom_row, range_max, xs, ys, yaws, rows, out):
                 if r >= 0:
                     hits[r] += 1.0
         ox, oy, yaw = xs[e], ys[e], yaws[e]
+        # POLYGON rows: one span per object, the union of its pieces' (OBS_OBJECT).
+        obj[:] = -1
+        cover[:, :] = False
+        obj_full[:] = False
+        obj_near[:] = 1e18
+        obj_hits[:] = 0.0
+        if verts.shape[2] > 0:
+            for m in range(M):
+                if rows[e, m, OBS_X] != rows[e, m, OBS_X] or int(rows[e, m, OBS_KIND]) != _POLYGON:
+                    continue
+                o = m
+                for m0 in range(M):  # the row whose id is this row's object
+                    if (
+                        rows[e, m0, OBS_X] == rows[e, m0, OBS_X]
+                        and rows[e, m0, OBS_ID] == rows[e, m, OBS_OBJECT]
+                    ):
+                        o = m0
+                        break
+                obj[m] = o
+                obj_hits[o] += hits[m]
+                k = 0
+                while k < verts.shape[2] and verts[e, m, k, 0] == verts[e, m, k, 0]:
+                    k += 1
+                if k < 3:
+                    continue
+                inside, near = _polygon_span(verts[e, m, :k, 0], verts[e, m, :k, 1], k, ox, oy,
+                                             yaw, inc, B, cover[o])  # fmt: skip
+                obj_full[o] = obj_full[o] or inside
+                obj_near[o] = min(obj_near[o], near)
         for m in range(M):
             cx = rows[e, m, 2]
             if cx != cx:  # NaN row: absent
@@ -265,7 +341,20 @@ def _visible_kernel(dist, gid, geom_row, range_max, xs, ys, yaws, rows, out):
             cy = rows[e, m, 3]
             kind = int(rows[e, m, OBS_KIND])
             if kind == _POLYGON:
-                continue  # a mesh piece: its beams hit the whole mesh, so NaN (unknown)
+                o = obj[m]
+                if o < 0:
+                    continue  # no vertices: unknown (NaN)
+                if obj_full[o]:
+                    span = B
+                elif obj_near[o] > range_max:
+                    span = 0
+                else:
+                    span = 0
+                    for j in range(B):
+                        if cover[o, j]:
+                            span += 1
+                out[e, m] = 0.0 if span == 0 else min(1.0, obj_hits[o] / span)
+                continue
             oyaw = rows[e, m, 4]
             sx, sy = rows[e, m, 5], rows[e, m, 6]
             mid = _wrap(_rel_angle(cx, cy, ox, oy, yaw))

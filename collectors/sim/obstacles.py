@@ -24,6 +24,7 @@ from vopdata.schema import (
     OBS_DYNAMIC,
     OBS_ID,
     OBS_KIND,
+    OBS_OBJECT,
     OBS_SIZE_X,
     OBS_SIZE_Y,
     OBS_VISIBLE,
@@ -243,6 +244,7 @@ class ObstacleField:
     def rows(self) -> np.ndarray:
         """Logged obstacle rows (E, S + W, OBSTACLE_FIELDS); NaN rows for inactive slots.
 
+        Each row's OBS_OBJECT is its slot's row id: a mesh's POLYGON pieces share their slot's.
         The visible fraction is NaN here; the env fills it in from the scan.
         """
         E, S = self.active.shape
@@ -250,6 +252,7 @@ class ObstacleField:
         out = np.empty((E, self.layout.rows, OBSTACLE_FIELDS))
         o = out[:, :S]
         o[..., OBS_ID] = np.arange(S)
+        o[..., OBS_OBJECT] = np.arange(S)  # a slot is one object; a mesh's pieces name it
         o[..., OBS_KIND] = self.layout.kind
         o[..., OBS_X] = self.pos[..., 0]
         o[..., OBS_Y] = self.pos[..., 1]
@@ -294,6 +297,7 @@ class ObstacleField:
             centre = self._world(slot, mean[None])[:, 0]  # (E, 2)
             r = out[:, row]
             r[:, OBS_ID] = row
+            r[:, OBS_OBJECT] = slot  # the id of the slot row, the mesh's first piece
             r[:, OBS_KIND] = ObstacleKind.POLYGON
             r[:, OBS_X], r[:, OBS_Y] = centre[:, 0], centre[:, 1]
             r[:, OBS_YAW] = self.yaw[:, slot]
@@ -328,7 +332,7 @@ def _wall_rows(layout: SlotLayout) -> np.ndarray:
     S = layout.slots
     rows = np.zeros((layout.walls.shape[0], OBSTACLE_FIELDS))
     for k, (x0, y0, x1, y1) in enumerate(layout.walls):
-        rows[k, OBS_ID] = S + k
+        rows[k, OBS_ID] = rows[k, OBS_OBJECT] = S + k
         rows[k, OBS_KIND] = ObstacleKind.SEGMENT
         rows[k, OBS_X], rows[k, OBS_Y] = 0.5 * (x0 + x1), 0.5 * (y0 + y1)
         rows[k, OBS_YAW] = np.arctan2(y1 - y0, x1 - x0)

@@ -24,7 +24,14 @@ from vopdata.labels import LabelConfig, labels_from_records  # noqa: E402
 from vopdata.labels.shapes import check_polygons  # noqa: E402
 from vopdata.meshes import builtin_mesh  # noqa: E402
 from vopdata.meshes.footprint import placed  # noqa: E402
-from vopdata.schema import OBS_KIND, OBS_X, ObstacleKind  # noqa: E402
+from vopdata.schema import (  # noqa: E402
+    OBS_ID,
+    OBS_KIND,
+    OBS_OBJECT,
+    OBS_VISIBLE,
+    OBS_X,
+    ObstacleKind,
+)
 
 
 def _quiet(sc):
@@ -97,6 +104,52 @@ def test_mesh_rows_footprints_and_labels():
     cart = int(np.flatnonzero([g.name == "cart" for g in sc.obstacles])[0])
     slot = int(np.flatnonzero(env.arena.layout.group == cart)[0])
     assert np.hypot(*b.obstacles[:, slot, 7:9].T).max() > 0.1
+
+
+def test_mesh_pieces_share_their_object_and_its_visible_fraction():
+    """Each mesh is one object (its pieces' OBS_OBJECT = its slot row's id) whose visible
+    fraction, on every piece, is the beams that end on its mesh over the beams whose ray
+    crosses the union of its pieces (shapely, the dense reference)."""
+    from shapely.geometry import LineString, Point, Polygon
+    from shapely.ops import unary_union
+
+    sc = _quiet(load_scenario("office_mesh"))
+    env = SimEnvs(sc, 2, 3, BasicDriver(2, sc.dt))
+    env.start()
+    lay, B = env.arena.layout, sc.lidar.beams
+    checked, seen = 0, []
+    for t in range(25):
+        env.step()
+        if t % 8:
+            continue
+        rows, fp, robot = env.current_obstacles, env.current_footprints, env.current_robot
+        dist, gid = env.lidar.cast(env.batch, robot[:, 0], robot[:, 1], robot[:, 2])
+        for e in range(2):
+            r = rows[e]
+            present = ~np.isnan(r[:, OBS_X])
+            single = present & (r[:, OBS_KIND] != ObstacleKind.POLYGON)
+            np.testing.assert_array_equal(r[single, OBS_OBJECT], r[single, OBS_ID])
+            ang = robot[e, 2] + np.linspace(-np.pi, np.pi, B, endpoint=False)
+            origin = robot[e, :2]
+            for s in np.flatnonzero(lay.is_mesh & env.obstacles.present[e]):
+                mine = present & (r[:, OBS_OBJECT] == s)
+                assert mine.sum() == len(lay.pieces[s]) and mine[s]
+                assert (r[mine, OBS_KIND] == ObstacleKind.POLYGON).all()
+                frac = r[mine, OBS_VISIBLE]
+                assert np.isfinite(frac).all() and (frac == frac[0]).all()
+                shape = unary_union([Polygon(v[~np.isnan(v[:, 0])]) for v in fp[e, mine]])
+                if shape.distance(Point(origin)) > sc.lidar.range_max:
+                    assert frac[0] == 0.0
+                    continue
+                far = origin + 100.0 * np.c_[np.cos(ang), np.sin(ang)]
+                span = sum(LineString([origin, p]).intersects(shape) for p in far)
+                hits = ((gid[e] == env.arena.slot_geom[s]) & (dist[e] >= 0)
+                        & (dist[e] <= sc.lidar.range_max)).sum()  # fmt: skip
+                want = 0.0 if span == 0 else min(1.0, hits / span)
+                assert abs(frac[0] - want) < 1e-9, (s, frac[0], want)  # the same beams
+                seen.append(frac[0])
+                checked += 1
+    assert checked > 20 and 0.0 < np.median(seen) < 1.0  # neither all hidden nor all seen
 
 
 def test_mesh_heights_enter_the_lidar_rule_and_bad_meshes_are_named(tmp_path):
