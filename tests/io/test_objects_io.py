@@ -16,7 +16,16 @@ from vopdata.io.validate import validate_shard
 from vopdata.labels import LabelConfig
 from vopdata.labels.dataset import label_shard
 from vopdata.records import ScanGeometry
-from vopdata.schema import OBS_ID, OBS_KIND, OBS_OBJECT, OBS_VX, OBS_VY, OBS_X, ObstacleKind
+from vopdata.schema import (
+    OBS_DYNAMIC,
+    OBS_ID,
+    OBS_KIND,
+    OBS_OBJECT,
+    OBS_VX,
+    OBS_VY,
+    OBS_X,
+    ObstacleKind,
+)
 
 BEAMS = 16
 OBSTACLE = "vopdata_msgs/msg/Obstacle"
@@ -29,7 +38,7 @@ def _object_batches():
     for b in polygon_batches(beams=BEAMS):
         obs = b.obstacles.copy()
         obs[2, 3:5, OBS_OBJECT] = 40
-        obs[2, 4, [OBS_VX, OBS_VY]] = obs[2, 3, [OBS_VX, OBS_VY]]
+        obs[2, 4, [OBS_VX, OBS_VY, OBS_DYNAMIC]] = obs[2, 3, [OBS_VX, OBS_VY, OBS_DYNAMIC]]
         out.append(dataclasses.replace(b, obstacles=obs))
     return out
 
@@ -187,3 +196,33 @@ def test_writer_stores_the_row_id_for_a_missing_object(tmp_path):
     present = ~np.isnan(ob[..., OBS_X])
     np.testing.assert_array_equal(ob[..., OBS_OBJECT][present], ob[..., OBS_ID][present])
     assert (ob[..., OBS_KIND][present] == ObstacleKind.POLYGON).any()
+
+
+def test_validate_checks_object_ids_through_the_cli(capsys, tmp_path):
+    from vopdata.cli import main
+
+    good = _object_batches()
+    _write(tmp_path / "good.mcap", good)
+    assert main(["validate", str(tmp_path / "good.mcap")]) == 0
+    capsys.readouterr()
+    bad = []
+    for b in good:
+        obs = b.obstacles.copy()
+        obs[0, 0, OBS_OBJECT] = 7  # env 0: a circle names an object no row of its message is
+        obs[1, 0:2, OBS_OBJECT] = 0  # env 1: two circles share object 0: only POLYGONs may
+        obs[2, 4, OBS_VX] += 1.0  # env 2: object 40's second piece moves apart from it
+        bad.append(dataclasses.replace(b, obstacles=obs))
+    _write(tmp_path / "bad.mcap", bad)
+    assert main(["validate", str(tmp_path / "bad.mcap")]) == 1
+    out = capsys.readouterr().out.strip().splitlines()[:-1]  # the last line counts them
+    n = len(bad)
+    fix = "re-collect this shard, or fix its producer (schema/README.md: Obstacle.object_id)"
+    assert out == [
+        f"bad.mcap: {n} obstacle rows name an object (object_id) that is not a row of their "
+        f"message; {fix}",
+        f"bad.mcap: {2 * n} rows of objects of several rows are not POLYGON (only a shape's "
+        f"convex pieces share an object); {fix}",
+        # env 2's moved piece, and env 1's second circle (random velocities) beside circle 0
+        f"bad.mcap: {2 * n} pieces move unlike their object's first row (vx, vy, dynamic "
+        f"differ); {fix}",
+    ]

@@ -68,6 +68,8 @@ def validate_shard(path: Path) -> list[str]:
         if mask.any():
             out.append(f"{name}: {int(mask.sum())} {what} scan ranges (policy: finite >= 0, "
                        "or +inf for no return; NaN only outside scan_fov)")  # fmt: skip
+    if a.get("obstacles") is not None and a["obstacles"].shape[1]:
+        out.extend(_object_problems(name, np.asarray(a["obstacles"], np.float64)))
     for cid, meta in cols.label_meta.items():
         lab = a[f"label/{cid}"]
         if lab.shape[1] != meta.directions:
@@ -102,6 +104,63 @@ def validate_shard(path: Path) -> list[str]:
             out.append(f"{name}: env {e}: {int(late[k])} episodes do not start at step 0")
         if gaps[k]:
             out.append(f"{name}: env {e}: {int(gaps[k])} step gaps inside episodes")
+    return out
+
+
+def _object_problems(name: str, ob: np.ndarray) -> list[str]:
+    """The obstacle rows' object ids (schema 1.3.0) against their messages: each row's object
+    is a row of the same message, that row is its own object, and only POLYGON pieces share
+    one, moving as one and seen as one (the same velocity, dynamic flag and visible_fraction).
+
+    Args:
+        ob: (n, M, OBSTACLE_FIELDS) one shard's decoded rows (1.2.0 shards read as one object
+            per row, so they pass).
+    """
+    from vopdata.schema import (
+        OBS_DYNAMIC,
+        OBS_ID,
+        OBS_KIND,
+        OBS_OBJECT,
+        OBS_VISIBLE,
+        OBS_VX,
+        OBS_VY,
+        OBS_X,
+        ObstacleKind,
+        object_rows,
+    )  # fmt: skip
+
+    fix = "re-collect this shard, or fix its producer (schema/README.md: Obstacle.object_id)"
+    present = ~np.isnan(ob[..., OBS_X])  # (n, M)
+    first = object_rows(ob)  # (n, M) the row of each row's object, -1: not in the message
+    out = []
+    missing = present & (first < 0)
+    if missing.any():
+        out.append(f"{name}: {int(missing.sum())} obstacle rows name an object (object_id) that "
+                   f"is not a row of their message; {fix}")  # fmt: skip
+    ok = present & (first >= 0)
+    n_idx = np.broadcast_to(np.arange(ob.shape[0])[:, None], first.shape)
+    head = ob[n_idx, np.maximum(first, 0)]  # (n, M, F) each row's object's row
+    alien = ok & (head[..., OBS_OBJECT] != head[..., OBS_ID])
+    if alien.any():
+        out.append(f"{name}: {int(alien.sum())} obstacle rows name as their object a row that "
+                   f"belongs to another object; {fix}")  # fmt: skip
+    count = np.zeros(first.shape, np.int64)
+    np.add.at(count, (n_idx[ok], first[ok]), 1)
+    multi = ok & (count[n_idx, np.maximum(first, 0)] > 1)  # rows of objects of several rows
+    not_poly = multi & (ob[..., OBS_KIND] != ObstacleKind.POLYGON)
+    if not_poly.any():
+        out.append(f"{name}: {int(not_poly.sum())} rows of objects of several rows are not "
+                   f"POLYGON (only a shape's convex pieces share an object); {fix}")  # fmt: skip
+    cols = [OBS_VX, OBS_VY, OBS_DYNAMIC]
+    apart = multi & (ob[..., cols] != head[..., cols]).any(-1)
+    if apart.any():
+        out.append(f"{name}: {int(apart.sum())} pieces move unlike their object's first row "
+                   f"(vx, vy, dynamic differ); {fix}")  # fmt: skip
+    vis, hvis = ob[..., OBS_VISIBLE], head[..., OBS_VISIBLE]
+    unlike = multi & ~((vis == hvis) | (np.isnan(vis) & np.isnan(hvis)))
+    if unlike.any():
+        out.append(f"{name}: {int(unlike.sum())} pieces have a visible_fraction other than "
+                   f"their object's; {fix}")  # fmt: skip
     return out
 
 
