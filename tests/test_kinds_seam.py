@@ -22,7 +22,18 @@ from vopdata.errors import ConfigError, VopdataError
 from vopdata.io import ShardWriter
 from vopdata.kinds import KINDS, KindInfo
 from vopdata.records import ScanGeometry
-from vopdata.schema import OBS_DYNAMIC, OBS_KIND, OBS_SIZE_X, OBS_X, OBS_Y, OBS_YAW, ObstacleKind
+from vopdata.schema import (
+    OBS_DYNAMIC,
+    OBS_ID,
+    OBS_KIND,
+    OBS_OBJECT,
+    OBS_SIZE_X,
+    OBS_X,
+    OBS_Y,
+    OBS_YAW,
+    OBSTACLE_FIELDS,
+    ObstacleKind,
+)
 from vopdata.viz import geometry as geo
 
 FAKE = 9  # a code no real kind uses
@@ -79,11 +90,12 @@ def _one_line(exc: pytest.ExceptionInfo, *words: str) -> None:
 
 def _orca_field(code):
     """The smallest field OrcaMotion reads its static obstacles from: one static slot."""
-    row = np.full((1, 1, 11), np.nan)
-    row[0, 0, [OBS_KIND, OBS_X, OBS_Y, OBS_YAW, OBS_SIZE_X]] = [code, 1.0, 2.0, 0.0, 1.0]
-    layout = SimpleNamespace(walls=np.array([[-5.0, 0.0, 5.0, 0.0]]), dynamic=np.array([False]),
-                             is_mesh=np.array([False]))  # fmt: skip
-    field = SimpleNamespace(active=np.array([[True]]), mesh_polygons=None)
+    row = np.full((1, 1, OBSTACLE_FIELDS), np.nan)
+    row[0, 0, [OBS_ID, OBS_OBJECT, OBS_KIND, OBS_X, OBS_Y, OBS_YAW, OBS_SIZE_X]] = [
+        0, 0, code, 1.0, 2.0, 0.0, 1.0,
+    ]  # fmt: skip
+    layout = SimpleNamespace(walls=np.array([[-5.0, 0.0, 5.0, 0.0]]), dynamic=np.array([False]))
+    field = SimpleNamespace(active=np.array([[True]]))
     motion = OrcaMotion.__new__(OrcaMotion)  # no scenario needed to read static obstacles
     motion.layout = layout
     return motion, field, row

@@ -273,20 +273,33 @@ class OrcaMotion:
         return np.stack([x0 + radius + u[:, 0] * (x1 - x0 - 2 * radius),
                          y0 + radius + u[:, 1] * (y1 - y0 - 2 * radius)], axis=-1)  # fmt: skip
 
-    def _static_polygons(self, field, e: int, rows: np.ndarray) -> list[np.ndarray]:
+    def _static_polygons(
+        self, field, e: int, rows: np.ndarray, footprints: np.ndarray | None = None
+    ) -> list[np.ndarray]:
         """World-frame CCW polygons (and wall segments) that env ``e``'s agents avoid: the
         arena's walls, then each static slot as its kind's ``orca`` polygons
-        (:func:`vopdata.kinds.orca_polygons`; a mesh gives its footprint's convex pieces).
+        (:func:`vopdata.kinds.orca_polygons`). A kind drawn from its vertices (a mesh) gives
+        the convex pieces of its *object*: the vertices of every row whose OBS_OBJECT is the
+        slot row's id. ORCA avoids a static mesh as those pieces, which touch, so no agent is
+        steered between them; one concave polygon would buy nothing for avoidance.
 
         Args:
             rows: (E, R, OBSTACLE_FIELDS) the field's rows (:meth:`ObstacleField.rows`).
+            footprints: (E, R, K, 2) their vertices (:meth:`ObstacleField.footprints`).
         """
+        from vopdata.kinds import KINDS
+        from vopdata.schema import OBS_ID, OBS_KIND, OBS_OBJECT
+
         out = [np.array([[x0, y0], [x1, y1]], dtype=np.float64) for x0, y0, x1, y1 in
                self.layout.walls]  # fmt: skip
         static = np.flatnonzero(field.active[e] & ~self.layout.dynamic)
         for k in static.tolist():
-            pieces = field.mesh_polygons(e, k) if self.layout.is_mesh[k] else None
-            out.extend(orca_polygons(rows[e, k], pieces))
+            row, pieces = rows[e, k], None
+            info = KINDS.get(int(row[OBS_KIND])) if np.isfinite(row[OBS_KIND]) else None
+            if footprints is not None and info is not None and info.vertices:
+                mine = rows[e, :, OBS_OBJECT] == row[OBS_ID]  # the object's rows, in order
+                pieces = [v[~np.isnan(v[:, 0])] for v in footprints[e, mine]]
+            out.extend(orca_polygons(row, pieces))
         return out
 
     PLACE_TRIES = 24  # candidate spots per agent; the clearest one is kept if none is free
@@ -354,9 +367,9 @@ class OrcaMotion:
         self.reactive[idx] = dyn & (rank < count[:, None])
         self.goal[idx] = goals
         self.pref_speed[idx] = speed
-        rows = field.rows()
+        rows, fp = field.rows(), field.footprints()
         for e in idx.tolist():
-            self._polygons[e] = self._static_polygons(field, e, rows)
+            self._polygons[e] = self._static_polygons(field, e, rows, fp)
         self._fresh.extend(idx.tolist())
         return self._preferred(field.pos[idx], goals, speed, self.sc.dt)
 
@@ -374,8 +387,8 @@ class OrcaMotion:
 
         cfg = self.cfg
         if self._packed is None:  # first step, or after set_state: every env from the field
-            rows = field.rows()
-            self._polygons = [self._static_polygons(field, e, rows) for e in range(len(rows))]
+            rows, fp = field.rows(), field.footprints()
+            self._polygons = [self._static_polygons(field, e, rows, fp) for e in range(len(rows))]
             self._packed = pack_obstacles(self._polygons)
             self._workspace = OrcaWorkspace()
         elif self._fresh:  # envs that started an episode since the last step

@@ -322,10 +322,6 @@ class ObstacleField:
             out[:, row, : len(verts)] = w
         return out
 
-    def mesh_polygons(self, e: int, slot: int) -> list[np.ndarray]:
-        """World-frame ccw pieces of mesh slot ``slot`` in env ``e`` (for the crowd model)."""
-        return [self._world(slot, v)[e] for v in self.layout.pieces[slot]]
-
 
 def _wall_rows(layout: SlotLayout) -> np.ndarray:
     """Rows of the walls: SEGMENT kind, centre, yaw along the wall, size_x = length."""

@@ -152,6 +152,32 @@ def test_mesh_pieces_share_their_object_and_its_visible_fraction():
     assert checked > 20 and 0.0 < np.median(seen) < 1.0  # neither all hidden nor all seen
 
 
+def test_orca_avoids_a_static_mesh_as_its_objects_pieces():
+    """ORCA's static obstacles for a mesh slot: the convex pieces of the rows naming that slot
+    as their object, equal to the slot's body-frame pieces placed at its pose."""
+    from vopdata.kinds import orca_polygons
+
+    sc = load_scenario("office_mesh")
+    env = SimEnvs(sc, 2, 4, BasicDriver(2, sc.dt))
+    env.start()
+    f, lay = env.obstacles, env.arena.layout
+    motion = f.motion
+    rows, fp = f.rows(), f.footprints()
+    for e in range(2):
+        polys = motion._static_polygons(f, e, rows, fp)
+        want = [np.array([[x0, y0], [x1, y1]]) for x0, y0, x1, y1 in lay.walls]
+        for k in np.flatnonzero(f.active[e] & ~lay.dynamic).tolist():
+            if lay.is_mesh[k]:
+                c, s_ = np.cos(f.yaw[e, k]), np.sin(f.yaw[e, k])
+                rot = np.array([[c, -s_], [s_, c]])
+                want += [f.pos[e, k] + v @ rot.T for v in lay.pieces[k]]
+            else:
+                want += orca_polygons(rows[e, k])
+        assert len(polys) == len(want) and sum(lay.is_mesh & f.active[e]) >= 10
+        for p, w in zip(polys, want, strict=True):
+            np.testing.assert_allclose(p, w, atol=1e-12)
+
+
 def test_mesh_heights_enter_the_lidar_rule_and_bad_meshes_are_named(tmp_path):
     desk = {"name": "desk", "shape": "mesh", "mesh": "l_desk", "dynamic": False, "max_count": 1,
             "count": "max"}  # fmt: skip
