@@ -14,6 +14,7 @@ import numpy as np
 from vopdata.io import GeneratorInfo, ShardWriter, shard_name, write_manifest
 from vopdata.records import ScanGeometry, StepBatch
 from vopdata.schema import (
+    OBS_DYNAMIC,
     OBS_ID,
     OBS_KIND,
     OBS_OBJECT,
@@ -102,4 +103,17 @@ def polygon_batches(steps=6, envs=3, seed=2, beams=16):
                 obs[e, row, 9:11] = [j, 1.0]
                 fp[e, row, : len(verts)] = verts
         out.append(dataclasses.replace(b, obstacles=obs, footprints=fp))
+    return out
+
+
+def object_batches(beams=16):
+    """:func:`polygon_batches` in which env 2's two polygons (ids 40, 41) are the pieces of one
+    object, 40 (OBS_OBJECT), with the pentagon's velocity; the other polygons keep OBS_OBJECT NaN (the
+    writer stores their own id)."""
+    out = []
+    for b in polygon_batches(beams=beams):
+        obs = b.obstacles.copy()
+        obs[2, 3:5, OBS_OBJECT] = 40
+        obs[2, 3, [OBS_VX, OBS_VY, OBS_DYNAMIC]] = obs[2, 4, [OBS_VX, OBS_VY, OBS_DYNAMIC]]
+        out.append(dataclasses.replace(b, obstacles=obs))
     return out

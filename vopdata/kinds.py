@@ -43,6 +43,7 @@ from vopdata.schema import (
     OBS_YAW,
     OBSTACLE_FIELDS,
     ObstacleKind,
+    object_rows,
 )
 
 __all__ = [
@@ -53,6 +54,7 @@ __all__ = [
     "check_rows",
     "clearance",
     "kind_info",
+    "object_clearance",
     "orca_polygons",
     "outlines",
     "present",
@@ -425,6 +427,32 @@ def clearance(
         if mine.any():
             out = np.where(mine, info.distance(p, ob, footprints), out)
     return np.where(np.isnan(ob[..., OBS_X]), np.nan, out)
+
+
+def object_clearance(
+    points: np.ndarray, obstacles: np.ndarray, footprints: np.ndarray | None = None
+) -> np.ndarray:
+    """:func:`clearance` per *object* (``OBS_OBJECT``, schema 1.3.0) instead of per row.
+
+    An object's distance sits on its first row (the row whose id is its object id): the least
+    over its rows, which outside the object is the distance to the union of its pieces; its
+    other rows are NaN, so a reader counting obstacles counts a mesh once. A row whose object
+    is not in its message counts as its own object.
+
+    Returns:
+        (n, M) float64 distances in metres, as :func:`clearance`.
+    """
+    d = clearance(points, obstacles, footprints)
+    first = object_rows(obstacles)  # (n, M)
+    own = np.arange(d.shape[1])[None, :]
+    piece = (first >= 0) & (first != own)  # a later row of an object of several rows
+    if not piece.any():
+        return d
+    n_idx = np.broadcast_to(np.arange(d.shape[0])[:, None], d.shape)
+    out = d.copy()
+    np.fmin.at(out, (n_idx[piece], first[piece]), d[piece])
+    out[piece] = np.nan
+    return out
 
 
 def bounding_radius(obstacles: np.ndarray) -> np.ndarray:

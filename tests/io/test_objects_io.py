@@ -6,7 +6,7 @@ import dataclasses
 
 import numpy as np
 import pytest
-from synthetic import polygon_batches
+from synthetic import object_batches, polygon_batches
 
 from vopdata import schema
 from vopdata.errors import SchemaVersionError
@@ -17,30 +17,16 @@ from vopdata.labels import LabelConfig
 from vopdata.labels.dataset import label_shard
 from vopdata.records import ScanGeometry
 from vopdata.schema import (
-    OBS_DYNAMIC,
     OBS_ID,
     OBS_KIND,
     OBS_OBJECT,
     OBS_VX,
-    OBS_VY,
     OBS_X,
     ObstacleKind,
 )
 
 BEAMS = 16
 OBSTACLE = "vopdata_msgs/msg/Obstacle"
-
-
-def _object_batches():
-    """Polygon batches in which env 2's two polygons (ids 40, 41) are the pieces of object 40,
-    moving together; the other polygons keep OBS_OBJECT NaN (the writer stores their id)."""
-    out = []
-    for b in polygon_batches(beams=BEAMS):
-        obs = b.obstacles.copy()
-        obs[2, 3:5, OBS_OBJECT] = 40
-        obs[2, 4, [OBS_VX, OBS_VY, OBS_DYNAMIC]] = obs[2, 3, [OBS_VX, OBS_VY, OBS_DYNAMIC]]
-        out.append(dataclasses.replace(b, obstacles=obs))
-    return out
 
 
 def _write(path, batches, **kw):
@@ -63,7 +49,7 @@ def test_object_ids_round_trip_and_read_back_by_rosbags_and_mcap_ros2(tmp_path):
     from rosbags.highlevel import AnyReader
 
     path = tmp_path / "o.mcap"
-    batches = _object_batches()
+    batches = object_batches(BEAMS)
     _write(path, batches)
     a = load_samples(path, history=1, cache=False)
     for i in range(len(a)):
@@ -123,7 +109,7 @@ def test_a_1_2_0_shard_reads_one_object_per_piece(tmp_path, monkeypatch):
     from rosbags.highlevel import AnyReader
 
     monkeypatch.setenv("VOPDATA_CACHE_DIR", str(tmp_path / "cache"))
-    batches = _object_batches()
+    batches = object_batches(BEAMS)
     _write_as_1_2_0(tmp_path / "old.mcap", batches, monkeypatch)
     _write(tmp_path / "new.mcap", batches)
     assert open_raw(tmp_path / "old.mcap").metadata["vopdata"]["schema_version"] == "1.2.0"
@@ -154,7 +140,7 @@ def test_labelling_a_1_2_0_shard_keeps_its_layout(tmp_path, monkeypatch):
     from rosbags.highlevel import AnyReader
 
     path = tmp_path / "old.mcap"
-    _write_as_1_2_0(path, _object_batches(), monkeypatch)
+    _write_as_1_2_0(path, object_batches(BEAMS), monkeypatch)
     before = load_samples(path, history=1, cache=False)
     label_shard(path, LabelConfig(directions=36))
     after = load_samples(path, history=1, cache=False)
@@ -175,7 +161,7 @@ def test_a_newer_minor_whose_obstacle_grew_is_refused_in_one_line(tmp_path, monk
         schema.ros2msg_schema.cache_clear()
         cdr.layout_for_lengths.cache_clear()
         try:
-            _write(tmp_path / "n.mcap", _object_batches()[:2],
+            _write(tmp_path / "n.mcap", object_batches(BEAMS)[:2],
                    extra_metadata={"schema_version": "1.4.0"})  # fmt: skip
         finally:
             schema.ros2msg_schema.cache_clear()
@@ -201,7 +187,7 @@ def test_writer_stores_the_row_id_for_a_missing_object(tmp_path):
 def test_validate_checks_object_ids_through_the_cli(capsys, tmp_path):
     from vopdata.cli import main
 
-    good = _object_batches()
+    good = object_batches(BEAMS)
     _write(tmp_path / "good.mcap", good)
     assert main(["validate", str(tmp_path / "good.mcap")]) == 0
     capsys.readouterr()

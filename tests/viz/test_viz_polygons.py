@@ -77,3 +77,48 @@ def test_still_and_recording_draw_polygons(tmp_path):
     rec = read_recording(out)
     strips = rec.temporal["world/obstacles/polygons"].components["LineStrips2D:strips"]
     assert len(strips) == len(ep) and all(len(s) == 2 for s in strips)
+
+
+def test_a_mesh_is_one_object_in_evaluation_and_the_viewer(tmp_path):
+    """Env 2's two polygons are the pieces of object 40: one clearance, one velocity arrow,
+    one label, the pieces drawn one after the other; the nearest distance is unchanged."""
+    from synthetic import object_batches
+
+    from vopdata.kinds import object_clearance
+    from vopdata.schema import OBS_ID, OBS_OBJECT
+    from vopdata.viz.episode import load_episode
+    from vopdata.viz.record import record_episode
+    from vopdata.viz.rerun_adapter import read_recording
+
+    path = tmp_path / "o.mcap"
+    with ShardWriter(path, scenario="poly", geometry=ScanGeometry(beams=16)) as w:
+        for b in object_batches():
+            w.write_step(b)
+    a = load_samples(path, history=1, cache=False)
+    env2 = np.flatnonzero(a.env == 2)
+    ob, fp = a.obstacles[env2], a.footprints[env2]
+    row = {int(i): m for m, i in enumerate(ob[0, :, OBS_ID]) if np.isfinite(i)}
+    per_row = clearance(a.robot[env2, :2], ob, fp)
+    per_obj = object_clearance(a.robot[env2, :2], ob, fp)
+    np.testing.assert_allclose(per_obj[:, row[40]], np.minimum(per_row[:, row[40]],
+                                                              per_row[:, row[41]]))  # fmt: skip
+    assert np.isnan(per_obj[:, row[41]]).all()
+    others = [m for i, m in row.items() if i not in (40, 41)]
+    np.testing.assert_array_equal(per_obj[:, others], per_row[:, others])
+    ctx = sample_context(a, np.arange(len(a)), 0.35)
+    want = clearance(a.robot[:, :2], a.obstacles, a.footprints)
+    np.testing.assert_allclose(ctx["clearance"], np.nanmin(want, axis=1) - 0.35)
+    # The viewer: the two pieces in a row, labelled once; one arrow for the moving object.
+    shapes = geo.kind_shapes(ob, KINDS[ObstacleKind.POLYGON], fp)
+    assert shapes.lengths.tolist() == [2] * len(env2)
+    assert shapes.labels.tolist() == ["object 40", ""] * len(env2)
+    _, _, arrows = geo.obstacle_velocity_arrows(ob)
+    alone = ob.copy()
+    alone[..., OBS_OBJECT] = np.nan  # no objects: every row its own, one arrow per row
+    _, _, arrows_by_row = geo.obstacle_velocity_arrows(alone)
+    assert (arrows_by_row - arrows == 1).all()  # the second piece has no arrow of its own
+    ep = load_episode(path, env=2)
+    out = tmp_path / "o.rrd"
+    record_episode(ep, out)
+    rec = read_recording(out).temporal["world/obstacles/polygons"].components
+    assert [list(x) for x in rec["LineStrips2D:labels"]] == [["object 40", ""]] * len(ep)

@@ -6,10 +6,15 @@ Metrics are those of :mod:`vopdata.labels.metrics`: mean per-direction interval 
 * ``by_scenario``: by the sample's scenario name;
 * ``by_level``: by curriculum level (keys "0".."9");
 * ``by_distance``: by the clearance to the nearest obstacle, i.e. the distance from the robot
-  centre to the obstacle's true surface (circle, box or wall) minus the label's robot radius,
-  in bins :data:`DISTANCE_BINS` (m); "none" when the sample has no obstacle;
+  centre to the obstacle's true surface (circle, box, wall or polygon) minus the label's robot
+  radius, in bins :data:`DISTANCE_BINS` (m); "none" when the sample has no obstacle;
 * ``by_dominant``: "moving" or "static", whether the *dominant* obstacle, defined here as the
   nearest one by that clearance, moves faster than :data:`MOVING_SPEED` m/s.
+
+An obstacle is an *object* (``OBS_OBJECT``, schema 1.3.0): a mesh's convex pieces count as
+one obstacle, at the distance to the nearest of them (:func:`vopdata.kinds.object_clearance`).
+The nearest distance is the same as over the pieces; what is per object is which row stands for
+the dominant obstacle (the object's first row, moving with all its pieces).
 
 A breakdown group holds ``samples`` plus the four metrics, computed on the group's samples
 (FS/FU as ratios of sums within the group, not means of per-sample ratios).
@@ -29,7 +34,7 @@ from vopdata.errors import CheckpointError, ConfigError, DatasetError
 from vopdata.evaluate.baselines import cluster_track_labels, static_world_labels
 from vopdata.io import load_samples
 from vopdata.io.select import choose_label_set, expand_paths, labelled_rows, shard_groups
-from vopdata.kinds import clearance as surface_distance
+from vopdata.kinds import object_clearance
 from vopdata.labels.metrics import region_metrics
 from vopdata.records import LabelMeta, SampleArrays
 from vopdata.schema import (
@@ -81,7 +86,8 @@ def sample_context(
     ob = arr.obstacles[rows]  # (n, M, F)
     robot = arr.robot[rows]  # (n, 6)
     fp = None if arr.footprints is None else arr.footprints[rows]  # POLYGON rows' vertices
-    dist = surface_distance(robot[:, [ROBOT_X, ROBOT_Y]], ob, fp)  # (n, M)
+    # Per object (schema 1.3.0): a mesh is one obstacle, its distance on its first row.
+    dist = object_clearance(robot[:, [ROBOT_X, ROBOT_Y]], ob, fp)  # (n, M)
     has = ~np.all(np.isnan(dist), axis=1)
     safe = np.where(np.isnan(dist), np.inf, dist)
     nearest = np.argmin(safe, axis=1)  # (n,)

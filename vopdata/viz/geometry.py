@@ -16,11 +16,19 @@ from dataclasses import dataclass
 import numpy as np
 
 from vopdata.errors import ConfigError
-from vopdata.kinds import KINDS, KindInfo, bounding_radius, check_known, clearance, present
+from vopdata.kinds import (
+    KINDS,
+    KindInfo,
+    bounding_radius,
+    check_known,
+    object_clearance,
+    present,
+)
 from vopdata.records import ScanGeometry
 from vopdata.schema import (
     OBS_DYNAMIC,
     OBS_KIND,
+    OBS_OBJECT,
     OBS_VX,
     OBS_VY,
     OBS_X,
@@ -31,6 +39,7 @@ from vopdata.schema import (
     ROBOT_Y,
     ROBOT_YAW,
     beam_angles,
+    object_rows,
 )
 
 __all__ = [
@@ -92,6 +101,8 @@ class KindShapes:
         radii: (K,) float32 disk radii (``draw == "disk"``; else empty).
         strips: (K, P, 2) float32 outlines (``"outline"``: closed; ``"wall"``: as the kind's
             outline runs, a segment's two ends; ``"disk"``: empty).
+        labels: (K,) str: ``"object N"`` on the first piece of each object of several rows
+            (``OBS_OBJECT``: a mesh's pieces, which follow one another), "" on every other.
     """
 
     info: KindInfo
@@ -100,6 +111,7 @@ class KindShapes:
     centers: np.ndarray
     radii: np.ndarray
     strips: np.ndarray
+    labels: np.ndarray
 
 
 def kind_shapes(obstacles: np.ndarray, info: KindInfo, footprints: np.ndarray | None = None):
@@ -111,10 +123,22 @@ def kind_shapes(obstacles: np.ndarray, info: KindInfo, footprints: np.ndarray | 
         footprints: (n, M, Kv, 2) world-frame vertices, for a kind with ``vertices``.
     """
     mask = present(obstacles, info.kind)  # (n, M)
-    ob = obstacles[mask]  # (K, F), row-major so instances stay grouped per sample
+    # Row-major so instances stay grouped per sample; within a sample, an object's pieces
+    # (OBS_OBJECT) follow one another, from its first row.
+    first = object_rows(obstacles)  # (n, M)
+    key = np.where(first >= 0, first, np.arange(mask.shape[1])[None, :])  # (n, M)
+    i, m = np.nonzero(mask)
+    order = np.lexsort((m, key[i, m], i))
+    i, m = i[order], m[order]
+    ob = obstacles[i, m]  # (K, F)
+    count = np.zeros(mask.shape, np.int64)
+    np.add.at(count, (i, key[i, m]), 1)
+    head = (key[i, m] == m) & (count[i, key[i, m]] > 1)  # first piece of a many-piece object
+    ids = np.nan_to_num(ob[:, OBS_OBJECT], nan=-1.0).astype(np.int64).astype(str)  # (K,)
+    labels = np.where(head, np.char.add("object ", ids), "")
     verts = None
     if info.vertices:
-        verts = None if footprints is None else np.asarray(footprints)[mask]  # (K, Kv, 2)
+        verts = None if footprints is None else np.asarray(footprints)[i, m]  # (K, Kv, 2)
         if verts is None and len(ob):
             raise ConfigError(f"the viewer: obstacle kind {int(info.kind)} ({info.name}) is drawn "
                               "from its vertices, and these samples have no footprints")  # fmt: skip
@@ -128,7 +152,7 @@ def kind_shapes(obstacles: np.ndarray, info: KindInfo, footprints: np.ndarray | 
         assert info.outline is not None  # a drawn kind has one (KindInfo.__post_init__)
         strips = info.outline(ob, verts).astype(np.float32)  # (K, P, 2) world
     return KindShapes(info, ob[:, OBS_DYNAMIC] > 0.5, mask.sum(axis=1).astype(np.int64),
-                      centers, radii, strips)  # fmt: skip
+                      centers, radii, strips, labels)  # fmt: skip
 
 
 def obstacle_shapes(obstacles: np.ndarray, footprints: np.ndarray | None = None):
@@ -148,12 +172,15 @@ def obstacle_shapes(obstacles: np.ndarray, footprints: np.ndarray | None = None)
 def obstacle_velocity_arrows(obstacles: np.ndarray, min_speed: float = MIN_ARROW_SPEED):
     """Velocity arrows of the moving obstacles: ``(origins (K, 2), vectors (K, 2), lengths)``.
 
-    The arrow shows one second of motion (its length in metres equals the speed in m/s).
+    The arrow shows one second of motion (its length in metres equals the speed in m/s). One
+    arrow per object (``OBS_OBJECT``), from its first row: a mesh's pieces move as one.
     """
     ob = obstacles
+    first = object_rows(ob)  # (n, M)
+    later = (first >= 0) & (first != np.arange(first.shape[1])[None, :])  # an object's later row
     with np.errstate(invalid="ignore"):
         speed = np.hypot(ob[..., OBS_VX], ob[..., OBS_VY])  # (n, M)
-        mask = ~np.isnan(ob[..., OBS_X]) & (speed > min_speed)
+        mask = ~np.isnan(ob[..., OBS_X]) & (speed > min_speed) & ~later
     sel = ob[mask]  # (K, F)
     origins = sel[:, [OBS_X, OBS_Y]].astype(np.float32)
     vectors = sel[:, [OBS_VX, OBS_VY]].astype(np.float32)
@@ -322,9 +349,10 @@ def nearest_obstacle_distance(
 ) -> np.ndarray:
     """(n,) distance from the robot centre to the nearest obstacle surface (m); NaN: none.
 
-    ``footprints``: the POLYGON rows' vertices (see :func:`vopdata.kinds.clearance`).
+    ``footprints``: the POLYGON rows' vertices (see :func:`vopdata.kinds.clearance`). Per
+    object (:func:`vopdata.kinds.object_clearance`), which gives the same nearest distance.
     """
-    dist = clearance(robot[:, [ROBOT_X, ROBOT_Y]], obstacles, footprints)  # (n, M)
+    dist = object_clearance(robot[:, [ROBOT_X, ROBOT_Y]], obstacles, footprints)  # (n, M)
     has = ~np.all(np.isnan(dist), axis=1)
     out = np.full(len(dist), np.nan)
     out[has] = np.nanmin(dist[has], axis=1)

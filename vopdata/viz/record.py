@@ -14,9 +14,10 @@ world/goal                     Points2D        goal
 world/lidar                    Points2D        valid returns in the world frame
 world/obstacles/circles        Ellipses2D      CIRCLE obstacles (red moving, grey static)
 world/obstacles/boxes          LineStrips2D    BOX obstacles, closed outlines
-world/obstacles/polygons       LineStrips2D    POLYGON obstacles (mesh pieces), closed outlines
+world/obstacles/polygons       LineStrips2D    POLYGON obstacles (mesh pieces), closed outlines;
+                                               an object's pieces in a row, labelled once
 world/walls                    LineStrips2D    SEGMENT obstacles
-world/obstacles/velocity       Arrows2D        moving obstacles' velocities
+world/obstacles/velocity       Arrows2D        moving obstacles' velocities, one per object
 velocity/gt                    LineStrips2D    ground truth: one radial v_lo..v_hi segment
                                                per non-empty direction (robot frame, m/s)
 velocity/gt/boundary           LineStrips2D    its outer (v_hi) and inner (v_lo) boundary
@@ -166,8 +167,10 @@ def _kind_layer(shapes: geo.KindShapes) -> Layer:
         return Layer(info.layer, rr.Ellipses2D, fields, shapes.lengths)
     if info.draw == "wall":  # one colour for all walls, set with the style
         return Layer(info.layer, rr.LineStrips2D, {"strips": shapes.strips}, shapes.lengths)
-    return Layer(info.layer, rr.LineStrips2D, {"strips": shapes.strips, "colors": colors},
-                 shapes.lengths)  # fmt: skip
+    fields = {"strips": shapes.strips, "colors": colors}
+    if (shapes.labels != "").any():  # one label per object of several pieces (a mesh)
+        fields["labels"] = shapes.labels
+    return Layer(info.layer, rr.LineStrips2D, fields, shapes.lengths)
 
 
 def _kind_style(info: KindInfo):
