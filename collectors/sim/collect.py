@@ -433,6 +433,19 @@ def _first_diff(a, b, path="") -> str:
     return f"{path}: {a!r} != {b!r}"
 
 
+def _shard_groups(plan) -> dict[str, str]:
+    """Shard file name -> its manifest ``group``: its chain, ``chainC``, as episodes run on
+    across the shards of a chain. With one shard per chain (``chain_shards`` 1) no shard is
+    tied to another, and a shard without a group is its own: none is written, so the split
+    keys stay the shard paths they always were (``vopdata.io.select.shard_groups``)."""
+    from vopdata.io import shard_name
+
+    if plan.chain_shards <= 1:
+        return {}
+    return {shard_name(k): f"chain{c}" for c in range(plan.chains)
+            for k in plan.chain_shard_range(c)}  # fmt: skip
+
+
 def collect(cfg: CollectConfig) -> CollectResult:
     """Run a collection (see the module docstring). Validates everything before writing."""
     from tqdm import tqdm
@@ -491,7 +504,7 @@ def collect(cfg: CollectConfig) -> CollectResult:
     from vopdata.io import GeneratorInfo, write_manifest
 
     gen = GeneratorInfo(collector="sim", config=plan.config_dict(), seed=plan.seed)
-    write_manifest(out, generator=gen)
+    write_manifest(out, generator=gen, groups=_shard_groups(plan))
     if cfg.label:
         from vopdata.labels import LabelConfig
         from vopdata.labels.dataset import label_dataset

@@ -101,6 +101,37 @@ def test_missing_middle_shard_is_redone_by_replaying_the_chain(recipe, tmp_path)
     assert _digests(out) == before
 
 
+def test_manifest_groups_are_the_chains_the_old_rule_derives(recipe, tmp_path):
+    """The collector writes each shard's ``group`` (its chain); a reader of the manifest
+    without them (the chain_shards rule for old manifests) derives the same groups, and the
+    train/val split is the same. One shard per chain writes none: each shard is its own."""
+    import json
+
+    from vopdata.io.dataset import manifest_groups
+    from vopdata.io.select import shard_groups, split_shards
+
+    out = tmp_path / "g"
+    collect(_cfg(recipe, out, shards=5, envs=2, steps=4, warmup_steps=0))
+    m = json.loads((out / "manifest.json").read_text())
+    groups = {s["path"]: s["group"] for s in m["shards"]}
+    assert groups == {"shard-00000.mcap": "chain0", "shard-00001.mcap": "chain0",
+                      "shard-00002.mcap": "chain1", "shard-00003.mcap": "chain1",
+                      "shard-00004.mcap": "chain2"}  # fmt: skip
+    old = {**m, "shards": [{k: v for k, v in s.items() if k != "group"} for s in m["shards"]]}
+    assert manifest_groups(old, groups) == groups == manifest_groups(m, groups)
+    paths = [str(p) for p in list_shards(out)]
+    split = split_shards(paths, val_fraction=0.34, groups=shard_groups(paths))
+    (out / "manifest.json").write_text(json.dumps(old))  # as an old collector wrote it
+    assert split_shards(paths, val_fraction=0.34, groups=shard_groups(paths)) == split
+    assert {groups[Path(p).name] for p in split.val}.isdisjoint(
+        groups[Path(p).name] for p in split.train_pool
+    )
+    one = tmp_path / "one"
+    collect(_cfg(recipe, one, shards=2, envs=2, steps=4, warmup_steps=0, chain_shards=1))
+    m1 = json.loads((one / "manifest.json").read_text())
+    assert [s.get("group") for s in m1["shards"]] == [None, None]
+
+
 def test_ray_run_equals_local_run(recipe, tmp_path):
     ray = pytest.importorskip("ray")
     collect(_cfg(recipe, tmp_path / "local", chain_shards=1))
