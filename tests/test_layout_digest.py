@@ -31,7 +31,11 @@ torch = pytest.importorskip("torch")
 # re-pinned once, at 0d1297d with no code change, when training moved into a child with
 # portable numerics (PORTABLE_NUMERICS): the old value was the kernels of the machine it was
 # computed on (an AMD EPYC with AVX2 here trains 0d1297d to f12c01ad..., not to ab6819ce...).
-COLLECTION_SHA256 = "58aa9d84530730f1f8a96fb3bf908b907641b28490e7a6a5cad62e5bb27e07fe"
+# The collection digest was re-pinned again, deliberately, for schema 1.3.0 (issue 28): every
+# Obstacle message carries object_id (4 more bytes per obstacle, and the new Obstacle.msg text
+# embedded in every shard), and the manifest gives each shard its chain as "group" (issue 25);
+# the labels and the weights, which hold neither, keep their values.
+COLLECTION_SHA256 = "818c1abe43be61f24d8edc2eee0ef3aadc072a9d18ab3f857d9a437bbce592ef"
 LABELS_SHA256 = "c7fe82acd65d11320a16e82364134a02d0bb962f6d3a3f2afc33fc18ad757a4c"
 MODEL_SHA256 = "add2b132e4f43efb86ddf8427e0c0aae9a681f554d2ef74d792ec320ba720c60"
 
