@@ -23,10 +23,9 @@ eval, viz) need nothing collector-specific:
    that shard's manifest entry: shards whose episodes may continue into each other share one,
    and :func:`vopdata.io.select.split_shards` keeps a group on one side of every train/val
    split. A shard without a group is its own (the default, right for a collector whose
-   episodes end inside a shard). The sim collector's manifests carry no ``group`` yet (writing
-   it would change the pinned collection bytes of ``tests/test_layout_digest.py``); their
-   chains are read from its ``chain_shards`` by :func:`vopdata.io.dataset.manifest_groups`, the
-   reading of manifests written before the field.
+   episodes end inside a shard). The sim collector writes ``chainC`` for every shard of a
+   chain of several shards; its manifests from before the field are read through their
+   ``chain_shards`` by :func:`vopdata.io.dataset.manifest_groups`, into the same groups.
 4. **Determinism and resume.** The same seed and config give the same bytes, whatever the
    worker count; a rerun on the same folder continues where a killed run stopped.
 5. **Errors.** Every error a user can cause is a :class:`vopdata.errors.VopdataError` naming the

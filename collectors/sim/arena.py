@@ -64,7 +64,7 @@ __all__ = [
 ]
 
 # The obstacle kind each recipe ``shape`` is logged (and labelled) as; a mesh is one POLYGON
-# row per convex piece of its footprint.
+# row per convex piece of its footprint, all naming the mesh's slot as their object.
 SHAPE_KINDS = {"cylinder": ObstacleKind.CIRCLE, "box": ObstacleKind.BOX,
                "mesh": ObstacleKind.POLYGON}  # fmt: skip
 

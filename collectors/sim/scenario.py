@@ -150,7 +150,7 @@ class ObstacleGroup:
     :data:`vopdata.meshes.BUILTIN`, or an OBJ/STL/PLY/GLB file relative to the recipe), scaled,
     rolled and pitched, standing on the floor; a yaw uniform in [0, 2 pi) per episode (the
     pose's with ``placement: fixed``). Their footprint in the robot's ``height_band`` is logged
-    as one POLYGON row per convex piece.
+    as one POLYGON row per convex piece, the pieces of one mesh sharing its ``object_id``.
     """
 
     name: str
