@@ -232,6 +232,14 @@ def test_office_mesh_collection_resumes_after_a_kill_byte_identically(tmp_path):
     a = load_samples(out, cache=False)
     assert a.footprints is not None and len(a.labels) == 1
     assert np.isfinite(next(iter(a.labels.values()))).all()
+    # The CLI's validate passes it, object ids included: 26 pieces in 14 objects (4 L-desks,
+    # a U-counter, 2 tables, 4 chairs, 2 shelves, a cart).
+    from vopdata.cli import main
+
+    assert main(["validate", str(out)]) == 0
+    ob = a.obstacles[0]
+    poly = ob[:, OBS_KIND] == ObstacleKind.POLYGON
+    assert poly.sum() == 26 and len(np.unique(ob[poly, OBS_OBJECT])) == 14
 
 
 def test_ground_truth_wrapper_labels_mesh_scenes():
