@@ -245,17 +245,33 @@ OBSTACLE_MSG_FIELDS = {
 
 def object_rows(obstacles: np.ndarray) -> np.ndarray:
     """(..., M) int64: per row, the index along M of its object's first row (its own index for
-    a one-piece obstacle); -1 for absent rows and for rows whose object is not in the message.
+    a one-piece obstacle, ``OBS_OBJECT`` equal to ``OBS_ID`` or NaN); -1 for absent rows and
+    for rows whose object is not a present row of their message.
 
     Args:
         obstacles: (..., M, OBSTACLE_FIELDS) rows of one message per leading index.
     """
     ob = np.asarray(obstacles)
-    ids, objs = ob[..., OBS_ID], ob[..., OBS_OBJECT]  # (..., M)
-    same = (objs[..., :, None] == ids[..., None, :]) & ~np.isnan(ob[..., None, :, OBS_X])
-    first = np.argmax(same, axis=-1)  # (..., M) the first row whose id is the object's
-    ok = same.any(axis=-1) & ~np.isnan(ob[..., OBS_X])
-    return np.where(ok, first, -1).astype(np.int64)
+    m_rows = ob.shape[-2]
+    flat = ob.reshape(-1, m_rows, ob.shape[-1])  # (n, M, F)
+    present = ~np.isnan(flat[..., OBS_X])
+    ids, objs = flat[..., OBS_ID], flat[..., OBS_OBJECT]
+    own = present & ((objs == ids) | np.isnan(objs))
+    out = np.where(own, np.arange(m_rows)[None, :], -1).astype(np.int64)  # (n, M)
+    todo = present & ~own  # rows naming another row as their object
+    if todo.any():
+        # One sorted key per present row, (sample << 32) | id, looked up for each object id.
+        n_idx = np.broadcast_to(np.arange(flat.shape[0])[:, None], present.shape)
+        cand = present & np.isfinite(ids)
+        keys = (n_idx[cand].astype(np.int64) << 32) | ids[cand].astype(np.int64)
+        rows = np.broadcast_to(np.arange(m_rows)[None, :], present.shape)[cand]
+        order = np.lexsort((rows, keys))  # by key, the first row of an id first
+        keys, rows = keys[order], rows[order]
+        q = (n_idx[todo].astype(np.int64) << 32) | objs[todo].astype(np.int64)
+        pos = np.minimum(np.searchsorted(keys, q), max(len(keys) - 1, 0))
+        found = (keys[pos] == q) if len(keys) else np.zeros(len(q), bool)
+        out[todo] = np.where(found, rows[pos] if len(keys) else -1, -1)
+    return out.reshape(ob.shape[:-1])
 
 
 # Column layout of a robot state row: world-frame pose and world-frame velocity.
