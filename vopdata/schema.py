@@ -253,7 +253,7 @@ def object_rows(obstacles: np.ndarray) -> np.ndarray:
     """
     ob = np.asarray(obstacles)
     m_rows = ob.shape[-2]
-    flat = ob.reshape(-1, m_rows, ob.shape[-1])  # (n, M, F)
+    flat = ob.reshape(int(np.prod(ob.shape[:-2])), m_rows, ob.shape[-1])  # (n, M, F)
     present = ~np.isnan(flat[..., OBS_X])
     ids, objs = flat[..., OBS_ID], flat[..., OBS_OBJECT]
     own = present & ((objs == ids) | np.isnan(objs))

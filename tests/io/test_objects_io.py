@@ -212,3 +212,15 @@ def test_validate_checks_object_ids_through_the_cli(capsys, tmp_path):
         f"bad.mcap: {2 * n} pieces move unlike their object's first row (vx, vy, dynamic "
         f"differ); {fix}",
     ]
+
+
+def test_object_rows_finds_each_rows_object_row():
+    ob = np.full((2, 5, schema.OBSTACLE_FIELDS), np.nan)
+    ob[:, :4, OBS_X] = 1.0
+    ob[:, :4, OBS_ID] = [5, 7, 9, 100004]
+    ob[0, :4, OBS_OBJECT] = [5, 5, 3, 100004]  # two pieces of 5; 9 names a missing object 3
+    ob[1, :4, OBS_OBJECT] = [np.nan, 100004, 9, 100004]  # NaN: its own; 7 is a piece of 100004
+    want = [[0, 0, -1, 3, -1], [0, 3, 2, 3, -1]]  # absent rows: -1
+    assert schema.object_rows(ob).tolist() == want
+    assert schema.object_rows(ob[1]).tolist() == want[1]  # one message, no leading axis
+    assert schema.object_rows(ob[:, :0]).shape == (2, 0)
