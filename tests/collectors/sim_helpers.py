@@ -92,7 +92,7 @@ def _ray_segment(ox, oy, dx, dy, x0, y0, x1, y1):
 
 
 def analytic_scan(robot, rows, beams: int, range_max: float) -> np.ndarray:
-    """Ranges (B,) of a planar scan from robot (x, y, yaw) against obstacle rows (M, 11).
+    """Ranges (B,) of a planar scan from robot (x, y, yaw) against obstacle rows (M, OBSTACLE_FIELDS).
 
     CIRCLE rows are disks of diameter size_x, BOX rows rectangles (full sides, yaw), SEGMENT
     rows zero-thickness walls (centre, yaw along, length size_x); NaN rows are skipped.
@@ -130,7 +130,7 @@ def analytic_scan(robot, rows, beams: int, range_max: float) -> np.ndarray:
 def analytic_depth(robot, rows, heights, wall_height: float, camera) -> np.ndarray:
     """z-depth image (rows, cols) of a pinhole ``camera`` (a DepthGeometry) on the robot.
 
-    The scene is the floor (z = 0) plus the obstacle ``rows`` (M, 11) as vertical prisms from the
+    The scene is the floor (z = 0) plus the obstacle ``rows`` (M, OBSTACLE_FIELDS) as vertical prisms from the
     floor up to ``heights`` (M,) (walls: ``wall_height``); NaN rows are skipped. Only prism sides
     are intersected, which is exact while the camera is below every top. +inf where nothing is
     hit within ``camera.range_max``.
