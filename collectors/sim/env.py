@@ -151,6 +151,7 @@ class SimEnvs:
         self.lidar = Lidar(sc.lidar, self.arena, E)
         self.depth = DepthCamera(sc.depth.camera, self.arena, E) if sc.depth.enabled else None
         self._depth: np.ndarray | None = None
+        self._fp: np.ndarray | None = None  # the mesh pieces' vertices of the observed instant
         self.obstacles = ObstacleField(sc, lay, E)
         self.tracker = VelocityTracker(sc.robot, sc.dt, E)
         self.levels = np.zeros(E, dtype=np.int64)
@@ -238,9 +239,10 @@ class SimEnvs:
         if self.depth is not None:
             self._depth = self.depth.cast(self.batch, x, y, yaw)
         rows = self.obstacles.rows()
-        # The POLYGON rows (mesh pieces) need their vertices for their object's span.
-        fp = self.obstacles.footprints()
-        rows[..., OBS_VISIBLE] = self.lidar.visible(dist, gid, x, y, yaw, rows, fp)
+        # The POLYGON rows (mesh pieces) need their vertices for their object's span; computed
+        # once per instant, for the driver's view and the step's sample too.
+        self._fp = self.obstacles.footprints()
+        rows[..., OBS_VISIBLE] = self.lidar.visible(dist, gid, x, y, yaw, rows, self._fp)
         self._rows = rows
         self._robot = robot
         c, s = np.cos(yaw), np.sin(yaw)
@@ -255,7 +257,7 @@ class SimEnvs:
 
     def _observation(self, vec: np.ndarray) -> Observation:
         """The driver's view of the current instant: the vector and the sim's own state."""
-        fp = self.obstacles.footprints() if self.driver.wants_footprints else None
+        fp = self._fp if self.driver.wants_footprints else None
         return Observation(vec, float(self.sc.lidar.range_max), self._ranges, self._robot,
                            self._rows, fp)  # fmt: skip
 
@@ -293,11 +295,8 @@ class SimEnvs:
             termination=term,
             curriculum_level=self.levels.astype(np.int8),
             depth=self._depth,
-            # The mesh pieces' vertices; the obstacles have not moved since rows were observed,
-            # so a driver's view (computed then when it wanted them) is the same.
-            footprints=obs.footprints
-            if obs.footprints is not None
-            else self.obstacles.footprints(),
+            # The mesh pieces' vertices, of the instant the rows were observed.
+            footprints=self._fp,
         )
         self._account(self.levels, collision, self._clear, term)
         done = term != _NONE
@@ -381,6 +380,7 @@ class SimEnvs:
         o = s["obs"]
         self._ranges, self._clear = o["ranges"], o["clear"]
         self._robot, self._rows, self._depth = o["robot"], o["rows"], o.get("depth")
+        self._fp = self.obstacles.footprints()  # the restored obstacles' (as _observe does)
         self._obs = self._observation(o["vector"])
         self._sync_mocap()
 
