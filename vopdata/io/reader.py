@@ -145,8 +145,10 @@ def decode_shard(path: str | os.PathLike[str], raw: RawMessages | None = None) -
     raw = open_raw(path) if raw is None else raw
     meta = raw.metadata[METADATA_NAME]
     version = schema.Version.parse(meta["schema_version"])
-    # Older shards' messages are laid out as their version defined them (``# since``).
-    written = version if version < schema.SCHEMA_VERSION else None
+    # An older minor's messages are laid out as its version defined them (``# since``); an
+    # older major's layout is its migration's business (MIGRATIONS map decoded columns).
+    older_minor = version.major == schema.SCHEMA_VERSION.major and version < schema.SCHEMA_VERSION
+    written = version if older_minor else None
     if version > schema.SCHEMA_VERSION:
         _check_newer_minor(path, raw, version)
     geometry = ScanGeometry(**json.loads(meta.get("geometry", "{}") or "{}"))
