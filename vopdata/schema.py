@@ -414,7 +414,8 @@ def typestore() -> Typestore:
 # --- versions and migrations -----------------------------------------------------------------
 
 # A migration maps decoded columns written under an older major version to the current layout.
-# Keys are the major version it migrates *from*; it returns columns of major ``key + 1``.
+# Keys are the major version it migrates *from*; it returns columns of ``key + 1``.0.0, which
+# the upgrades below then bring to the current minor.
 Migration = Callable[[dict[str, Any]], dict[str, Any]]
 MIGRATIONS: dict[int, Migration] = {}
 
