@@ -14,8 +14,10 @@ import numpy as np
 from vopdata.io import GeneratorInfo, ShardWriter, shard_name, write_manifest
 from vopdata.records import ScanGeometry, StepBatch
 from vopdata.schema import (
+    OBS_DYNAMIC,
     OBS_ID,
     OBS_KIND,
+    OBS_OBJECT,
     OBS_SIZE_X,
     OBS_VX,
     OBS_VY,
@@ -40,8 +42,9 @@ def synthetic_batch(rng, step: int, envs: int, beams: int, m: int, episode_len: 
     obs[:, :k, 7:9] = rng.uniform(-1, 1, (envs, k, 2))
     obs[:, :k, 9] = 1
     obs[:, :k, 10] = 1.0
+    obs[:, :k, OBS_OBJECT] = np.arange(k)  # one-piece obstacles: their own object
     if m:
-        obs[:, m - 1] = [99, ObstacleKind.SEGMENT, 0.0, 2.5, 0.0, 10.0, 0.0, 0, 0, 0, 1.0]
+        obs[:, m - 1] = [99, ObstacleKind.SEGMENT, 0.0, 2.5, 0.0, 10.0, 0.0, 0, 0, 0, 1.0, 99]
     return StepBatch(
         time_ns=step * 20_000_000,
         env_ids=np.arange(envs),
@@ -100,4 +103,17 @@ def polygon_batches(steps=6, envs=3, seed=2, beams=16):
                 obs[e, row, 9:11] = [j, 1.0]
                 fp[e, row, : len(verts)] = verts
         out.append(dataclasses.replace(b, obstacles=obs, footprints=fp))
+    return out
+
+
+def object_batches(beams=16):
+    """:func:`polygon_batches` in which env 2's two polygons (ids 40, 41) are the pieces of one
+    object, 40 (OBS_OBJECT), with the pentagon's velocity; the other polygons keep OBS_OBJECT NaN (the
+    writer stores their own id)."""
+    out = []
+    for b in polygon_batches(beams=beams):
+        obs = b.obstacles.copy()
+        obs[2, 3:5, OBS_OBJECT] = 40
+        obs[2, 3, [OBS_VX, OBS_VY, OBS_DYNAMIC]] = obs[2, 4, [OBS_VX, OBS_VY, OBS_DYNAMIC]]
+        out.append(dataclasses.replace(b, obstacles=obs))
     return out

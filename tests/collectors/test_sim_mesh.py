@@ -24,7 +24,14 @@ from vopdata.labels import LabelConfig, labels_from_records  # noqa: E402
 from vopdata.labels.shapes import check_polygons  # noqa: E402
 from vopdata.meshes import builtin_mesh  # noqa: E402
 from vopdata.meshes.footprint import placed  # noqa: E402
-from vopdata.schema import OBS_KIND, OBS_X, ObstacleKind  # noqa: E402
+from vopdata.schema import (  # noqa: E402
+    OBS_ID,
+    OBS_KIND,
+    OBS_OBJECT,
+    OBS_VISIBLE,
+    OBS_X,
+    ObstacleKind,
+)
 
 
 def _quiet(sc):
@@ -99,6 +106,78 @@ def test_mesh_rows_footprints_and_labels():
     assert np.hypot(*b.obstacles[:, slot, 7:9].T).max() > 0.1
 
 
+def test_mesh_pieces_share_their_object_and_its_visible_fraction():
+    """Each mesh is one object (its pieces' OBS_OBJECT = its slot row's id) whose visible
+    fraction, on every piece, is the beams that end on its mesh over the beams whose ray
+    crosses the union of its pieces (shapely, the dense reference)."""
+    from shapely.geometry import LineString, Point, Polygon
+    from shapely.ops import unary_union
+
+    sc = _quiet(load_scenario("office_mesh"))
+    env = SimEnvs(sc, 2, 3, BasicDriver(2, sc.dt))
+    env.start()
+    lay, B = env.arena.layout, sc.lidar.beams
+    checked, seen = 0, []
+    for t in range(25):
+        env.step()
+        if t % 8:
+            continue
+        rows, fp, robot = env.current_obstacles, env.current_footprints, env.current_robot
+        dist, gid = env.lidar.cast(env.batch, robot[:, 0], robot[:, 1], robot[:, 2])
+        for e in range(2):
+            r = rows[e]
+            present = ~np.isnan(r[:, OBS_X])
+            single = present & (r[:, OBS_KIND] != ObstacleKind.POLYGON)
+            np.testing.assert_array_equal(r[single, OBS_OBJECT], r[single, OBS_ID])
+            ang = robot[e, 2] + np.linspace(-np.pi, np.pi, B, endpoint=False)
+            origin = robot[e, :2]
+            for s in np.flatnonzero(lay.is_mesh & env.obstacles.present[e]):
+                mine = present & (r[:, OBS_OBJECT] == s)
+                assert mine.sum() == len(lay.pieces[s]) and mine[s]
+                assert (r[mine, OBS_KIND] == ObstacleKind.POLYGON).all()
+                frac = r[mine, OBS_VISIBLE]
+                assert np.isfinite(frac).all() and (frac == frac[0]).all()
+                shape = unary_union([Polygon(v[~np.isnan(v[:, 0])]) for v in fp[e, mine]])
+                if shape.distance(Point(origin)) > sc.lidar.range_max:
+                    assert frac[0] == 0.0
+                    continue
+                far = origin + 100.0 * np.c_[np.cos(ang), np.sin(ang)]
+                span = sum(LineString([origin, p]).intersects(shape) for p in far)
+                hits = ((gid[e] == env.arena.slot_geom[s]) & (dist[e] >= 0)
+                        & (dist[e] <= sc.lidar.range_max)).sum()  # fmt: skip
+                want = 0.0 if span == 0 else min(1.0, hits / span)
+                assert abs(frac[0] - want) < 1e-9, (s, frac[0], want)  # the same beams
+                seen.append(frac[0])
+                checked += 1
+    assert checked > 20 and 0.0 < np.median(seen) < 1.0  # neither all hidden nor all seen
+
+
+def test_orca_avoids_a_static_mesh_as_its_objects_pieces():
+    """ORCA's static obstacles for a mesh slot: the convex pieces of the rows naming that slot
+    as their object, equal to the slot's body-frame pieces placed at its pose."""
+    from vopdata.kinds import orca_polygons
+
+    sc = load_scenario("office_mesh")
+    env = SimEnvs(sc, 2, 4, BasicDriver(2, sc.dt))
+    env.start()
+    f, lay = env.obstacles, env.arena.layout
+    motion = f.motion
+    rows, fp = f.rows(), f.footprints()
+    for e in range(2):
+        polys = motion._static_polygons(f, e, rows, fp)
+        want = [np.array([[x0, y0], [x1, y1]]) for x0, y0, x1, y1 in lay.walls]
+        for k in np.flatnonzero(f.active[e] & ~lay.dynamic).tolist():
+            if lay.is_mesh[k]:
+                c, s_ = np.cos(f.yaw[e, k]), np.sin(f.yaw[e, k])
+                rot = np.array([[c, -s_], [s_, c]])
+                want += [f.pos[e, k] + v @ rot.T for v in lay.pieces[k]]
+            else:
+                want += orca_polygons(rows[e, k])
+        assert len(polys) == len(want) and sum(lay.is_mesh & f.active[e]) >= 10
+        for p, w in zip(polys, want, strict=True):
+            np.testing.assert_allclose(p, w, atol=1e-12)
+
+
 def test_mesh_heights_enter_the_lidar_rule_and_bad_meshes_are_named(tmp_path):
     desk = {"name": "desk", "shape": "mesh", "mesh": "l_desk", "dynamic": False, "max_count": 1,
             "count": "max"}  # fmt: skip
@@ -153,6 +232,14 @@ def test_office_mesh_collection_resumes_after_a_kill_byte_identically(tmp_path):
     a = load_samples(out, cache=False)
     assert a.footprints is not None and len(a.labels) == 1
     assert np.isfinite(next(iter(a.labels.values()))).all()
+    # The CLI's validate passes it, object ids included: 26 pieces in 14 objects (4 L-desks,
+    # a U-counter, 2 tables, 4 chairs, 2 shelves, a cart).
+    from vopdata.cli import main
+
+    assert main(["validate", str(out)]) == 0
+    ob = a.obstacles[0]
+    poly = ob[:, OBS_KIND] == ObstacleKind.POLYGON
+    assert poly.sum() == 26 and len(np.unique(ob[poly, OBS_OBJECT])) == 14
 
 
 def test_ground_truth_wrapper_labels_mesh_scenes():
