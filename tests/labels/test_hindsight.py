@@ -19,6 +19,7 @@ from vopdata.schema import (
     OBS_DYNAMIC,
     OBS_ID,
     OBS_KIND,
+    OBS_OBJECT,
     OBS_SIZE_X,
     OBS_SIZE_Y,
     OBS_VISIBLE,
@@ -47,7 +48,7 @@ def _scene():
     robot = np.zeros((FRAMES, ROBOT_FIELDS))
     truth = np.full((FRAMES, 2, OBSTACLE_FIELDS), np.nan)
     truth[:, :, [OBS_KIND, OBS_VISIBLE]] = (ObstacleKind.CIRCLE, 1.0)
-    truth[:, :, OBS_ID] = (0, 1)
+    truth[:, :, OBS_ID] = truth[:, :, OBS_OBJECT] = (0, 1)  # each its own object
     truth[:, 0, [OBS_X, OBS_Y, OBS_VX, OBS_VY, OBS_DYNAMIC]] = np.stack(
         [px, py, np.full(FRAMES, PERSON[2]), np.full(FRAMES, PERSON[3]), np.ones(FRAMES)], 1
     )

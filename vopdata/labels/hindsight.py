@@ -43,6 +43,7 @@ from vopdata.schema import (
     OBS_DYNAMIC,
     OBS_ID,
     OBS_KIND,
+    OBS_OBJECT,
     OBS_SIZE_X,
     OBS_SIZE_Y,
     OBS_VISIBLE,
@@ -637,6 +638,7 @@ def _rows_kernel(
         o = out[f, fill[f]]
         o[:] = 0.0  # fields a circle does not use (yaw) are 0
         o[OBS_ID], o[OBS_KIND] = k[d], CIRCLE
+        o[OBS_OBJECT] = k[d]  # each row its own object (schema 1.3.0)
         o[OBS_X], o[OBS_Y] = state[d, 0], state[d, 1]
         o[OBS_SIZE_X] = o[OBS_SIZE_Y] = 2.0 * radius[k[d]]
         o[OBS_VX], o[OBS_VY], o[OBS_DYNAMIC] = state[d, 2], state[d, 3], 1.0
@@ -648,6 +650,7 @@ def _rows_kernel(
                 o = out[f, fill[f]]
                 o[:] = 0.0  # a still point: size, velocity, yaw 0
                 o[OBS_ID], o[OBS_KIND] = STATIC_ID_BASE + j, CIRCLE
+                o[OBS_OBJECT] = STATIC_ID_BASE + j
                 o[OBS_X], o[OBS_Y], o[OBS_VISIBLE] = px[f, j], py[f, j], 1.0
                 fill[f] += 1
     return out
@@ -678,6 +681,7 @@ def _rows_reference(
         f, sl = tr.frames, slice(at, at + len(tr.frames))
         d_frame[sl], d_rank[sl] = f, k
         dyn[sl, OBS_ID], dyn[sl, OBS_KIND] = k, ObstacleKind.CIRCLE
+        dyn[sl, OBS_OBJECT] = k
         dyn[sl, OBS_X], dyn[sl, OBS_Y] = tr.xy[:, 0], tr.xy[:, 1]
         dyn[sl, OBS_SIZE_X] = dyn[sl, OBS_SIZE_Y] = 2.0 * tr.radius
         dyn[sl, OBS_VX], dyn[sl, OBS_VY], dyn[sl, OBS_DYNAMIC] = tr.v[:, 0], tr.v[:, 1], 1
@@ -688,6 +692,7 @@ def _rows_reference(
     fi, j = np.nonzero(static)
     st = np.zeros((len(fi), OBSTACLE_FIELDS))  # a still point: size, velocity, yaw 0
     st[:, OBS_ID], st[:, OBS_KIND] = STATIC_ID_BASE + j, ObstacleKind.CIRCLE
+    st[:, OBS_OBJECT] = STATIC_ID_BASE + j
     st[:, OBS_X], st[:, OBS_Y], st[:, OBS_VISIBLE] = px[fi, j], py[fi, j], 1.0
     frame = np.concatenate([d_frame, fi])
     order = np.lexsort((np.concatenate([d_rank, len(tracks) + j]), frame))
