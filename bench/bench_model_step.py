@@ -166,8 +166,12 @@ def compare_prior(scans: torch.Tensor, steps: int, repeats: int) -> dict[str, fl
     windowed = sp.static_prior
     out: dict[str, float] = {}
     first = {}
+
+    def dense(*args, **_tables):  # prior() also passes its tables, which dense needs not
+        return sp.static_prior_dense(*args)
+
     try:
-        for mode, fn in (("dense", sp.static_prior_dense), ("windowed", windowed)):
+        for mode, fn in (("dense", dense), ("windowed", windowed)):
             sp.static_prior = fn  # what StaticPriorVOPNet.prior calls
             torch.manual_seed(0)
             model = build_named("vopnet-static", label_meta=meta).train()

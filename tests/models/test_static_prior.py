@@ -56,7 +56,12 @@ def test_prior_equals_baseline_3_on_random_scans() -> None:
 
 @pytest.mark.parametrize(("beams", "directions", "window"),
                          [(360, 360, 20), (90, 64, 6), (40, 360, 3), (360, 72, 20)])  # fmt: skip
-def test_windowed_prior_gives_the_dense_references_bits(beams, directions, window) -> None:
+@pytest.mark.parametrize("capacity", [0, 32, 1000])  # close returns per sample the fixed path takes
+def test_windowed_prior_gives_the_dense_references_bits(
+    beams, directions, window, capacity
+) -> None:
+    """Each path of the windowed prior (listed close pairs when a sample has more than
+    ``capacity`` close returns, else the fixed-size path) gives the dense reference's bits."""
     from vopdata.models.static_prior import _trig_tables, static_prior, static_prior_dense
 
     rng = np.random.default_rng(beams + directions)
@@ -72,9 +77,13 @@ def test_windowed_prior_gives_the_dense_references_bits(beams, directions, windo
     scan = torch.from_numpy(scans.astype(np.float32))  # (B, N)
     tables = _trig_tables(beams, directions)
     args = (10.0, 4.5, 2.0, 0.3)
-    fast = static_prior(scan, *tables, *args, window=window)  # (B, d)
+    fast = static_prior(scan, *tables, *args, window=window, near=capacity)  # (B, d)
     dense = static_prior_dense(scan, *tables, *args)
     assert torch.equal(fast, dense)
+    # Batch of one, as deployed: the fixed path for samples with few close returns.
+    one = torch.cat([static_prior(scan[i : i + 1], *tables, *args, window=window, near=capacity)
+                     for i in range(0, 48, 5)])  # fmt: skip
+    assert torch.equal(one, dense[0:48:5])
     assert (dense[24:28] == 0).all() and (dense[28:] > 1.0).any()  # overlap, open space
     assert ((dense[:24] > 0) & (dense[:24] < 1.0)).any()  # near returns limit directions
 
@@ -90,6 +99,85 @@ def test_scripted_variant_runs_the_windowed_prior_exactly() -> None:
     assert torch.equal(scripted(x), model(x))
     ref = static_prior_dense(x[:, -1], *_trig_tables(360, 360), 10.0, 4.5, 2.0, 0.3)
     assert torch.equal(model.prior(x), ref)
+
+
+def _golden_inputs(beams: int, batch: int = 4, history: int = 3):
+    """(B, T, N) scans and (B, T, 3) odometry from formulas: returns 1.5-5.5 m, a few close
+    ones in sample 1 (the fixed path), all close in sample 2 (more than PRIOR_NEAR)."""
+    j = torch.arange(beams, dtype=torch.float32)
+    scans = torch.stack([torch.stack([3.5 + 2.0 * torch.sin(0.07 * j * (t + 1) + b)
+                                      for t in range(history)]) for b in range(batch)])  # fmt: skip
+    scans[1, -1, 10:30] = 0.5 + 0.01 * j[10:30]
+    scans[2, -1, :] = 0.6 + 0.25 * torch.cos(0.05 * j)
+    scans[0, -1, 3] = float("inf")
+    scans[3, 0, 7] = float("nan")
+    t = torch.arange(history, dtype=torch.float32)
+    odom = torch.stack([torch.stack([0.05 * t * (b + 1), -0.02 * t, 0.01 * t * b], -1)
+                        for b in range(batch)])  # fmt: skip
+    return scans, odom
+
+
+# Outputs of the deterministic ego-motion vopnet-static (90 beams, 180 directions: the windowed
+# prior) on _golden_inputs(90), computed before the prior's static-shape tables (commit 469c3b1).
+GOLDEN_STATIC = {
+    (0, 0): (1.441020, 2.695104),
+    (0, 90): (0.474922, 1.063745),
+    (0, 151): (0.764472, 1.603596),
+    (1, 0): (1.953549, 3.653159),
+    (1, 90): (0.134080, 0.300410),
+    (1, 151): (0.474430, 0.995246),
+    (2, 0): (0.705011, 1.318210),
+    (2, 151): (0.194294, 0.407618),
+    (3, 37): (0.569666, 1.209264),
+    (3, 90): (0.433147, 0.970284),
+}
+GOLDEN_PRIOR_MEAN = (1.5205616, 1.0205278, 0.1004598, 1.5081651)  # m/s per sample, same model
+
+
+def _golden_static() -> StaticPriorVOPNet:
+    from export.test_export import _deterministic
+
+    return _deterministic(vopnet_static(beams=90, history=3, directions=180, ego_motion=True,
+                                        **TINY_MODEL))  # fmt: skip
+
+
+def test_outputs_equal_those_before_the_static_shape_prior() -> None:
+    """The eager model's outputs (batch and batch of one) and its prior are those of the code
+    before the change, to float tolerance, on every path of the prior."""
+    model = _golden_static()
+    x, odom = _golden_inputs(90)
+    with torch.no_grad():
+        batch = model(x, odom)
+        one = torch.cat([model(x[i : i + 1], odom[i : i + 1]) for i in range(4)])
+        prior = model.prior(x)
+    for (b, k), expected in GOLDEN_STATIC.items():
+        assert batch[b, k].tolist() == pytest.approx(expected, abs=1e-5)
+        assert one[b, k].tolist() == pytest.approx(expected, abs=1e-5)
+    assert prior.mean(dim=1).tolist() == pytest.approx(GOLDEN_PRIOR_MEAN, abs=1e-6)
+    assert batch[..., 1].std() > 0.5  # not a constant
+
+
+def test_exports_hold_both_branches_of_the_prior(tmp_path) -> None:
+    """TorchScript and ``.pt2`` give the eager outputs with few close returns (the fixed-size
+    branch) and with more than PRIOR_NEAR (the other branch), at batch sizes 1 and 4, and
+    exporting stays warning-clean."""
+    from vopdata.export import export_model
+    from vopdata.models.runtime import load_exported
+
+    model = _golden_static()
+    x, odom = _golden_inputs(90)
+    with captured() as (caught, records):
+        paths = export_model(model, tmp_path / "s.ts", format="export")
+    assert not [str(w.message) for w in caught if issubclass(w.category, DeprecationWarning)]
+    assert not records
+    with torch.no_grad():
+        eager = model(x, odom)
+    for path in paths:
+        net, _ = load_exported(path)
+        torch.testing.assert_close(net(x, odom), eager, atol=1e-5, rtol=0)
+        for i in range(4):  # sample 2 has 90 close returns, the others at most 20
+            got = net(x[i : i + 1], odom[i : i + 1])
+            torch.testing.assert_close(got, eager[i : i + 1], atol=1e-5, rtol=0)
 
 
 def test_untrained_variant_scores_like_baseline_3(dataset) -> None:
