@@ -12,6 +12,7 @@ from typing import Any
 from torch import nn
 
 from vopdata.errors import ConfigError
+from vopdata.model_names import DEFAULT_MODEL, MODEL_SUMMARIES
 
 from .static_prior import StaticPriorConfig, StaticPriorVOPNet
 from .vopnet import VOPNet, VOPNetConfig
@@ -26,8 +27,6 @@ __all__ = [
     "rebuild",
 ]
 
-DEFAULT_MODEL = "vopnet"
-
 
 @dataclass(frozen=True)
 class ModelSpec:
@@ -38,7 +37,7 @@ class ModelSpec:
         config_cls: its frozen config dataclass (``from_dict`` / ``to_dict``).
         module_cls: the ``nn.Module`` built from that config.
         label_fields: config fields filled from the label set (name in ``LabelMeta``).
-        summary: one line for ``--help``.
+        summary: one line for ``--help`` (from :data:`vopdata.model_names.MODEL_SUMMARIES`).
     """
 
     name: str
@@ -56,15 +55,14 @@ MODELS: dict[str, ModelSpec] = {
             VOPNetConfig,
             VOPNet,
             (),
-            "the paper's VOP-Net (the reproduction)",
+            MODEL_SUMMARIES["vopnet"],
         ),
         ModelSpec(
             "vopnet-static",
             StaticPriorConfig,
             StaticPriorVOPNet,
             ("robot_radius", "horizon"),
-            "VOP-Net correcting the static-world region of the newest scan (baseline 3), "
-            "computed inside the network",
+            MODEL_SUMMARIES["vopnet-static"],
         ),
     )
 }

@@ -70,9 +70,9 @@ def test_info_validate_and_label_import_no_torch(synthetic_dataset, capsys):
 
 
 def test_every_verb_registers_without_heavy_imports():
-    # `vopdata --help` registers all of them, train's parser included. `train --help` alone is
-    # left out: it lists each model's summary from vopdata.models, which is torch.
-    verbs = ["info", "validate", "label", "collect", "eval", "export", "viz", "demo"]
+    # `vopdata --help` registers all of them, train's parser included; `train --help` lists the
+    # models' summaries from vopdata.model_names, plain text.
+    verbs = ["info", "validate", "label", "collect", "eval", "export", "viz", "demo", "train"]
     argvs = [["--help"]] + [[v, "--help"] for v in verbs] + [["collect", "sim", "--help"]]
     for r in _run(argvs):
         assert r["rc"] == 0, r

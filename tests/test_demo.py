@@ -25,6 +25,11 @@ def test_demo_runs_every_stage(tmp_path, capsys):
     manifest = json.loads((out / "data" / "manifest.json").read_text())
     assert manifest["samples"] == 6 * 4 * 30 and manifest["label_sets"]
     assert (out / "run" / "best.pt").is_file() and (out / "vopnet.ts").is_file()
+    # The demo trains the recommended model (vopdata train's default stays the paper's vopnet).
+    from vopdata.models import read_checkpoint
+
+    ckpt = read_checkpoint(out / "run" / "best.pt")
+    assert ckpt["model_name"] == "vopnet-static" and ckpt["model_config"]["ego_motion"] is True
     recording = read_recording(out / "heldout.rrd")
     assert {"velocity/gt", "velocity/pred", "metrics/iou"} <= recording.entity_paths
     assert list((out / "stills").glob("*.png"))

@@ -1,8 +1,10 @@
 """``vopdata demo``: the main job end to end on a small embedded default.
 
 collect (train + held-out) -> label -> train -> eval -> export -> viz, each through the same
-subcommand a user would type, printing where every output went. It runs in well under 15 minutes
-on 2 cores.
+subcommand a user would type, printing where every output went. It trains the recommended model
+(:data:`vopdata.model_names.RECOMMENDED_FLAGS`: ``vopnet-static`` with ego-motion); ``vopdata train``
+itself keeps the paper's ``vopnet`` as its default, for reproduction. It runs in well under 15
+minutes on 2 cores.
 """
 
 from __future__ import annotations
@@ -14,6 +16,7 @@ from typing import Any
 
 from vopdata.errors import VopdataError
 from vopdata.io.outputs import check_output
+from vopdata.model_names import RECOMMENDED_FLAGS
 
 __all__ = ["DEMO", "register", "run"]
 
@@ -71,9 +74,9 @@ def run(args: argparse.Namespace) -> int:
     outputs += [("training data", data), ("held-out data", test)]
     stage("info", ["info", str(data)])
     # The trainer holds out a seeded share of DATA's shards for validation and best.pt.
-    stage("train", ["train", str(data), "--out", str(runs), "--seed", str(args.seed),
-                    "--time-budget", str(args.train_minutes), "--batch-size",
-                    str(DEMO["batch_size"]), "--quiet",
+    stage("train", ["train", str(data), "--out", str(runs), *RECOMMENDED_FLAGS,
+                    "--seed", str(args.seed), "--time-budget", str(args.train_minutes),
+                    "--batch-size", str(DEMO["batch_size"]), "--quiet",
                     *(["--restart"] if args.restart else [])])  # fmt: skip
     ckpt = runs / "best.pt"
     outputs += [("checkpoints", runs), ("training log", runs / "log.jsonl")]

@@ -293,6 +293,19 @@ def test_help_lists_every_model(capsys) -> None:
     for name in MODELS:
         assert name in text
     assert "vopnet" in text and "TrainConfig.model_name: vopnet" in text
+    assert "recommended: --model vopnet-static --ego-motion" in text
+
+
+def test_model_names_and_summaries_are_one_table() -> None:
+    """`train --help` reads the torch-free vopdata.model_names; the registry is built from it."""
+    from vopdata.model_names import DEFAULT_MODEL, MODEL_SUMMARIES, RECOMMENDED_MODEL
+    from vopdata.models import DEFAULT_MODEL as REGISTRY_DEFAULT
+    from vopdata.train import TrainConfig
+
+    assert list(MODELS) == list(MODEL_SUMMARIES)
+    assert {n: s.summary for n, s in MODELS.items()} == MODEL_SUMMARIES
+    assert DEFAULT_MODEL == REGISTRY_DEFAULT == TrainConfig().model_name == "vopnet"
+    assert RECOMMENDED_MODEL in MODELS
 
 
 def test_checkpoint_without_model_name_is_vopnet(tmp_path) -> None:

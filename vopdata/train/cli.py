@@ -16,35 +16,12 @@ import argparse
 import json
 import signal
 
+from vopdata.model_names import DEFAULT_MODEL, MODEL_SUMMARIES, RECOMMENDED
 from vopdata.train.config import STREAM_ABOVE_BYTES, StreamConfig
 
 __all__ = ["REQUIRES", "add_arguments", "register", "run", "config_from_args"]
 
 REQUIRES = ("torch",)  # vopdata.extras: `train` is offered only with it
-
-
-class _ModelFlag(argparse.Action):
-    """``--model NAME``, whose help lists the models only when help is shown.
-
-    The names and summaries live in :data:`vopdata.models.MODELS`, which imports torch; a bad
-    name is refused by :class:`~vopdata.train.config.TrainConfig`, in one line naming the known
-    ones.
-    """
-
-    @property
-    def help(self) -> str:
-        from vopdata.models import MODELS
-
-        return "network to train (TrainConfig.model_name: vopnet): " + "; ".join(
-            f"{name}: {spec.summary}" for name, spec in MODELS.items()
-        )
-
-    @help.setter
-    def help(self, _value) -> None:
-        pass  # argparse sets it in __init__; the property computes it
-
-    def __call__(self, parser, namespace, values, option_string=None) -> None:
-        setattr(namespace, self.dest, values)
 
 
 def add_arguments(p: argparse.ArgumentParser) -> argparse.ArgumentParser:
@@ -106,7 +83,14 @@ def _data_flags(p: argparse.ArgumentParser) -> None:
 
 
 def _model_flags(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--model", action=_ModelFlag, default=None, metavar="NAME")
+    p.add_argument(
+        "--model",
+        default=None,
+        metavar="NAME",
+        help=f"network to train (TrainConfig.model_name: {DEFAULT_MODEL}, the paper's model, kept "
+        f"as the default for reproduction; recommended: {RECOMMENDED}): "
+        + "; ".join(f"{name}: {summary}" for name, summary in MODEL_SUMMARIES.items()),
+    )
     p.add_argument(
         "--augment",
         default=None,
@@ -201,7 +185,8 @@ def register(subparsers) -> argparse.ArgumentParser:
     p = subparsers.add_parser(
         "train",
         help="train VOP-Net on labelled shards",
-        description="Train VOP-Net on labelled shards (resumes RUN/last.pt; torchrun for DDP).",
+        description="Train VOP-Net on labelled shards (resumes RUN/last.pt; torchrun for DDP). "
+        f"The default is the paper's {DEFAULT_MODEL}; the recommended model is {RECOMMENDED}.",
     )
     add_arguments(p)
     p.set_defaults(func=run)
