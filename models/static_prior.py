@@ -289,9 +289,13 @@ def _near_exported(few: torch.Tensor, h: torch.Tensor, r: torch.Tensor, close: t
                    near: int, r2: float, reach: float) -> torch.Tensor:  # fmt: skip
     """``torch.cond`` of :func:`_near_fixed` and :func:`_near_all`: a ``.pt2`` program holds
     both with static shapes and runs the one ``few`` picks."""
-    return torch.cond(few, lambda *a: _near_fixed(*a, near, r2, reach),
-                      lambda *a: _near_all(*a, r2, reach),
-                      (h, r, close, wide_k, wide_cos, wide_sin))  # fmt: skip
+    def fixed(*a: torch.Tensor) -> torch.Tensor:
+        return _near_fixed(a[0], a[1], a[2], a[3], a[4], a[5], near, r2, reach)
+
+    def every(*a: torch.Tensor) -> torch.Tensor:
+        return _near_all(a[0], a[1], a[2], a[3], a[4], a[5], r2, reach)
+
+    return torch.cond(few, fixed, every, (h, r, close, wide_k, wide_cos, wide_sin))
 
 
 def static_prior(
