@@ -2,8 +2,9 @@
 
 Prints wall-clock p50 and p99 over ``--runs`` calls for each variant, as the median over
 ``--repeats`` repeats (each repeat re-times every variant, interleaved, so drifts in machine
-load hit all of them alike), plus the p99 of the thread's CPU time per call, which leaves out
-time spent descheduled (on a shared, loaded machine the wall p99 measures the neighbours).
+load hit all of them alike), plus the p50 and p99 of the thread's CPU time per call, which
+leave out time spent descheduled (on a shared, loaded machine the wall figures measure the
+neighbours, and more so for longer calls, which a time slice ends more often).
 Eager is the baseline; with ``--model`` other than ``vopnet`` the paper's ``vopnet`` is exported
 and timed in the same run too (its rows say ``vopnet``). Target (issue 24): the recommended
 model's exports p99 <= 1.5 ms on this CPU.
@@ -41,7 +42,7 @@ def _pct(values: list[float], q: float) -> float:
 
 
 def _percentiles(fn, inputs: list[tuple[torch.Tensor, ...]], runs: int) -> tuple[float, ...]:
-    """(wall p50, wall p99, thread-CPU-time p99) in ms; call i gets ``inputs[i % len]``.
+    """(wall p50, wall p99, thread-CPU p99, thread-CPU p50) in ms; call i gets ``inputs[i % len]``.
 
     The CPU-time p99 leaves out the time the thread sat descheduled, so on a loaded shared
     machine it shows what the model itself costs; the wall p99 is what a user sees.
@@ -58,7 +59,7 @@ def _percentiles(fn, inputs: list[tuple[torch.Tensor, ...]], runs: int) -> tuple
             fn(*args)
             wall.append(time.perf_counter() - t0)
             cpu.append(time.thread_time() - c0)
-    return _pct(wall, 0.5), _pct(wall, 0.99), _pct(cpu, 0.99)
+    return _pct(wall, 0.5), _pct(wall, 0.99), _pct(cpu, 0.99), _pct(cpu, 0.5)
 
 
 def _inputs(cfg, data: Path | None, count: int = 1000) -> list[tuple[torch.Tensor, ...]]:
@@ -137,13 +138,12 @@ def main() -> None:
     )
     load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
     print(f"1-min load average at the end: {load:.2f} on {os.cpu_count()} CPUs")
-    print(f"{'variant':<22} {'p50 ms':>8} {'p99 ms':>8} {'p99 cpu':>8}   per-repeat p99")
+    print(f"{'variant':<22} {'p50 ms':>8} {'p99 ms':>8} {'p50 cpu':>8} {'p99 cpu':>8}   "
+          "per-repeat p99")  # fmt: skip
     for key, rows in results.items():
-        p50 = statistics.median(r[0] for r in rows)
-        p99 = statistics.median(r[1] for r in rows)
-        p99_cpu = statistics.median(r[2] for r in rows)
+        p50, p99, p99_cpu, p50_cpu = (statistics.median(r[i] for r in rows) for i in range(4))
         each = " ".join(f"{r[1]:.2f}" for r in rows)
-        print(f"{key:<22} {p50:8.3f} {p99:8.3f} {p99_cpu:8.3f}   {each}")
+        print(f"{key:<22} {p50:8.3f} {p99:8.3f} {p50_cpu:8.3f} {p99_cpu:8.3f}   {each}")
 
 
 if __name__ == "__main__":

@@ -267,19 +267,20 @@ def _near_all(h: torch.Tensor, r: torch.Tensor, close: torch.Tensor, wide_k: tor
     return _scatter_min(h, wide_k.unsqueeze(0), s)
 
 
-def _near_pairs(h: torch.Tensor, r: torch.Tensor, close: torch.Tensor, cos_b: torch.Tensor,
-                sin_b: torch.Tensor, cos_u: torch.Tensor, sin_u: torch.Tensor, r2: float,
-                reach: float, chunk: int) -> torch.Tensor:  # fmt: skip
-    """Every close return with every direction, listed (a batch's count varies: training)."""
+def _near_pairs(h: torch.Tensor, r: torch.Tensor, close: torch.Tensor, wide_k: torch.Tensor,
+                wide_cos: torch.Tensor, wide_sin: torch.Tensor, r2: float, reach: float,
+                chunk: int) -> torch.Tensor:  # fmt: skip
+    """Every close return with its wide window, listed (a batch's count varies: training)."""
     b, d = h.shape
     pairs = torch.nonzero(close)  # (P, 2) (sample, beam)
-    step = max(1, chunk * b)  # pairs per (step, d) table: the dense path's memory
+    step = max(1, chunk * b)  # pairs per (step, 2W+1) table: at most the dense path's memory
     for p0 in range(0, pairs.shape[0], step):
         bi = pairs[p0 : p0 + step, 0]
         bj = pairs[p0 : p0 + step, 1]
-        c, s = _turn(cos_b[bj].unsqueeze(1), sin_b[bj].unsqueeze(1), cos_u, sin_u)  # (P, d)
-        sp = _pairs(r[bi, bj].unsqueeze(1), c, s, r2, reach)  # (P, d)
-        flat = (bi.unsqueeze(1) * d + torch.arange(d, device=h.device)).reshape(-1)
+        cos_t = wide_cos.index_select(0, bj)  # (P, 2W+1)
+        sin_t = wide_sin.index_select(0, bj)
+        sp = _pairs(r[bi, bj].unsqueeze(1), cos_t, sin_t, r2, reach)  # (P, 2W+1)
+        flat = (bi.unsqueeze(1) * d + wide_k.index_select(0, bj)).reshape(-1)
         h = h.reshape(-1).scatter_reduce(0, flat, sp.reshape(-1), "amin").reshape(b, d)
     return h
 
@@ -289,6 +290,7 @@ def _near_exported(few: torch.Tensor, h: torch.Tensor, r: torch.Tensor, close: t
                    near: int, r2: float, reach: float) -> torch.Tensor:  # fmt: skip
     """``torch.cond`` of :func:`_near_fixed` and :func:`_near_all`: a ``.pt2`` program holds
     both with static shapes and runs the one ``few`` picks."""
+
     def fixed(*a: torch.Tensor) -> torch.Tensor:
         return _near_fixed(a[0], a[1], a[2], a[3], a[4], a[5], near, r2, reach)
 
@@ -369,7 +371,7 @@ def static_prior(
     if 0 < count <= k:
         h = _near_fixed(h, r, close, t[3], t[4], t[5], k, r2, reach)
     elif count > k:
-        h = _near_pairs(h, r[:, :n], close, cos_b, sin_b, cos_u, sin_u, r2, reach, chunk)
+        h = _near_pairs(h, r, close, t[3], t[4], t[5], r2, reach, chunk)
     return _speeds(h, hit, rho, horizon, v_max, robot_radius)
 
 
