@@ -319,18 +319,19 @@ def static_prior(
 
     Every return is paired with the directions of its window (:func:`prior_tables`); the
     returns closer than the window covers (``rho < r_A / sin((window - 1.5) inc)``, about
-    0.95 m at r_A = 0.3 and 1 degree per direction) with more. Up to ``near`` close returns
-    per sample, the nearest ``near`` take their wide windows (static shapes: what a deployed
-    batch of one runs). A batch with more lists its close pairs (eager and TorchScript: the
-    count varies) or, in a ``.pt2`` program (static shapes), pairs every return with its wide
-    window (``torch.cond`` picks). The minimum is over the same pair values: the same bits.
+    0.95 m at r_A = 0.3 and 1 degree per direction) with their wide windows (a quarter turn
+    each side) too. While no sample has more than ``near`` close returns, they go through
+    fixed-size tables (static shapes: what a deployed batch of one mostly runs). A batch with
+    more lists its close returns (eager and TorchScript: the count varies) or, in a ``.pt2``
+    program, pairs every return with its wide window (``torch.cond`` picks). The minimum is
+    over the same pair values: the same bits.
 
     Args:
         scan: (B, N) current ranges in metres; inf/NaN/<= 0/>= range_max mean no return.
         cos_b, sin_b: (N,) float64 beam directions; cos_u, sin_u: (d,) output directions.
         range_max: LiDAR range, metres. v_max: m/s. horizon: tau, s. robot_radius: r_A, m.
         window: directions each side of a beam's nearest one that it is always paired with.
-        chunk: close pairs per (chunk * B, d) table, as the dense path's beams per chunk.
+        chunk: close returns per (chunk * B, 2W+1) table of the listed path (memory only).
         tables: :func:`prior_tables` of these directions and ``window`` (None: built here).
         near: close returns per sample the static-shape path takes.
 
