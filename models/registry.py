@@ -12,6 +12,7 @@ from typing import Any
 from torch import nn
 
 from vopdata.errors import ConfigError
+from vopdata.model_names import DEFAULT_MODEL, MODEL_SUMMARIES
 
 from .static_prior import StaticPriorConfig, StaticPriorVOPNet
 from .vopnet import VOPNet, VOPNetConfig
@@ -26,8 +27,6 @@ __all__ = [
     "rebuild",
 ]
 
-DEFAULT_MODEL = "vopnet"
-
 
 @dataclass(frozen=True)
 class ModelSpec:
@@ -39,7 +38,7 @@ class ModelSpec:
         module_cls: the module built from that config (a :class:`VOPNet`: runtime and export
             read its ``config`` as a :class:`VOPNetConfig`).
         label_fields: config fields filled from the label set (name in ``LabelMeta``).
-        summary: one line for ``--help``.
+        summary: one line for ``--help`` (from :data:`vopdata.model_names.MODEL_SUMMARIES`).
     """
 
     name: str
@@ -57,15 +56,14 @@ MODELS: dict[str, ModelSpec] = {
             VOPNetConfig,
             VOPNet,
             (),
-            "the paper's VOP-Net (the reproduction)",
+            MODEL_SUMMARIES["vopnet"],
         ),
         ModelSpec(
             "vopnet-static",
             StaticPriorConfig,
             StaticPriorVOPNet,
             ("robot_radius", "horizon"),
-            "VOP-Net correcting the static-world region of the newest scan (baseline 3), "
-            "computed inside the network",
+            MODEL_SUMMARIES["vopnet-static"],
         ),
     )
 }
