@@ -80,18 +80,12 @@ def read_shard(path: str, *, label_set: str, history: int, ego_motion: bool,
     Raises:
         DamagedDataError: the shard is damaged and not ``skip_damaged``.
     """
-    from vopdata.io import load_samples
-    from vopdata.models.inputs import make_train_arrays
+    from vopdata.io.trainread import read_train
 
-    try:
-        arr = load_samples([path], history=history, label_set=label_set, skip_damaged=skip_damaged)
-    except DamagedDataError as exc:
-        if not skip_damaged:
-            raise
-        return None, exc.damage  # nothing readable is left in it
-    if np.isnan(arr.labels[label_set]).any(axis=(1, 2)).all():
-        return None, arr.damage
-    return make_train_arrays(arr, label_set, ego_motion=ego_motion, what=str(path)), arr.damage
+    # Only the columns training needs, straight from the MCAP chunks; a damaged shard goes
+    # through load_samples there, so it is refused, salvaged and counted as on that path.
+    return read_train(path, label_set=label_set, history=history, ego_motion=ego_motion,
+                      skip_damaged=skip_damaged)  # fmt: skip
 
 
 def gather_samples(data, rows: np.ndarray) -> dict[str, np.ndarray]:
