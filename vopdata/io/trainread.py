@@ -31,7 +31,7 @@ import numba
 import numpy as np
 
 from vopdata import schema
-from vopdata.errors import DamagedDataError, DatasetError, VopdataError
+from vopdata.errors import DamagedDataError, VopdataError
 from vopdata.io import cdr
 from vopdata.io.mcapraw import (
     _OP_NAMES,

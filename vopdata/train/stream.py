@@ -37,7 +37,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from vopdata.errors import ConfigError, DamagedDataError, VopdataError
+from vopdata.errors import ConfigError, VopdataError
 from vopdata.train.config import STREAM_ABOVE_BYTES, StreamConfig
 
 __all__ = [
