@@ -103,47 +103,118 @@ def gather_samples(data, rows: np.ndarray) -> dict[str, np.ndarray]:
 
 
 class _Buffer:
-    """The shuffle buffer: sample columns plus the (list position, row) id of every sample."""
+    """The shuffle buffer: the (list position, row) id of every sample, and where its columns are.
 
-    def __init__(self) -> None:
-        self.cols: dict[str, np.ndarray] = {}
-        self.ids = np.zeros((0, 2), np.int64)
+    A sample of the shard being fed in stays a row of that shard (``where`` = -1 - row) until
+    it is drawn, so it is gathered once, into its batch. When the worker moves on to the next
+    shard, the samples of the old one still in the buffer are gathered into ``store`` (``where``
+    = their slot), which never holds more than the buffer's capacity. Positions move exactly as
+    a buffer of gathered columns would (a draw's holes are filled from the tail), so the batches
+    are the same.
+    """
+
+    def __init__(self, cap: int) -> None:
+        self.cap = cap
+        self.ids = np.zeros((cap, 2), np.int64)
+        self.where = np.zeros(cap, np.int64)
         self.n = 0
+        self.current: Any = None  # the shard whose rows ``where`` < 0 refer to
+        self.store: dict[str, np.ndarray] = {}
+        self.stored = 0  # store slots in use are a subset of [0, stored)
+
+    def _room(self, m: int) -> None:
+        if self.n + m > self.cap:  # a resumed buffer saved with another batch or slice size
+            grow = max(self.n + m, 2 * self.cap)
+            self.ids = np.concatenate([self.ids, np.zeros((grow - self.cap, 2), np.int64)])
+            self.where = np.concatenate([self.where, np.zeros(grow - self.cap, np.int64)])
+            self.cap = grow
+
+    def add_rows(self, data: Any, rows: np.ndarray, ids: np.ndarray) -> None:
+        """Rows ``rows`` of the shard ``data`` being fed in (no copy until they are drawn)."""
+        m = len(ids)
+        self._room(m)
+        self.current = data
+        self.ids[self.n : self.n + m] = ids
+        self.where[self.n : self.n + m] = -1 - np.asarray(rows, np.int64)
+        self.n += m
 
     def add(self, part: Mapping[str, np.ndarray], ids: np.ndarray) -> None:
+        """Gathered samples (a resumed buffer), into the store."""
         m = len(ids)
         if m == 0:
             return
-        if not self.cols or self.n + m > len(self.ids):
-            cap = max(2 * len(self.ids), self.n + m)
-            self.cols = {k: _grow(self.cols.get(k), v, cap, self.n) for k, v in part.items()}
-            self.ids = _grow(self.ids, ids, cap, self.n)
+        self._room(m)
+        slots = self._slots(part, m)
         for k, v in part.items():
-            self.cols[k][self.n : self.n + m] = v
+            self.store[k][slots] = v
         self.ids[self.n : self.n + m] = ids
+        self.where[self.n : self.n + m] = slots
         self.n += m
+
+    def _slots(self, like: Mapping[str, np.ndarray], m: int) -> np.ndarray:
+        """``m`` free store slots after compacting the live ones to the front."""
+        live = self.where[: self.n]
+        live = np.sort(live[live >= 0])
+        for k in like:
+            col = self.store.get(k)
+            if col is None or len(col) < len(live) + m:
+                cap = max(self.cap, len(live) + m)
+                new = np.empty((cap, *like[k].shape[1:]), like[k].dtype)
+                if col is not None:
+                    new[: len(live)] = col[live]
+                self.store[k] = new
+            else:  # in place, ascending: slot live[i] >= i, so no source is overwritten first
+                for a in range(0, len(live), 1024):
+                    src = live[a : a + 1024]
+                    col[a : a + len(src)] = col[src]
+        remap = np.empty(max(self.stored, 1), np.int64)
+        remap[live] = np.arange(len(live))
+        at = np.flatnonzero(self.where[: self.n] >= 0)
+        self.where[at] = remap[self.where[at]]
+        self.stored = len(live) + m
+        return np.arange(len(live), len(live) + m)
+
+    def release(self) -> None:
+        """The shard being fed in is done: its samples still here move into the store."""
+        at = np.flatnonzero(self.where[: self.n] < 0)
+        data, self.current = self.current, None
+        if not len(at):
+            return
+        rows = -1 - self.where[at]
+        first = gather_samples(data, rows[:1])
+        slots = self._slots(first, len(at))
+        for a in range(0, len(at), 1024):  # bounded temporaries
+            for k, v in gather_samples(data, rows[a : a + 1024]).items():
+                self.store[k][slots[a : a + 1024]] = v
+        self.where[at] = slots
 
     def take(self, idx: np.ndarray) -> dict[str, np.ndarray]:
         """Remove the samples at ``idx`` (distinct positions) and return them, in ``idx`` order."""
-        out = {k: v[idx] for k, v in self.cols.items()}
+        w = self.where[idx]
+        cur = w < 0
+        if cur.all():
+            out = gather_samples(self.current, -1 - w)
+        elif not cur.any():
+            out = {k: v[w] for k, v in self.store.items()}
+        else:
+            part = gather_samples(self.current, -1 - w[cur])
+            out = {k: np.empty((len(idx), *v.shape[1:]), v.dtype) for k, v in part.items()}
+            for k, v in part.items():
+                out[k][cur] = v
+                out[k][~cur] = self.store[k][w[~cur]]
         keep = self.n - len(idx)
         holes = idx[idx < keep]
         tail = np.arange(keep, self.n)
         movers = tail[~np.isin(tail, idx)]  # as many as holes: the tail's survivors fill them
-        for v in (*self.cols.values(), self.ids):
+        for v in (self.ids, self.where):
             v[holes] = v[movers]
         self.n = keep
         return out
 
     def clear(self) -> None:
         self.n = 0
-
-
-def _grow(old: np.ndarray | None, like: np.ndarray, cap: int, n: int) -> np.ndarray:
-    new = np.empty((cap, *like.shape[1:]), like.dtype)
-    if old is not None and n:
-        new[:n] = old[:n]
-    return new
+        self.current = None
+        self.stored = 0
 
 
 def _rng(seed: int, epoch: int, world: int, workers: int, slot: int) -> np.random.Generator:
@@ -252,7 +323,7 @@ class ShardStream(torch.utils.data.IterableDataset):
         w = self.config.slots_per_rank
         slot, slots = self.rank * w + logical, self.world * w
         b, size, piece = self.batch, self.config.shuffle_buffer, self.slice_samples
-        buf = _Buffer()
+        buf = _Buffer(size + b + piece)
         # ``nxt`` is the shard being fed into the buffer (or the next one) and ``pos`` its next
         # row: a shard goes in ``slice_samples`` rows at a time, so its gathered histories
         # never exist all at once.
@@ -299,10 +370,10 @@ class ShardStream(torch.utils.data.IterableDataset):
                 stop = min(n_rows, pos + piece)
                 if stop > pos:
                     rows = np.arange(pos, stop)
-                    buf.add(gather_samples(current, rows),
-                            np.stack([np.full(len(rows), nxt), rows], axis=1))  # fmt: skip
+                    buf.add_rows(current, rows, np.stack([np.full(len(rows), nxt), rows], axis=1))
                 pos = stop
                 if pos >= n_rows:
+                    buf.release()
                     current, nxt, pos = None, nxt + 1, 0
             if emitted == 0:
                 from vopdata.errors import DatasetError
