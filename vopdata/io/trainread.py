@@ -134,7 +134,7 @@ def _train_arrays(cols: TrainColumns, label_set: str, ego_motion: bool):
     from vopdata.models.inputs import TrainArrays
 
     labels = cols.labels[label_set]  # (n, d, 2)
-    ok = ~np.isnan(labels).any(axis=(1, 2))  # as vopdata.io.select.labelled_rows
+    ok = _labelled(labels.reshape(len(labels), -1))  # as vopdata.io.select.labelled_rows
     if not ok.any():
         return None
     rows = np.flatnonzero(ok).astype(np.int64)
@@ -197,6 +197,26 @@ def _decode(path: Path, label_set: str, digest: str | None) -> dict[str, Any]:
             mm.close()
         except BufferError:  # a view still refers to it: closed when that goes
             pass
+
+
+_ARENA: dict[str, np.ndarray] = {}
+
+
+def _columns(name: str, shape: tuple[int, ...], dtype) -> np.ndarray:
+    """An uninitialised array for column ``name``, in the memory of the last shard's when
+    nothing refers to that any more (a streaming worker reads one shard after another).
+
+    The first write to a fresh page costs a page fault: for the ~200 MB of a paper-size shard's
+    columns that took longer than copying them in (measured in bench/bench_stream.py).
+    """
+    import sys
+
+    size = int(np.prod(shape)) * np.dtype(dtype).itemsize
+    base = _ARENA.get(name)
+    # References: the arena's, ``base`` and getrefcount's argument; any other is a user's.
+    if base is None or base.nbytes < size or sys.getrefcount(base) > 3:
+        base = _ARENA[name] = np.empty(max(size, 1), np.uint8)
+    return base[:size].view(dtype).reshape(shape)
 
 
 def _drop(mm: mmap.mmap, start: int, stop: int) -> None:
@@ -433,7 +453,7 @@ class _Shard:
         specs: list[tuple[int, ...]] = []  # kind, src offset, bytes, out, dst offset, stride, elem
         if k == 0:
             b = leaves["ranges"].count
-            self.outs[0] = np.empty((n, b), np.float32).view(np.uint8)
+            self.outs[0] = _columns("scans", (n, b), np.float32).view(np.uint8)
             specs.append((0, 22 + leaves["ranges"].offsets[0], 4 * b, 0, 0, 0, 4 * b))
         elif k == 1:
             self.outs[1] = np.empty((n, 3), np.float32).view(np.uint8)
@@ -448,7 +468,7 @@ class _Shard:
             d = leaves["v_lo"].count
             if leaves["v_hi"].count != d:
                 raise _Fallback
-            lab = np.empty((n, d, 2), np.float32)
+            lab = _columns("labels", (n, d, 2), np.float32)
             if (self.per[3] != self.per[0]).any():
                 lab.fill(np.nan)  # samples without a label message: unlabelled, as on the full path
             self.outs[4] = lab.view(np.uint8).reshape(n, 8 * d)
@@ -521,6 +541,18 @@ class _Shard:
             "labels": {self.label_set: labels},
             "label_meta": {self.label_set: self.label_meta},
         }
+
+
+@numba.njit(cache=True)
+def _labelled(labels):  # pragma: no cover - compiled
+    """(n,) True where row ``i`` of (n, k) holds no NaN (numpy's isnan(...).any() in one pass)."""
+    out = np.ones(labels.shape[0], np.bool_)
+    for i in range(labels.shape[0]):
+        for j in range(labels.shape[1]):
+            if np.isnan(labels[i, j]):
+                out[i] = False
+                break
+    return out
 
 
 @numba.njit(cache=True)
