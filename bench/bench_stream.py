@@ -14,13 +14,20 @@ written through the real :class:`~vopdata.io.ShardWriter`):
 * **workers needed**: the default ``vopnet()`` train step measured on this CPU, scaled by
   ``--gpu-factor`` (a stated GPU/CPU speed ratio, so the result is an *estimate*), divided by
   the stream's per-worker rate;
+* with ``--paper DIR`` (a folder of paper-size shards, 1,024 envs x 48 steps, collected with
+  ``vopdata collect sim``): the **training-only decode** (:mod:`vopdata.io.trainread`, what a
+  stream worker reads) against the full ``load_samples`` + ``make_train_arrays``, one core,
+  decoded-array cache off, median of ``--repeats``, with a profile of its parts (sha256,
+  zstd, the rest); **one epoch of the stream** through 1 and 2 DataLoader workers (shuffle
+  buffer 8192, batch 1024, ego-motion on), each worker's CPU seconds, peak RSS (VmHWM) and
+  private memory at the end; and the peak RSS of a fresh 0-worker process streaming one shard;
 * **manifest**: the time to open a 10,000-shard dataset folder (glob, ``manifest.json``,
   chain groups, split, the stream's shard assignment), median of 5;
 * with ``--s3``, **the S3 round trip** on moto's S3 server on 127.0.0.1: upload 100 shards,
   stream an epoch from ``s3://`` with an empty and a warm shard cache against the local
   epoch, and ``vopdata info`` of the URL.
 
-    python bench/bench_stream.py --out /tmp/bench_stream [--gpu-factor 60] [--s3]
+    python bench/bench_stream.py --out /tmp/bench_stream [--gpu-factor 60] [--s3] [--paper DIR]
 """
 
 from __future__ import annotations
@@ -75,13 +82,116 @@ def write_shards(folder: Path, n: int, envs: int, steps: int) -> list[Path]:
     return paths
 
 
-def _stream(shards, workers: int, epochs=None, buffer: int = 8192):
+def _stream(shards, workers: int, epochs=None, buffer: int = 8192, *, label_set: str = "bench",
+            batch: int = BATCH, ego: bool = False):  # fmt: skip
     from vopdata.train.stream import ShardStream, StreamBatches, StreamConfig
 
     cfg = StreamConfig(shuffle_buffer=buffer, workers=workers)
-    s = ShardStream([str(p) for p in shards], label_set="bench", history=T, ego_motion=False,
-                    batch=BATCH, seed=0, config=cfg, epochs=epochs)  # fmt: skip
+    s = ShardStream([str(p) for p in shards], label_set=label_set, history=T, ego_motion=ego,
+                    batch=batch, seed=0, config=cfg, epochs=epochs)  # fmt: skip
     return StreamBatches(s)
+
+
+def _proc(pid: int) -> dict[str, float]:
+    """Peak RSS (VmHWM), private memory now and CPU seconds of a live process."""
+    status = Path(f"/proc/{pid}/status").read_text().splitlines()
+    hwm = next(int(x.split()[1]) for x in status if x.startswith("VmHWM:")) * 1024
+    roll = Path(f"/proc/{pid}/smaps_rollup").read_text().splitlines()
+    private = sum(int(x.split()[1]) for x in roll if x.startswith("Private_")) * 1024
+    stat = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    cpu = (int(stat[11]) + int(stat[12])) / os.sysconf("SC_CLK_TCK")  # utime + stime
+    return {"hwm": hwm, "private": private, "cpu": cpu}
+
+
+def paper_stream(shards, workers: int, label_set: str) -> dict:
+    """One epoch of the stream (buffer 8192, batch 1024, ego-motion) through ``workers``
+    DataLoader workers: samples/s by wall clock, and each worker's :func:`_proc` at the end."""
+    t = time.perf_counter()
+    b = _stream(shards, workers, epochs=1, buffer=8192, label_set=label_set, batch=1024,
+                ego=True)  # fmt: skip
+    n = 0
+    try:
+        while True:
+            n += len(b.next()[1])
+    except StopIteration:
+        pass
+    wall = time.perf_counter() - t
+    procs = [_proc(w.pid) for w in b._it._workers]  # persistent workers: still alive
+    b.close()
+    from vopdata.train.stream import worker_shards
+
+    for slot, p in enumerate(procs):  # the samples of the shards this worker read
+        mine = worker_shards(len(shards), seed=0, epoch=0, slot=slot, slots=workers)
+        p["samples"] = sum(_samples(shards[i]) for i in mine)
+    return {"samples": n, "rate": n / wall, "workers": procs}
+
+
+def paper_decode(shards, label_set: str, repeats: int) -> dict[str, tuple[float, float]]:
+    """Samples/s (CPU time, wall) of each way of reading the shards, medians of ``repeats``;
+    and the parts of the training-only decode (sha256 of the file, zstd of its chunks)."""
+    import hashlib
+
+    from vopdata.io import load_samples
+    from vopdata.models.inputs import make_train_arrays
+
+    def full(p):
+        return len(make_train_arrays(load_samples([p], history=T, label_set=label_set,
+                                                  cache=False), label_set, ego_motion=True))  # fmt: skip
+
+    def sha(p):
+        hashlib.sha256(Path(p).read_bytes()).digest()
+        return _samples(p)
+
+    ways = {"full": full, "sha256 of the file": sha, "zstd of every chunk": _unzstd}
+    try:
+        from vopdata.io.trainread import read_train
+
+        def train(p):
+            return len(read_train(str(p), label_set=label_set, history=T, ego_motion=True)[0])
+
+        ways = {"trainread": train, **ways}
+        train(shards[0])  # the compiled loops load once
+    except ImportError:  # the baseline tree, before trainread
+        pass
+    out = {}
+    for name, fn in ways.items():
+        cpu, wall = [], []
+        for _ in range(repeats):
+            for p in shards:
+                c0, t0 = time.process_time(), time.perf_counter()
+                n = fn(p)
+                cpu.append(n / (time.process_time() - c0))
+                wall.append(n / (time.perf_counter() - t0))
+        out[name] = (statistics.median(cpu), statistics.median(wall))
+    return out
+
+
+def _samples(p) -> int:
+    from vopdata.io.mcapraw import read_summary
+    from vopdata.schema import parse_topic
+
+    topics, counts = read_summary(Path(p))
+    return sum(counts.get(c, 0) for c, t in topics.items() if (q := parse_topic(t)) and
+               q.kind == "scan")  # fmt: skip
+
+
+def _unzstd(p) -> int:
+    """Decompress every chunk of a shard in 1 MiB windows (the floor of any decode)."""
+    import zstandard
+    from mcap.reader import make_reader
+
+    with open(p, "rb") as f:
+        chunks = make_reader(f).get_summary().chunk_indexes
+        window = memoryview(bytearray(1 << 20))
+        for ci in chunks:
+            f.seek(ci.chunk_start_offset + 9 + 8 * 3 + 4)
+            (n,) = np.frombuffer(f.read(4), "<u4")
+            f.seek(int(n), 1)
+            (size,) = np.frombuffer(f.read(8), "<u8")
+            reader = zstandard.ZstdDecompressor().stream_reader(f.read(int(size)))
+            while reader.readinto(window):
+                pass
+    return _samples(p)
 
 
 def stream_rate(shards, workers: int) -> float:
@@ -123,7 +233,9 @@ def child(mode: str, listing: Path) -> None:
 
         from vopdata.train.stream import ShardStream  # noqa: F401
     elif mode == "stream":
-        b = _stream(shards, 0, epochs=1)
+        label = os.environ.get("BENCH_LABEL_SET", "bench")
+        b = _stream(shards, 0, epochs=1, label_set=label, batch=int(os.environ.get("BENCH_BATCH",
+                    BATCH)), ego=label != "bench")  # fmt: skip
         try:
             while True:
                 n += len(b.next()[1])
@@ -140,10 +252,10 @@ def child(mode: str, listing: Path) -> None:
     print(json.dumps({"rss": rss, "samples": n, "s": time.perf_counter() - t}))
 
 
-def peak_rss(mode: str, shards, out: Path) -> dict:
+def peak_rss(mode: str, shards, out: Path, **extra: str) -> dict:
     listing = out / f"list-{mode}-{len(shards)}.json"
     listing.write_text(json.dumps([str(p) for p in shards]))
-    env = {**os.environ, "VOPDATA_CACHE": "off", "OMP_NUM_THREADS": "1"}
+    env = {**os.environ, "VOPDATA_CACHE": "off", "OMP_NUM_THREADS": "1", **extra}
     proc = subprocess.run([sys.executable, __file__, "--child", mode, str(listing)], env=env,
                           capture_output=True, text=True, check=True)  # fmt: skip
     return json.loads(proc.stdout.strip().splitlines()[-1])
@@ -277,6 +389,10 @@ def main() -> None:
     ap.add_argument(
         "--s3", action="store_true", help="also time the S3 round trip on moto's server"
     )
+    ap.add_argument("--paper", help="a folder of paper-size shards collected with `vopdata "
+                    "collect sim --envs 1024 --steps 48`: measure the decode and the stream on "
+                    "them")  # fmt: skip
+    ap.add_argument("--only-paper", action="store_true", help="measure only the --paper rows")
     ap.add_argument("--child", nargs=2, metavar=("MODE", "LIST"), help=argparse.SUPPRESS)
     args = ap.parse_args()  # fmt: skip
     if args.child:
@@ -286,6 +402,11 @@ def main() -> None:
 
     torch.set_num_threads(1)
     out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    if args.paper:
+        paper(args, out)
+        if args.only_paper:
+            return
     sizes = [int(s) for s in args.sizes.split(",")]
     os.environ["VOPDATA_CACHE_DIR"] = str(out / "cache")
     t = time.perf_counter()
@@ -359,6 +480,45 @@ def main() -> None:
     print(f"\nopening a 10,000-shard folder (glob + manifest.json + groups + split + "
           f"assignment): median {med(times) * 1e3:.0f} ms (min {min(times) * 1e3:.0f}, max "
           f"{max(times) * 1e3:.0f}) of {len(times)}")  # fmt: skip
+
+
+def paper(args, out: Path) -> None:
+    """The --paper rows (see the module docstring)."""
+    from vopdata.io import list_shards, read_manifest
+
+    os.environ["VOPDATA_CACHE"] = "off"
+    shards = [str(p) for p in list_shards(args.paper)]
+    label_set = sorted(read_manifest(args.paper)["label_sets"])[0]
+    n = sum(_samples(p) for p in shards)
+    print(f"paper-size shards: {len(shards)} x {n // len(shards):,} samples "
+          f"({sum(Path(p).stat().st_size for p in shards) / len(shards) / 1e6:.0f} MB each), "
+          f"label set {label_set}, T={T}; load average {os.getloadavg()[0]:.1f}")  # fmt: skip
+    dec = paper_decode(shards, label_set, args.repeats)
+    print(f"\ndecode one shard, samples/s on one core (median of {args.repeats} x {len(shards)})")
+    print("| way | CPU time | wall clock |")
+    print("|---|---|---|")
+    for name, (c, w) in dec.items():
+        print(f"| {name} | {c:,.0f} | {w:,.0f} |")
+    print("\none epoch of the stream over them (buffer 8192, batch 1024, ego-motion)")
+    print("| workers | samples/s (wall) | per worker: CPU s, samples/CPU s, peak RSS, private "
+          "at the end |")  # fmt: skip
+    print("|---|---|---|")
+    base = _proc(os.getpid())
+    for w in (1, 2):
+        r = paper_stream(shards, w, label_set)
+        per = "; ".join(f"{p['cpu']:.1f} s, {p['samples'] / p['cpu']:,.0f}/s, "
+                        f"{p['hwm'] / 1e6:,.0f} MB, {p['private'] / 1e6:,.0f} MB"
+                        for p in r["workers"])  # fmt: skip
+        print(f"| {w} | {r['rate']:,.0f} | {per} |")
+    print(
+        f"(the forking process: peak RSS {base['hwm'] / 1e6:,.0f} MB before the first "
+        "stream; a worker's RSS counts the pages it shares with it)"
+    )
+    imports = peak_rss("imports", [], out)
+    one = peak_rss("stream", shards[:1], out, BENCH_LABEL_SET=label_set, BENCH_BATCH="1024")
+    print(f"\npeak RSS of a fresh process streaming one paper-size shard with 0 workers: "
+          f"{one['rss'] / 1e6:,.0f} MB ({imports['rss'] / 1e6:,.0f} MB of it imports only; "
+          f"{one['samples']:,} samples in {one['s']:.1f} s)\n")  # fmt: skip
 
 
 if __name__ == "__main__":
