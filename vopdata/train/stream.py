@@ -225,8 +225,10 @@ class ShardStream(torch.utils.data.IterableDataset):
     """Batches of one DDP rank, streamed from shard files (see the module docstring).
 
     A shard enters the shuffle buffer ``slice_samples`` samples at a time (between slices the
-    buffer gives out what it can), so a worker holds one decoded shard, the buffer and one
-    slice of gathered histories, never a whole shard's gathered histories.
+    buffer gives out what it can). A worker reads it with the training-only decode
+    (:mod:`vopdata.io.trainread`) and holds its columns, the buffer's ids and a store of the
+    previous shards' samples still in the buffer (at most the buffer's capacity, gathered);
+    a sample of the shard being read is gathered once, into its batch.
 
     Args:
         shards: the training shards, sorted (every rank passes the same list).
@@ -325,8 +327,8 @@ class ShardStream(torch.utils.data.IterableDataset):
         b, size, piece = self.batch, self.config.shuffle_buffer, self.slice_samples
         buf = _Buffer(size + b + piece)
         # ``nxt`` is the shard being fed into the buffer (or the next one) and ``pos`` its next
-        # row: a shard goes in ``slice_samples`` rows at a time, so its gathered histories
-        # never exist all at once.
+        # row: a shard goes in ``slice_samples`` rows at a time (the draws between slices make
+        # the order; the rows stay in the shard until drawn).
         if state is None:
             epoch, nxt, pos, emitted = 0, 0, 0, 0
             rng = _rng(self.seed, epoch, self.world, w, slot)
