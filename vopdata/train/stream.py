@@ -120,7 +120,8 @@ class _Buffer:
         self.n = 0
         self.current: Any = None  # the shard whose rows ``where`` < 0 refer to
         self.store: dict[str, np.ndarray] = {}
-        self.stored = 0  # store slots in use are a subset of [0, stored)
+        self.free = np.zeros(0, np.int64)  # free store slots: a stack, its top at ``top``
+        self.top = 0
 
     def _room(self, m: int) -> None:
         if self.n + m > self.cap:  # a resumed buffer saved with another batch or slice size
@@ -152,27 +153,21 @@ class _Buffer:
         self.n += m
 
     def _slots(self, like: Mapping[str, np.ndarray], m: int) -> np.ndarray:
-        """``m`` free store slots after compacting the live ones to the front."""
-        live = self.where[: self.n]
-        live = np.sort(live[live >= 0])
-        for k in like:
-            col = self.store.get(k)
-            if col is None or len(col) < len(live) + m:
-                cap = max(self.cap, len(live) + m)
-                new = np.empty((cap, *like[k].shape[1:]), like[k].dtype)
-                if col is not None:
-                    new[: len(live)] = col[live]
+        """``m`` free store slots (a stack of the slots no buffered sample uses)."""
+        if not self.store or len(next(iter(self.store.values()))) < self.cap:
+            old = len(next(iter(self.store.values()))) if self.store else 0
+            for k, v in like.items():
+                new = np.empty((self.cap, *v.shape[1:]), v.dtype)
+                if k in self.store:
+                    new[:old] = self.store[k]
                 self.store[k] = new
-            else:  # in place, ascending: slot live[i] >= i, so no source is overwritten first
-                for a in range(0, len(live), 1024):
-                    src = live[a : a + 1024]
-                    col[a : a + len(src)] = col[src]
-        remap = np.empty(max(self.stored, 1), np.int64)
-        remap[live] = np.arange(len(live))
-        at = np.flatnonzero(self.where[: self.n] >= 0)
-        self.where[at] = remap[self.where[at]]
-        self.stored = len(live) + m
-        return np.arange(len(live), len(live) + m)
+            free = np.empty(self.cap, np.int64)  # room for every slot: pushes never overflow
+            free[: self.top] = self.free[: self.top]
+            extra = np.arange(self.cap - 1, old - 1, -1)  # the new slots
+            free[self.top : self.top + len(extra)] = extra
+            self.free, self.top = free, self.top + len(extra)
+        self.top -= m
+        return self.free[self.top : self.top + m].copy()
 
     def release(self) -> None:
         """The shard being fed in is done: its samples still here move into the store."""
@@ -202,6 +197,9 @@ class _Buffer:
             for k, v in part.items():
                 out[k][cur] = v
                 out[k][~cur] = self.store[k][w[~cur]]
+        gone = w[~cur]  # their store slots are free again
+        self.free[self.top : self.top + len(gone)] = gone
+        self.top += len(gone)
         keep = self.n - len(idx)
         holes = idx[idx < keep]
         tail = np.arange(keep, self.n)
@@ -214,7 +212,8 @@ class _Buffer:
     def clear(self) -> None:
         self.n = 0
         self.current = None
-        self.stored = 0
+        self.free = np.arange(len(self.free) - 1, -1, -1)
+        self.top = len(self.free)
 
 
 def _rng(seed: int, epoch: int, world: int, workers: int, slot: int) -> np.random.Generator:
