@@ -25,7 +25,7 @@ import struct
 import zlib
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numba
 import numpy as np
@@ -50,7 +50,10 @@ from vopdata.io.mcapraw import (
     _str,
     _walk,
 )
-from vopdata.records import LabelMeta
+from vopdata.records import LabelMeta, ShardDamage
+
+if TYPE_CHECKING:
+    from vopdata.models.inputs import TrainArrays
 
 __all__ = ["WINDOW", "TrainColumns", "read_train", "train_columns"]
 
@@ -93,7 +96,7 @@ class TrainColumns:
 
 
 def read_train(path: str, *, label_set: str, history: int, ego_motion: bool,
-               skip_damaged: bool = False):  # fmt: skip
+               skip_damaged: bool = False) -> tuple[TrainArrays | None, tuple[ShardDamage, ...]]:  # fmt: skip
     """(the shard's labelled samples as a :class:`~vopdata.models.inputs.TrainArrays` or None
     when none is labelled, the damage found): what the streaming loader reads of a shard.
 
@@ -111,7 +114,9 @@ def read_train(path: str, *, label_set: str, history: int, ego_motion: bool,
     return _train_arrays(cols, label_set, ego_motion), ()
 
 
-def _read_full(path, *, label_set, history, ego_motion, skip_damaged):
+def _read_full(
+    path: str, *, label_set: str, history: int, ego_motion: bool, skip_damaged: bool
+) -> tuple[TrainArrays | None, tuple[ShardDamage, ...]]:
     """The shard through ``load_samples`` (every message decoded, damage salvaged)."""
     from vopdata.io.reader import load_samples
     from vopdata.models.inputs import make_train_arrays
@@ -127,7 +132,7 @@ def _read_full(path, *, label_set, history, ego_motion, skip_damaged):
     return make_train_arrays(arr, label_set, ego_motion=ego_motion, what=str(path)), arr.damage
 
 
-def _train_arrays(cols: TrainColumns, label_set: str, ego_motion: bool):
+def _train_arrays(cols: TrainColumns, label_set: str, ego_motion: bool) -> TrainArrays | None:
     """``make_train_arrays`` of the columns, without copying labels when every row has one."""
     import torch
 
@@ -161,8 +166,11 @@ def train_columns(path: str | os.PathLike[str], *, label_set: str, history: int)
 
     if history < 1:
         raise _Fallback
+    local: Path
+    folder: str | Path
     if remote.is_remote(path):
-        folder, name, local = remote.url_parent(path), remote.url_name(path), remote.fetch(path)
+        url = str(path)
+        folder, name, local = remote.url_parent(url), remote.url_name(url), remote.fetch(url)
     else:
         local = Path(remote.localize(path))
         folder, name = local.parent, local.name
@@ -202,7 +210,7 @@ def _decode(path: Path, label_set: str, digest: str | None) -> dict[str, Any]:
 _ARENA: dict[str, np.ndarray] = {}
 
 
-def _columns(name: str, shape: tuple[int, ...], dtype) -> np.ndarray:
+def _columns(name: str, shape: tuple[int, ...], dtype: type[np.generic]) -> np.ndarray:
     """An uninitialised array for column ``name``, in the memory of the last shard's when
     nothing refers to that any more (a streaming worker reads one shard after another).
 
@@ -235,6 +243,7 @@ class _Shard:
         self.outs: list[np.ndarray] = [np.zeros((0, 1), np.uint8)] * _OUTS
         self.label_meta: LabelMeta | None = None
         self.meta_row = np.iinfo(np.int64).max
+        self._buf = np.empty(2 * WINDOW, np.uint8)  # decompressed records, a window at a time
 
     def read(self, digest: str | None) -> dict[str, Any]:
         mm, data = self.mm, self.data
@@ -262,7 +271,9 @@ class _Shard:
             _drop(mm, s, s + ln)
         return self._finish(stats)
 
-    def _top_level(self, ops, starts, lens):
+    def _top_level(
+        self, ops: np.ndarray, starts: np.ndarray, lens: np.ndarray
+    ) -> tuple[dict[int, str], dict[str, str], tuple[int, np.ndarray, np.ndarray]]:
         """Channels, the vopdata metadata and the statistics; any record read_raw would call
         damaged (or that this reader does not expect) is a fallback."""
         mv = memoryview(self.mm)
@@ -313,7 +324,12 @@ class _Shard:
             raise _Fallback
         return channels, meta, stats
 
-    def _plan(self, channels: dict[int, str], meta: dict[str, str], stats) -> None:
+    def _plan(
+        self,
+        channels: dict[int, str],
+        meta: dict[str, str],
+        stats: tuple[int, np.ndarray, np.ndarray],
+    ) -> None:
         """Each channel's kind and env, and each env's first row, from the summary's counts."""
         from vopdata.io.shard import _check_metadata
 
@@ -331,7 +347,7 @@ class _Shard:
             k = -1 if t is None else {"scan": 0, "robot": 1, "info": 2}.get(t.kind, -1)
             if t is not None and t.label_set == self.label_set:
                 k = 3
-            kind[cid], env[cid] = k, (t.env if k >= 0 else 0)
+            kind[cid], env[cid] = k, (t.env if t is not None and k >= 0 else 0)
         counts = np.zeros(65536, np.int64)
         counts[stats[1]] = stats[2]
         used = np.flatnonzero(kind >= 0)
@@ -365,7 +381,7 @@ class _Shard:
             raise _Fallback
         if comp == "":
             buf = np.frombuffer(src, np.uint8)
-            if crc and zlib.crc32(buf) != crc:
+            if crc and zlib.crc32(buf.data) != crc:
                 raise _Fallback
             if self._window(buf) != len(buf):
                 raise _Fallback
@@ -374,20 +390,18 @@ class _Shard:
 
         verified = zstandard.get_frame_parameters(src).has_checksum
         reader = zstandard.ZstdDecompressor().stream_reader(src)
-        buf = getattr(self, "_buf", None)
-        if buf is None:
-            buf = self._buf = np.empty(2 * WINDOW, np.uint8)
+        buf = self._buf
         fill, got_total, running = 0, 0, 0
         while True:
             if len(buf) - fill < WINDOW:  # a record longer than the window: room for it
                 grown = np.empty(2 * len(buf), np.uint8)
                 grown[:fill] = buf[:fill]
                 buf = self._buf = grown
-            got = reader.readinto(memoryview(buf)[fill : fill + WINDOW])
+            got = reader.readinto(buf[fill : fill + WINDOW].data)
             if got == 0:
                 break
             if crc and not verified:
-                running = zlib.crc32(buf[fill : fill + got], running)
+                running = zlib.crc32(buf[fill : fill + got].data, running)
             fill += got
             got_total += got
             end = self._window(buf[:fill])
@@ -438,12 +452,12 @@ class _Shard:
             return np.zeros((0, 1), np.uint32)
         return self.outs[4].view(np.uint32)
 
-    def _raw(self, buf, st, ln) -> RawMessages:
+    def _raw(self, buf: np.ndarray, st: np.ndarray, ln: np.ndarray) -> RawMessages:
         return RawMessages(buffer=buf, channel=np.zeros(len(st), np.uint16),
                            log_time_ns=np.zeros(len(st), np.int64), start=st + 22,
                            length=ln - 22, path=self.path)  # fmt: skip
 
-    def _layout(self, k: int, buf, st, ln, i: int) -> None:
+    def _layout(self, k: int, buf: np.ndarray, st: np.ndarray, ln: np.ndarray, i: int) -> None:
         """Kind ``k``'s layout from its first message, and the byte copies it takes."""
         msgtype = (schema.SCAN, schema.ROBOT, schema.INFO, schema.LABEL)[k]
         size = int(ln[i]) - 22
@@ -485,7 +499,15 @@ class _Shard:
         self.specs = np.concatenate([old_s, np.asarray(specs, np.int64).reshape(-1, 7)])
         self.checks = np.concatenate([old_c, np.asarray(checks, np.int64).reshape(-1, 3)])
 
-    def _odd(self, buf, st, ln, kinds, rows, odd) -> None:
+    def _odd(
+        self,
+        buf: np.ndarray,
+        st: np.ndarray,
+        ln: np.ndarray,
+        kinds: np.ndarray,
+        rows: np.ndarray,
+        odd: np.ndarray,
+    ) -> None:
         """Messages whose size or lengths differ from their kind's first: decoded one layout
         at a time by :func:`~vopdata.io.reader.decode_messages`, written to their rows."""
         from vopdata.io.reader import decode_messages
@@ -512,7 +534,7 @@ class _Shard:
                     raise _Fallback
                 out[r, :, 0], out[r, :, 1] = c["v_lo"], c["v_hi"]
 
-    def _meta(self, buf, st, ln, i: int) -> LabelMeta:
+    def _meta(self, buf: np.ndarray, st: np.ndarray, ln: np.ndarray, i: int) -> LabelMeta:
         from vopdata.io.reader import _s, decode_messages
 
         c = decode_messages(self._raw(buf, st, ln), schema.LABEL, np.asarray([i]))
@@ -521,7 +543,7 @@ class _Shard:
                          robot_radius=float(c["robot_radius"][0]),
                          box_model=_s(c["box_model"][0]))  # fmt: skip
 
-    def _finish(self, stats) -> dict[str, Any]:
+    def _finish(self, stats: tuple[int, np.ndarray, np.ndarray]) -> dict[str, Any]:
         if int(self.total[0]) != stats[0] or not (self.counters == self.per).all():
             raise _Fallback  # the summary's counts are not the file's
         if self.label_meta is None or any(lay is None for lay in self.layouts):
@@ -544,7 +566,7 @@ class _Shard:
 
 
 @numba.njit(cache=True)
-def _labelled(labels):  # pragma: no cover - compiled
+def _labelled(labels: np.ndarray) -> np.ndarray:  # pragma: no cover - compiled
     """(n,) True where row ``i`` of (n, k) holds no NaN (numpy's isnan(...).any() in one pass)."""
     out = np.ones(labels.shape[0], np.bool_)
     for i in range(labels.shape[0]):
@@ -556,7 +578,7 @@ def _labelled(labels):  # pragma: no cover - compiled
 
 
 @numba.njit(cache=True)
-def _scatter(
+def _scatter(  # type: ignore[no-untyped-def]  # numba types it at compile time
     buf,
     st,
     ln,
@@ -641,8 +663,8 @@ def _scatter(
                 w = dst // 4
                 for m in range(nb // 4):
                     o = src + 4 * m
-                    v = np.uint32(buf[o]) | np.uint32(buf[o + 1]) << np.uint32(8)
-                    v |= np.uint32(buf[o + 2]) << np.uint32(16)
-                    v |= np.uint32(buf[o + 3]) << np.uint32(24)
-                    lab32[r, w + m * (stride // 4)] = v
+                    u = np.uint32(buf[o]) | np.uint32(buf[o + 1]) << np.uint32(8)
+                    u |= np.uint32(buf[o + 2]) << np.uint32(16)
+                    u |= np.uint32(buf[o + 3]) << np.uint32(24)
+                    lab32[r, w + m * (stride // 4)] = u
     return 0
