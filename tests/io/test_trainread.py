@@ -73,6 +73,7 @@ def test_obstacles_and_other_label_sets_are_not_parsed(collected, monkeypatch):
         return layout(msgtype, data)
 
     monkeypatch.setattr(cdr, "layout_of_message", spy)
+    monkeypatch.setattr(tr, "_LAYOUTS", {})  # no layout kept from the other tests' shards
     path = list_shards(collected)[0]
     cols = tr.train_columns(path, label_set=D24, history=1)
     assert sorted(set(seen)) == sorted({"sensor_msgs/msg/LaserScan", "vopdata_msgs/msg/RobotState",

@@ -208,6 +208,22 @@ def _decode(path: Path, label_set: str, digest: str | None) -> dict[str, Any]:
 
 
 _ARENA: dict[str, np.ndarray] = {}
+_LAYOUTS: dict[tuple[int, int], cdr.Layout] = {}  # (kind, payload size) -> the last one seen
+
+
+def _prefixes(lay: cdr.Layout) -> list[tuple[int, int]]:
+    """(payload offset, value) of every string and sequence length prefix of a layout."""
+    out: list[tuple[int, int]] = []
+    counts: dict[str, int] = {}
+    for path, length in lay.lengths:
+        g = cdr._generic(path)
+        counts[g] = counts.get(g, 0) + 1
+        out.append((lay.leaves[g + "#len"].offsets[counts[g] - 1], length))
+    return out
+
+
+def _u32(buf: np.ndarray, at: int) -> int:
+    return int.from_bytes(buf[at : at + 4].tobytes(), "little")
 
 
 def _columns(name: str, shape: tuple[int, ...], dtype: type[np.generic]) -> np.ndarray:
@@ -461,7 +477,14 @@ class _Shard:
         """Kind ``k``'s layout from its first message, and the byte copies it takes."""
         msgtype = (schema.SCAN, schema.ROBOT, schema.INFO, schema.LABEL)[k]
         size = int(ln[i]) - 22
-        lay = cdr.layout_of_message(msgtype, buf[st[i] + 22 : st[i] + 22 + size].tobytes())
+        lay = _LAYOUTS.get((k, size))
+        p = int(st[i]) + 22
+        if (
+            lay is None
+            or not all(_u32(buf, p + o) == n for o, n in _prefixes(lay))
+            or (buf[p : p + 4].tobytes() != cdr.CDR_LE_HEADER)
+        ):  # the last shard's layout does not fit this one
+            lay = _LAYOUTS[(k, size)] = cdr.layout_of_message(msgtype, buf[p : p + size].tobytes())
         self.layouts[k] = (size, lay)
         leaves, n = lay.leaves, self.n
         specs: list[tuple[int, ...]] = []  # kind, src offset, bytes, out, dst offset, stride, elem
@@ -488,12 +511,8 @@ class _Shard:
             self.outs[4] = lab.view(np.uint8).reshape(n, 8 * d)
             specs.append((3, 22 + leaves["v_lo"].offsets[0], 4 * d, 4, 0, 8, 4))
             specs.append((3, 22 + leaves["v_hi"].offsets[0], 4 * d, 4, 4, 8, 4))
-        checks = []  # kind, offset of a length prefix, the length it must hold
-        counts: dict[str, int] = {}
-        for p, length in lay.lengths:
-            g = cdr._generic(p)
-            counts[g] = counts.get(g, 0) + 1
-            checks.append((k, 22 + leaves[g + "#len"].offsets[counts[g] - 1], length))
+        # kind, offset of a length prefix, the length it must hold
+        checks = [(k, 22 + o, length) for o, length in _prefixes(lay)]
         old_s = getattr(self, "specs", np.zeros((0, 7), np.int64))
         old_c = getattr(self, "checks", np.zeros((0, 3), np.int64))
         self.specs = np.concatenate([old_s, np.asarray(specs, np.int64).reshape(-1, 7)])
@@ -535,9 +554,16 @@ class _Shard:
                 out[r, :, 0], out[r, :, 1] = c["v_lo"], c["v_hi"]
 
     def _meta(self, buf: np.ndarray, st: np.ndarray, ln: np.ndarray, i: int) -> LabelMeta:
+        from vopdata.io.mcapraw import gather_rows
         from vopdata.io.reader import _s, decode_messages
 
-        c = decode_messages(self._raw(buf, st, ln), schema.LABEL, np.asarray([i]))
+        size, lay = self.layouts[3] or (-1, None)
+        c: dict[str, np.ndarray] = {}
+        ok = np.zeros(1, bool)
+        if lay is not None and int(ln[i]) - 22 == size:  # its kind's layout: no new walk
+            c, ok = cdr.decode_rows(lay, buf, st[i : i + 1] + 22, gather_rows)
+        if not ok[0]:
+            c = decode_messages(self._raw(buf, st, ln), schema.LABEL, np.asarray([i]))
         return LabelMeta(config_id=self.label_set, directions=int(c["v_lo"].shape[1]),
                          v_max=float(c["v_max"][0]), horizon=float(c["horizon"][0]),
                          robot_radius=float(c["robot_radius"][0]),
