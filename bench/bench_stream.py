@@ -296,8 +296,11 @@ def manifest_open(out: Path, n: int = 10_000) -> list[float]:
     folder.mkdir(exist_ok=True)
     entry = {"samples": 96, "bytes": 500_000, "sha256": "0" * 64, "label_sets": ["bench"]}
     shards = [{**entry, "path": f"shard-{i:06d}.mcap"} for i in range(n)]
+    from vopdata.io.mcapraw import MAGIC
+
     for s in shards:
-        (folder / s["path"]).touch()  # the stream opens a shard only when its worker reads it
+        # Only the MCAP magic (expand_paths checks it): no shard is opened until it is read.
+        (folder / s["path"]).write_bytes(MAGIC)
     manifest = {"format": "vopdata-dataset", "schema_version": "1.0", "samples": 96 * n,
                 "generator": {"collector": "bench", "config": {"chain_shards": 4}, "seed": 0},
                 "shards": shards, "label_sets": {}}  # fmt: skip
