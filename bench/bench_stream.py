@@ -144,10 +144,11 @@ def paper_decode(shards, label_set: str, repeats: int) -> dict[str, tuple[float,
 
     ways = {"full": full, "sha256 of the file": sha, "zstd of every chunk": _unzstd}
     try:
-        from vopdata.io.trainread import read_train
+        import vopdata.io.trainread  # noqa: F401  (ImportError: the baseline tree)
+        from vopdata.train.stream import read_shard
 
         def train(p):
-            return len(read_train(str(p), label_set=label_set, history=T, ego_motion=True)[0])
+            return len(read_shard(str(p), label_set=label_set, history=T, ego_motion=True)[0])
 
         ways = {"trainread": train, **ways}
         train(shards[0])  # the compiled loops load once

@@ -17,6 +17,7 @@ from vopdata.io import cdr, list_shards, load_samples, read_manifest
 from vopdata.io import trainread as tr
 from vopdata.models.inputs import make_train_arrays
 from vopdata.schema import OBSTACLES
+from vopdata.train.stream import read_shard
 
 D360 = "d360_v4.5_h1.0_r0.35_exact"
 D24 = "d24_v4.5_h1.0_r0.35_exact"
@@ -41,7 +42,9 @@ def _equal(a: np.ndarray, b: np.ndarray) -> bool:
 def test_columns_and_train_arrays_equal_load_samples(collected, label_set, monkeypatch):
     monkeypatch.setenv("VOPDATA_CACHE", "off")
     for path in list_shards(collected):
-        cols = tr.train_columns(path, label_set=label_set, history=5)  # _Fallback would raise
+        cols = tr.train_columns(
+            path, label_set=label_set, history=5
+        )  # FullDecodeNeeded would raise
         ref = load_samples([path], history=5, label_set=label_set)
         for k in ("time_ns", "env", "episode", "step", "scans", "history", "history_padded"):
             assert _equal(getattr(cols, k), getattr(ref, k)), k
@@ -50,7 +53,7 @@ def test_columns_and_train_arrays_equal_load_samples(collected, label_set, monke
                                                            ref.labels[label_set])  # fmt: skip
         assert cols.label_meta == ref.label_meta
         assert ref.step.max() > 5 and ref.history_padded.any() and not ref.history_padded.all()
-        got, damage = tr.read_train(str(path), label_set=label_set, history=5, ego_motion=True)
+        got, damage = read_shard(str(path), label_set=label_set, history=5, ego_motion=True)
         want = make_train_arrays(ref, label_set, ego_motion=True)
         assert damage == ()
         for k in ("scans", "history", "labels", "odom", "rows"):
@@ -106,10 +109,10 @@ def test_damaged_shards_behave_as_on_the_full_path(collected, tmp_path, monkeypa
     flip.write_bytes(bytes(raw))
     for path in (cut, flip):
         with pytest.raises(DamagedDataError) as exc:
-            tr.read_train(str(path), label_set=D360, history=5, ego_motion=False)
+            read_shard(str(path), label_set=D360, history=5, ego_motion=False)
         assert path.name in str(exc.value) and "--skip-damaged" in str(exc.value)
         assert "\n" not in str(exc.value)
-        got, damage = tr.read_train(str(path), label_set=D360, history=5, ego_motion=False,
+        got, damage = read_shard(str(path), label_set=D360, history=5, ego_motion=False,
                                     skip_damaged=True)  # fmt: skip
         entry = {s["path"]: s for s in read_manifest(data)["shards"]}[path.name]
         assert len(damage) == 1 and damage[0].samples_expected == entry["samples"]

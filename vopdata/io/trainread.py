@@ -13,8 +13,9 @@ and, at most, the page cache's share of the mapping it is reading.
 The result equals :func:`~vopdata.io.load_samples` of the same shard, field by field
 (``tests/io/test_trainread.py``). Anything this path does not take as it is (a damaged or
 truncated file, a sha256 that differs from the manifest, messages missing for some samples,
-an old major schema, a label set that is not there) goes to ``load_samples`` instead, so damage
-is refused, skipped and counted exactly as there.
+an old major schema, a label set that is not there) raises :class:`FullDecodeNeeded`, and the
+caller (:func:`vopdata.train.stream.read_shard`) reads it with ``load_samples``, so damage is
+refused, skipped and counted exactly as there.
 """
 
 from __future__ import annotations
@@ -25,13 +26,13 @@ import struct
 import zlib
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import numba
 import numpy as np
 
 from vopdata import schema
-from vopdata.errors import DamagedDataError, VopdataError
+from vopdata.errors import VopdataError
 from vopdata.io import cdr
 from vopdata.io.mcapraw import (
     _OP_NAMES,
@@ -50,20 +51,18 @@ from vopdata.io.mcapraw import (
     _str,
     _walk,
 )
-from vopdata.records import LabelMeta, ShardDamage
+from vopdata.records import LabelMeta
 
-if TYPE_CHECKING:
-    from vopdata.models.inputs import TrainArrays
-
-__all__ = ["WINDOW", "TrainColumns", "read_train", "train_columns"]
+__all__ = ["WINDOW", "FullDecodeNeeded", "TrainColumns", "labelled", "train_columns"]
 
 WINDOW = 1 << 20  # decompressed bytes per step: small enough to stay in the CPU's cache
 _KINDS = ("scan", "robot", "info", "label")  # kind codes 0..3; -1: routed past, -2: undeclared
 _OUTS = 5  # the byte views written: scans, pose, episode, step, labels
 
 
-class _Fallback(Exception):
-    """This shard is not read here; :func:`load_samples` reads it (and names any damage)."""
+class FullDecodeNeeded(Exception):
+    """This shard is not read here: read it with :func:`~vopdata.io.load_samples`, which
+    decodes every message, salvages damage and names it."""
 
 
 @dataclass(frozen=True)
@@ -95,77 +94,17 @@ class TrainColumns:
     history_padded: np.ndarray
 
 
-def read_train(path: str, *, label_set: str, history: int, ego_motion: bool,
-               skip_damaged: bool = False) -> tuple[TrainArrays | None, tuple[ShardDamage, ...]]:  # fmt: skip
-    """(the shard's labelled samples as a :class:`~vopdata.models.inputs.TrainArrays` or None
-    when none is labelled, the damage found): what the streaming loader reads of a shard.
-
-    Equal to ``make_train_arrays(load_samples([path], ...))``; damaged shards behave as
-    there (see the module docstring).
-
-    Raises:
-        DamagedDataError: the shard is damaged and not ``skip_damaged``.
-    """
-    try:
-        cols = train_columns(path, label_set=label_set, history=history)
-    except _Fallback:
-        return _read_full(path, label_set=label_set, history=history, ego_motion=ego_motion,
-                          skip_damaged=skip_damaged)  # fmt: skip
-    return _train_arrays(cols, label_set, ego_motion), ()
-
-
-def _read_full(
-    path: str, *, label_set: str, history: int, ego_motion: bool, skip_damaged: bool
-) -> tuple[TrainArrays | None, tuple[ShardDamage, ...]]:
-    """The shard through ``load_samples`` (every message decoded, damage salvaged)."""
-    from vopdata.io.reader import load_samples
-    from vopdata.models.inputs import make_train_arrays
-
-    try:
-        arr = load_samples([path], history=history, label_set=label_set, skip_damaged=skip_damaged)
-    except DamagedDataError as exc:
-        if not skip_damaged:
-            raise
-        return None, exc.damage  # nothing readable is left in it
-    if np.isnan(arr.labels[label_set]).any(axis=(1, 2)).all():
-        return None, arr.damage
-    return make_train_arrays(arr, label_set, ego_motion=ego_motion, what=str(path)), arr.damage
-
-
-def _train_arrays(cols: TrainColumns, label_set: str, ego_motion: bool) -> TrainArrays | None:
-    """``make_train_arrays`` of the columns, without copying labels when every row has one."""
-    import torch
-
-    from vopdata.models.inputs import TrainArrays
-
-    labels = cols.labels[label_set]  # (n, d, 2)
-    ok = _labelled(labels.reshape(len(labels), -1))  # as vopdata.io.select.labelled_rows
-    if not ok.any():
-        return None
-    rows = np.flatnonzero(ok).astype(np.int64)
-    whole = len(rows) == len(ok)
-    return TrainArrays(
-        scans=torch.from_numpy(cols.scans),  # (R, N)
-        history=torch.from_numpy(cols.history if whole else cols.history[rows]),  # (S, T)
-        labels=torch.from_numpy(labels if whole else labels[rows]),  # (S, d, 2)
-        odom=torch.from_numpy(cols.robot) if ego_motion else None,  # (R, 3)
-        rows=torch.from_numpy(rows),
-        dropped=int((~ok).sum()),
-        meta=cols.label_meta[label_set],
-    )
-
-
 def train_columns(path: str | os.PathLike[str], *, label_set: str, history: int) -> TrainColumns:
     """The training columns of one shard (see :class:`TrainColumns`).
 
     Raises:
-        _Fallback: the shard is not read here (it goes through ``load_samples``).
+        FullDecodeNeeded: the shard is not read here (it goes through ``load_samples``).
     """
     from vopdata.io import remote
     from vopdata.io.reader import _manifest_entries, history_indices
 
     if history < 1:
-        raise _Fallback
+        raise FullDecodeNeeded
     local: Path
     folder: str | Path
     if remote.is_remote(path):
@@ -175,11 +114,11 @@ def train_columns(path: str | os.PathLike[str], *, label_set: str, history: int)
         local = Path(remote.localize(path))
         folder, name = local.parent, local.name
     if not local.is_file():
-        raise _Fallback
+        raise FullDecodeNeeded
     try:
         entry = _manifest_entries(folder).get(name)
     except VopdataError:
-        raise _Fallback from None
+        raise FullDecodeNeeded from None
     digest = entry.get("sha256") if entry else None
     cols = _decode(Path(local), label_set, digest)
     hist, padded = history_indices(cols["env"], cols["episode"], cols["step"], history)
@@ -192,13 +131,13 @@ def train_columns(path: str | os.PathLike[str], *, label_set: str, history: int)
 def _decode(path: Path, label_set: str, digest: str | None) -> dict[str, Any]:
     with open(path, "rb") as f:
         if os.fstat(f.fileno()).st_size < 8 + 9 + 8:
-            raise _Fallback
+            raise FullDecodeNeeded
         mm = mmap.mmap(f.fileno(), 0, access=mmap.ACCESS_READ)
     shard = _Shard(path, mm, label_set)
     try:
         return shard.read(digest)
     except (struct.error, UnicodeDecodeError, ValueError, IndexError, KeyError, VopdataError):
-        raise _Fallback from None  # load_samples names what is wrong
+        raise FullDecodeNeeded from None  # load_samples names what is wrong
     finally:
         del shard
         try:
@@ -272,13 +211,13 @@ class _Shard:
                 h.update(memoryview(mm)[a : a + step])
                 _drop(mm, a, a + step)
             if h.hexdigest() != digest:
-                raise _Fallback  # damaged: load_samples counts it
+                raise FullDecodeNeeded  # damaged: load_samples counts it
         if data[:8].tobytes() != MAGIC or data[-8:].tobytes() != MAGIC:
-            raise _Fallback
+            raise FullDecodeNeeded
         ops, starts, lens, end = _walk(data[8:])
         starts = starts + 8
         if end + 8 != len(data) - 8:  # truncated, or bytes after the footer
-            raise _Fallback
+            raise FullDecodeNeeded
         channels, meta, stats = self._top_level(ops, starts, lens)
         self._plan(channels, meta, stats)
         for s, ln in zip(starts[ops == OP_CHUNK].tolist(), lens[ops == OP_CHUNK].tolist(),
@@ -294,7 +233,7 @@ class _Shard:
         damaged (or that this reader does not expect) is a fallback."""
         mv = memoryview(self.mm)
         if (ops == OP_MESSAGE).any():
-            raise _Fallback  # messages outside chunks
+            raise FullDecodeNeeded  # messages outside chunks
         seen: dict[tuple[int, int], bytes] = {}
         channels: dict[int, str] = {}
         meta: dict[str, str] | None = None
@@ -309,7 +248,7 @@ class _Shard:
                 raw = bytes(rec)
                 if key in seen:
                     if seen[key] != raw:
-                        raise _Fallback  # declared twice, differently
+                        raise FullDecodeNeeded  # declared twice, differently
                     continue
                 seen[key] = raw
                 if op == OP_CHANNEL:
@@ -321,7 +260,7 @@ class _Shard:
                     enc, p = _str(rec, p)
                     (n,) = struct.unpack_from("<I", rec, p)
                     if p + 4 + n > len(rec):
-                        raise _Fallback
+                        raise FullDecodeNeeded
             elif op == OP_METADATA:
                 name, p = _str(rec, 0)
                 m = _map(rec, p)[0]
@@ -335,9 +274,9 @@ class _Shard:
             elif op == OP_FOOTER:
                 footer = True
             elif op not in _OP_NAMES:
-                raise _Fallback  # an unknown opcode
+                raise FullDecodeNeeded  # an unknown opcode
         if not footer or stats is None or meta is None or "schema_version" not in meta:
-            raise _Fallback
+            raise FullDecodeNeeded
         return channels, meta, stats
 
     def _plan(
@@ -352,7 +291,7 @@ class _Shard:
         version = schema.Version.parse(meta["schema_version"])
         schema.check_readable(version, str(self.path))
         if version.major < schema.SCHEMA_VERSION.major:
-            raise _Fallback  # migrated on the full path
+            raise FullDecodeNeeded  # migrated on the full path
         _check_metadata(self.path, meta)
         schema.parse_scan_fov(meta)
         int(meta.get(schema.SAMPLE_PERIOD_KEY) or 0)
@@ -376,9 +315,9 @@ class _Shard:
         # Every sample's robot and info messages must be there (else: the full join); labels
         # may be missing for some (those samples are unlabelled).
         if not len(envs) or per[0].min() == 0 or not (per[1:3] == per[0]).all():
-            raise _Fallback
+            raise FullDecodeNeeded
         if not (per[3] <= per[0]).all() or per[3].sum() == 0:
-            raise _Fallback
+            raise FullDecodeNeeded
         self.kind, self.env_index, self.per = kind, env_index, per
         self.base = np.r_[0, np.cumsum(per[0])[:-1]]  # (E,) first row of each env
         self.n = int(per[0].sum())
@@ -394,13 +333,13 @@ class _Shard:
         (rlen,) = struct.unpack_from("<Q", mv, p)
         src = mv[p + 8 : p + 8 + rlen]
         if _chunk_size_problem(comp, src, usize, s + ln - p - 8) or comp not in ("zstd", ""):
-            raise _Fallback
+            raise FullDecodeNeeded
         if comp == "":
             buf = np.frombuffer(src, np.uint8)
             if crc and zlib.crc32(buf.data) != crc:
-                raise _Fallback
+                raise FullDecodeNeeded
             if self._window(buf) != len(buf):
-                raise _Fallback
+                raise FullDecodeNeeded
             return
         import zstandard
 
@@ -431,7 +370,7 @@ class _Shard:
             or reader.read(1)
             or (crc and not verified and running != crc)
         ):
-            raise _Fallback
+            raise FullDecodeNeeded
 
     def _window(self, buf: np.ndarray) -> int:
         """Route and copy the complete message records of ``buf``; returns where they end."""
@@ -439,7 +378,7 @@ class _Shard:
         if not len(ops):
             return end
         if (ops != OP_MESSAGE).any() or (ln < 22).any():
-            raise _Fallback  # schemas or channels inside a chunk, or a short record
+            raise FullDecodeNeeded  # schemas or channels inside a chunk, or a short record
         ch = buf[st].astype(np.int64) | (buf[st + 1].astype(np.int64) << 8)
         kinds = self.kind[ch]
         for k in range(4):
@@ -452,7 +391,7 @@ class _Shard:
                           self.counters, sizes, self.specs, self.checks, tuple(self.outs),
                           self._lab32(), self.times, rows, odd, self.total, self.label_at)  # fmt: skip
         if status:
-            raise _Fallback  # undeclared channel, too many messages, or time going back
+            raise FullDecodeNeeded  # undeclared channel, too many messages, or time going back
         if odd.any():
             self._odd(buf, st, ln, kinds, rows, odd.astype(bool))
         lab = np.flatnonzero(kinds == 3)
@@ -504,7 +443,7 @@ class _Shard:
         else:
             d = leaves["v_lo"].count
             if leaves["v_hi"].count != d:
-                raise _Fallback
+                raise FullDecodeNeeded
             lab = _columns("labels", (n, d, 2), np.float32)
             if (self.per[3] != self.per[0]).any():
                 lab.fill(np.nan)  # samples without a label message: unlabelled, as on the full path
@@ -540,7 +479,7 @@ class _Shard:
             if k == 0:
                 out = self.outs[0].view(np.float32)
                 if c["ranges"].shape[1] != out.shape[1]:
-                    raise _Fallback  # padded to the widest on the full path
+                    raise FullDecodeNeeded  # padded to the widest on the full path
                 out[r] = c["ranges"]
             elif k == 1:
                 self.outs[1].view(np.float32)[r] = np.stack([c["x"], c["y"], c["yaw"]], axis=1)
@@ -550,7 +489,7 @@ class _Shard:
             else:
                 out = self.outs[4].view(np.float32).reshape(self.n, -1, 2)
                 if c["v_lo"].shape[1] != out.shape[1] or c["v_hi"].shape[1] != out.shape[1]:
-                    raise _Fallback
+                    raise FullDecodeNeeded
                 out[r, :, 0], out[r, :, 1] = c["v_lo"], c["v_hi"]
 
     def _meta(self, buf: np.ndarray, st: np.ndarray, ln: np.ndarray, i: int) -> LabelMeta:
@@ -571,11 +510,11 @@ class _Shard:
 
     def _finish(self, stats: tuple[int, np.ndarray, np.ndarray]) -> dict[str, Any]:
         if int(self.total[0]) != stats[0] or not (self.counters == self.per).all():
-            raise _Fallback  # the summary's counts are not the file's
+            raise FullDecodeNeeded  # the summary's counts are not the file's
         if self.label_meta is None or any(lay is None for lay in self.layouts):
-            raise _Fallback
+            raise FullDecodeNeeded
         if not (self.times[1:3] == self.times[0]).all():
-            raise _Fallback  # some sample's messages do not share its time: the full join
+            raise FullDecodeNeeded  # some sample's messages do not share its time: the full join
         n = self.n
         env = np.repeat(self.env_ids, self.per[0]).astype(np.int32)
         labels = self.outs[4].view(np.float32).reshape(n, -1, 2)
@@ -589,6 +528,11 @@ class _Shard:
             "labels": {self.label_set: labels},
             "label_meta": {self.label_set: self.label_meta},
         }
+
+
+def labelled(labels: np.ndarray) -> np.ndarray:
+    """(n,) True where sample ``i`` of (n, d, 2) labels has no NaN (``labelled_rows``' test)."""
+    return _labelled(labels.reshape(len(labels), -1))
 
 
 @numba.njit(cache=True)

@@ -37,7 +37,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from vopdata.errors import ConfigError, VopdataError
+from vopdata.errors import ConfigError, DamagedDataError, VopdataError
 from vopdata.train.config import STREAM_ABOVE_BYTES, StreamConfig
 
 __all__ = [
@@ -80,12 +80,57 @@ def read_shard(path: str, *, label_set: str, history: int, ego_motion: bool,
     Raises:
         DamagedDataError: the shard is damaged and not ``skip_damaged``.
     """
-    from vopdata.io.trainread import read_train
+    from vopdata.io.trainread import FullDecodeNeeded, train_columns
 
-    # Only the columns training needs, straight from the MCAP chunks; a damaged shard goes
-    # through load_samples there, so it is refused, salvaged and counted as on that path.
-    return read_train(path, label_set=label_set, history=history, ego_motion=ego_motion,
-                      skip_damaged=skip_damaged)  # fmt: skip
+    # Only the columns training needs, straight from the MCAP chunks; a shard that path does
+    # not take (damaged ones among them) goes through load_samples, refused, salvaged and
+    # counted as on the in-memory path.
+    try:
+        cols = train_columns(path, label_set=label_set, history=history)
+    except FullDecodeNeeded:
+        return _read_full(path, label_set=label_set, history=history, ego_motion=ego_motion,
+                          skip_damaged=skip_damaged)  # fmt: skip
+    return _train_arrays(cols, label_set, ego_motion), ()
+
+
+def _read_full(path: str, *, label_set: str, history: int, ego_motion: bool,
+               skip_damaged: bool):  # fmt: skip
+    """The shard through ``load_samples`` (every message decoded, damage salvaged)."""
+    from vopdata.io import load_samples
+    from vopdata.models.inputs import make_train_arrays
+
+    try:
+        arr = load_samples([path], history=history, label_set=label_set, skip_damaged=skip_damaged)
+    except DamagedDataError as exc:
+        if not skip_damaged:
+            raise
+        return None, exc.damage  # nothing readable is left in it
+    if np.isnan(arr.labels[label_set]).any(axis=(1, 2)).all():
+        return None, arr.damage
+    return make_train_arrays(arr, label_set, ego_motion=ego_motion, what=str(path)), arr.damage
+
+
+def _train_arrays(cols, label_set: str, ego_motion: bool):
+    """``make_train_arrays`` of a shard's :class:`~vopdata.io.trainread.TrainColumns`, without
+    copying the labels when every sample has one; None when none has."""
+    from vopdata.io.trainread import labelled
+    from vopdata.models.inputs import TrainArrays
+
+    labels = cols.labels[label_set]  # (n, d, 2)
+    ok = labelled(labels)  # as vopdata.io.select.labelled_rows
+    if not ok.any():
+        return None
+    rows = np.flatnonzero(ok).astype(np.int64)
+    whole = len(rows) == len(ok)
+    return TrainArrays(
+        scans=torch.from_numpy(cols.scans),  # (R, N)
+        history=torch.from_numpy(cols.history if whole else cols.history[rows]),  # (S, T)
+        labels=torch.from_numpy(labels if whole else labels[rows]),  # (S, d, 2)
+        odom=torch.from_numpy(cols.robot) if ego_motion else None,  # (R, 3)
+        rows=torch.from_numpy(rows),
+        dropped=int((~ok).sum()),
+        meta=cols.label_meta[label_set],
+    )
 
 
 def gather_samples(data, rows: np.ndarray) -> dict[str, np.ndarray]:
