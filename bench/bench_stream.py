@@ -109,12 +109,7 @@ def paper_stream(shards, workers: int, label_set: str) -> dict:
     t = time.perf_counter()
     b = _stream(shards, workers, epochs=1, buffer=8192, label_set=label_set, batch=1024,
                 ego=True)  # fmt: skip
-    n = 0
-    try:
-        while True:
-            n += len(b.next()[1])
-    except StopIteration:
-        pass
+    n = _epoch(b)
     wall = time.perf_counter() - t
     procs = [_proc(w.pid) for w in b._it._workers]  # persistent workers: still alive
     b.close()
@@ -198,14 +193,18 @@ def _unzstd(p) -> int:
 def stream_rate(shards, workers: int) -> float:
     """Samples/s of the stream over one whole epoch (buffer 1024), worker start-up included."""
     t = time.perf_counter()
-    b = _stream(shards, workers, epochs=1, buffer=1024)
+    n = _epoch(_stream(shards, workers, epochs=1, buffer=1024))
+    return n / (time.perf_counter() - t)
+
+
+def _epoch(b) -> int:
+    """Samples of one epoch of a StreamBatches ``b`` (read to its end)."""
     n = 0
     try:
         while True:
             n += len(b.next()[1])
     except StopIteration:
-        pass
-    return n / (time.perf_counter() - t)
+        return n
 
 
 def memory_rate(shards, steps: int) -> tuple[float, float]:
