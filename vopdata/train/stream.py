@@ -80,6 +80,22 @@ def read_shard(path: str, *, label_set: str, history: int, ego_motion: bool,
     Raises:
         DamagedDataError: the shard is damaged and not ``skip_damaged``.
     """
+    from vopdata.io.trainread import FullDecodeNeeded, train_columns
+
+    # Only the columns training needs, straight from the MCAP chunks; a shard that path does
+    # not take (damaged ones among them) goes through load_samples, refused, salvaged and
+    # counted as on the in-memory path.
+    try:
+        cols = train_columns(path, label_set=label_set, history=history)
+    except FullDecodeNeeded:
+        return _read_full(path, label_set=label_set, history=history, ego_motion=ego_motion,
+                          skip_damaged=skip_damaged)  # fmt: skip
+    return _train_arrays(cols, label_set, ego_motion), ()
+
+
+def _read_full(path: str, *, label_set: str, history: int, ego_motion: bool,
+               skip_damaged: bool):  # fmt: skip
+    """The shard through ``load_samples`` (every message decoded, damage salvaged)."""
     from vopdata.io import load_samples
     from vopdata.models.inputs import make_train_arrays
 
@@ -92,6 +108,29 @@ def read_shard(path: str, *, label_set: str, history: int, ego_motion: bool,
     if np.isnan(arr.labels[label_set]).any(axis=(1, 2)).all():
         return None, arr.damage
     return make_train_arrays(arr, label_set, ego_motion=ego_motion, what=str(path)), arr.damage
+
+
+def _train_arrays(cols, label_set: str, ego_motion: bool):
+    """``make_train_arrays`` of a shard's :class:`~vopdata.io.trainread.TrainColumns`, without
+    copying the labels when every sample has one; None when none has."""
+    from vopdata.io.trainread import labelled
+    from vopdata.models.inputs import TrainArrays
+
+    labels = cols.labels[label_set]  # (n, d, 2)
+    ok = labelled(labels)  # as vopdata.io.select.labelled_rows
+    if not ok.any():
+        return None
+    rows = np.flatnonzero(ok).astype(np.int64)
+    whole = len(rows) == len(ok)
+    return TrainArrays(
+        scans=torch.from_numpy(cols.scans),  # (R, N)
+        history=torch.from_numpy(cols.history if whole else cols.history[rows]),  # (S, T)
+        labels=torch.from_numpy(labels if whole else labels[rows]),  # (S, d, 2)
+        odom=torch.from_numpy(cols.robot) if ego_motion else None,  # (R, 3)
+        rows=torch.from_numpy(rows),
+        dropped=int((~ok).sum()),
+        meta=cols.label_meta[label_set],
+    )
 
 
 def gather_samples(data, rows: np.ndarray) -> dict[str, np.ndarray]:
@@ -109,47 +148,117 @@ def gather_samples(data, rows: np.ndarray) -> dict[str, np.ndarray]:
 
 
 class _Buffer:
-    """The shuffle buffer: sample columns plus the (list position, row) id of every sample."""
+    """The shuffle buffer: the (list position, row) id of every sample, and where its columns are.
 
-    def __init__(self) -> None:
-        self.cols: dict[str, np.ndarray] = {}
-        self.ids = np.zeros((0, 2), np.int64)
+    A sample of the shard being fed in stays a row of that shard (``where`` = -1 - row) until
+    it is drawn, so it is gathered once, into its batch. When the worker moves on to the next
+    shard, the samples of the old one still in the buffer are gathered into ``store`` (``where``
+    = their slot), which never holds more than the buffer's capacity. Positions move exactly as
+    a buffer of gathered columns would (a draw's holes are filled from the tail), so the batches
+    are the same.
+    """
+
+    def __init__(self, cap: int) -> None:
+        self.cap = cap
+        self.ids = np.zeros((cap, 2), np.int64)
+        self.where = np.zeros(cap, np.int64)
         self.n = 0
+        self.current: Any = None  # the shard whose rows ``where`` < 0 refer to
+        self.store: dict[str, np.ndarray] = {}
+        self.free = np.zeros(0, np.int64)  # free store slots: a stack, its top at ``top``
+        self.top = 0
+
+    def _room(self, m: int) -> None:
+        if self.n + m > self.cap:  # a resumed buffer saved with another batch or slice size
+            grow = max(self.n + m, 2 * self.cap)
+            self.ids = np.concatenate([self.ids, np.zeros((grow - self.cap, 2), np.int64)])
+            self.where = np.concatenate([self.where, np.zeros(grow - self.cap, np.int64)])
+            self.cap = grow
+
+    def add_rows(self, data: Any, rows: np.ndarray, ids: np.ndarray) -> None:
+        """Rows ``rows`` of the shard ``data`` being fed in (no copy until they are drawn)."""
+        m = len(ids)
+        self._room(m)
+        self.current = data
+        self.ids[self.n : self.n + m] = ids
+        self.where[self.n : self.n + m] = -1 - np.asarray(rows, np.int64)
+        self.n += m
 
     def add(self, part: Mapping[str, np.ndarray], ids: np.ndarray) -> None:
+        """Gathered samples (a resumed buffer), into the store."""
         m = len(ids)
         if m == 0:
             return
-        if not self.cols or self.n + m > len(self.ids):
-            cap = max(2 * len(self.ids), self.n + m)
-            self.cols = {k: _grow(self.cols.get(k), v, cap, self.n) for k, v in part.items()}
-            self.ids = _grow(self.ids, ids, cap, self.n)
+        self._room(m)
+        slots = self._slots(part, m)
         for k, v in part.items():
-            self.cols[k][self.n : self.n + m] = v
+            self.store[k][slots] = v
         self.ids[self.n : self.n + m] = ids
+        self.where[self.n : self.n + m] = slots
         self.n += m
+
+    def _slots(self, like: Mapping[str, np.ndarray], m: int) -> np.ndarray:
+        """``m`` free store slots (a stack of the slots no buffered sample uses)."""
+        if not self.store or len(next(iter(self.store.values()))) < self.cap:
+            old = len(next(iter(self.store.values()))) if self.store else 0
+            for k, v in like.items():
+                new = np.empty((self.cap, *v.shape[1:]), v.dtype)
+                if k in self.store:
+                    new[:old] = self.store[k]
+                self.store[k] = new
+            free = np.empty(self.cap, np.int64)  # room for every slot: pushes never overflow
+            free[: self.top] = self.free[: self.top]
+            extra = np.arange(self.cap - 1, old - 1, -1)  # the new slots
+            free[self.top : self.top + len(extra)] = extra
+            self.free, self.top = free, self.top + len(extra)
+        self.top -= m
+        return self.free[self.top : self.top + m].copy()
+
+    def release(self) -> None:
+        """The shard being fed in is done: its samples still here move into the store."""
+        at = np.flatnonzero(self.where[: self.n] < 0)
+        data, self.current = self.current, None
+        if not len(at):
+            return
+        rows = -1 - self.where[at]
+        first = gather_samples(data, rows[:1])
+        slots = self._slots(first, len(at))
+        for a in range(0, len(at), 1024):  # bounded temporaries
+            for k, v in gather_samples(data, rows[a : a + 1024]).items():
+                self.store[k][slots[a : a + 1024]] = v
+        self.where[at] = slots
 
     def take(self, idx: np.ndarray) -> dict[str, np.ndarray]:
         """Remove the samples at ``idx`` (distinct positions) and return them, in ``idx`` order."""
-        out = {k: v[idx] for k, v in self.cols.items()}
+        w = self.where[idx]
+        cur = w < 0
+        if cur.all():
+            out = gather_samples(self.current, -1 - w)
+        elif not cur.any():
+            out = {k: v[w] for k, v in self.store.items()}
+        else:
+            part = gather_samples(self.current, -1 - w[cur])
+            out = {k: np.empty((len(idx), *v.shape[1:]), v.dtype) for k, v in part.items()}
+            for k, v in part.items():
+                out[k][cur] = v
+                out[k][~cur] = self.store[k][w[~cur]]
+        gone = w[~cur]  # their store slots are free again
+        self.free[self.top : self.top + len(gone)] = gone
+        self.top += len(gone)
         keep = self.n - len(idx)
         holes = idx[idx < keep]
         tail = np.arange(keep, self.n)
         movers = tail[~np.isin(tail, idx)]  # as many as holes: the tail's survivors fill them
-        for v in (*self.cols.values(), self.ids):
+        for v in (self.ids, self.where):
             v[holes] = v[movers]
         self.n = keep
         return out
 
     def clear(self) -> None:
         self.n = 0
-
-
-def _grow(old: np.ndarray | None, like: np.ndarray, cap: int, n: int) -> np.ndarray:
-    new = np.empty((cap, *like.shape[1:]), like.dtype)
-    if old is not None and n:
-        new[:n] = old[:n]
-    return new
+        self.current = None
+        self.free = np.arange(len(self.free) - 1, -1, -1)
+        self.top = len(self.free)
 
 
 def _rng(seed: int, epoch: int, world: int, workers: int, slot: int) -> np.random.Generator:
@@ -160,8 +269,10 @@ class ShardStream(torch.utils.data.IterableDataset):
     """Batches of one DDP rank, streamed from shard files (see the module docstring).
 
     A shard enters the shuffle buffer ``slice_samples`` samples at a time (between slices the
-    buffer gives out what it can), so a worker holds one decoded shard, the buffer and one
-    slice of gathered histories, never a whole shard's gathered histories.
+    buffer gives out what it can). A worker reads it with the training-only decode
+    (:mod:`vopdata.io.trainread`) and holds its columns, the buffer's ids and a store of the
+    previous shards' samples still in the buffer (at most the buffer's capacity, gathered);
+    a sample of the shard being read is gathered once, into its batch.
 
     Args:
         shards: the training shards, sorted (every rank passes the same list).
@@ -258,10 +369,10 @@ class ShardStream(torch.utils.data.IterableDataset):
         w = self.config.slots_per_rank
         slot, slots = self.rank * w + logical, self.world * w
         b, size, piece = self.batch, self.config.shuffle_buffer, self.slice_samples
-        buf = _Buffer()
+        buf = _Buffer(size + b + piece)
         # ``nxt`` is the shard being fed into the buffer (or the next one) and ``pos`` its next
-        # row: a shard goes in ``slice_samples`` rows at a time, so its gathered histories
-        # never exist all at once.
+        # row: a shard goes in ``slice_samples`` rows at a time (the draws between slices make
+        # the order; the rows stay in the shard until drawn).
         if state is None:
             epoch, nxt, pos, emitted = 0, 0, 0, 0
             rng = _rng(self.seed, epoch, self.world, w, slot)
@@ -305,10 +416,10 @@ class ShardStream(torch.utils.data.IterableDataset):
                 stop = min(n_rows, pos + piece)
                 if stop > pos:
                     rows = np.arange(pos, stop)
-                    buf.add(gather_samples(current, rows),
-                            np.stack([np.full(len(rows), nxt), rows], axis=1))  # fmt: skip
+                    buf.add_rows(current, rows, np.stack([np.full(len(rows), nxt), rows], axis=1))
                 pos = stop
                 if pos >= n_rows:
+                    buf.release()
                     current, nxt, pos = None, nxt + 1, 0
             if emitted == 0:
                 from vopdata.errors import DatasetError
