@@ -156,9 +156,9 @@ def _open_writer(path: Path, fmt: str):
     store = get_typestore(Stores.ROS1_NOETIC if ros1 else Stores.ROS2_HUMBLE)
     ser = store.serialize_ros1 if ros1 else store.serialize_cdr
     if ros1:
-        from rosbags.rosbag1 import Writer
+        from rosbags.rosbag1 import Writer as Writer1
 
-        return Writer(path), store, ser
+        return Writer1(path), store, ser
     from rosbags.rosbag2 import StoragePlugin, Writer
 
     plugin = StoragePlugin.MCAP if fmt == "mcap" else StoragePlugin.SQLITE3
@@ -289,9 +289,9 @@ def write_synth_bag(
                 msgs.append((ns + 300_000, topic, ser(m, typ)))
     if depth:
         info = T["sensor_msgs/msg/CameraInfo"]
-        k = np.array([DEPTH_F, 0, 31.5, 0, DEPTH_F, 23.5, 0, 0, 1], np.float64)
-        kw = {"K": k, "D": np.zeros(0), "R": np.eye(3).ravel(), "P": np.zeros(12)} if ros1 else {
-            "k": k, "d": np.zeros(0), "r": np.eye(3).ravel(), "p": np.zeros(12)}  # fmt: skip
+        kmat = np.array([DEPTH_F, 0, 31.5, 0, DEPTH_F, 23.5, 0, 0, 1], np.float64)
+        kw = {"K": kmat, "D": np.zeros(0), "R": np.eye(3).ravel(), "P": np.zeros(12)} if ros1 else {
+            "k": kmat, "d": np.zeros(0), "r": np.eye(3).ravel(), "p": np.zeros(12)}  # fmt: skip
         cam = info(header=_header(store, t0_ns, "camera", ros1), height=48, width=64,
                    distortion_model="plumb_bob", binning_x=0, binning_y=0,
                    roi=T["sensor_msgs/msg/RegionOfInterest"](x_offset=0, y_offset=0, height=0,
@@ -467,9 +467,9 @@ def write_cloud_bag(
                                                 "nav_msgs/msg/Odometry")))  # fmt: skip
     if imu:
         imu_t = t0_ns + np.arange(int(seconds * 200) + 10) * 5_000_000
-        ts = (imu_t - t0_ns) * 1e-9
-        iroll, ipitch = tilt(ts)
-        iq = quaternion_zyx(trajectory(ts)[2] + 0.7, ipitch, iroll)
+        imu_s = (imu_t - t0_ns) * 1e-9
+        iroll, ipitch = tilt(imu_s)
+        iq = quaternion_zyx(trajectory(imu_s)[2] + 0.7, ipitch, iroll)
         v3 = T["geometry_msgs/msg/Vector3"]
         for k, ns in enumerate(imu_t.tolist()):
             m = T["sensor_msgs/msg/Imu"](
