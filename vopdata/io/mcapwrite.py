@@ -59,7 +59,9 @@ def _put_u64(buf: np.ndarray, pos: np.ndarray, values: np.ndarray) -> None:
 
 
 @numba.njit(cache=True)
-def _assemble(buf, start, ch, t, blobs):
+def _assemble(
+    buf: np.ndarray, start: int, ch: np.ndarray, t: np.ndarray, blobs: np.ndarray
+) -> None:
     """Lay out Message records for ``blobs`` (n, L) at ``buf[start:]``, one after another.
 
     Each record: opcode, u64 length, u16 channel, u32 sequence 0, u64 log and publish time
@@ -111,8 +113,8 @@ class BatchMcapWriter:
         self._chunk_indexes: list[bytes] = []
         self._metadata_indexes: list[bytes] = []
         self._counts = np.zeros(65536, np.int64)
-        self._t0 = None
-        self._t1 = None
+        self._t0: int | None = None
+        self._t1: int | None = None
         self._n_meta = 0
 
     def _write(self, data: bytes) -> None:
@@ -186,10 +188,12 @@ class BatchMcapWriter:
         t = np.concatenate([i[1] for i in self._idx])
         off = np.concatenate([i[2] for i in self._idx])
         self._counts += np.bincount(ch, minlength=self._counts.shape[0])
-        comp = self._zstd.compress(memoryview(data))
+        # ndarray.data is the array's memoryview: numpy's stubs give ndarray no __buffer__
+        # before Python 3.12, so memoryview(data) / crc32(data) would not type-check.
+        comp = self._zstd.compress(data.data)
         chunk_start = self._pos
         tmin, tmax = int(t.min()), int(t.max())
-        body = (struct.pack("<QQQI", tmin, tmax, len(data), zlib.crc32(data)) + _s("zstd")
+        body = (struct.pack("<QQQI", tmin, tmax, len(data), zlib.crc32(data.data)) + _s("zstd")
                 + struct.pack("<Q", len(comp)))  # fmt: skip
         self._write(struct.pack("<BQ", OP_CHUNK, len(body) + len(comp)) + body)
         self._write(comp)
