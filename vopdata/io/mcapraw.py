@@ -71,6 +71,21 @@ class Schema:
     data: bytes
 
 
+@dataclass(frozen=True)
+class _Metadata:
+    """A Metadata record: its name and string map."""
+
+    name: str
+    values: dict[str, str]
+
+
+@dataclass(frozen=True)
+class _Statistics:
+    """The summary's Statistics record, of which only the message count is read."""
+
+    message_count: int
+
+
 @dataclass
 class RawMessages:
     """Every message of one MCAP file, columnar.
@@ -106,7 +121,9 @@ class RawMessages:
 
 
 @numba.njit(cache=True)
-def _walk(buf):  # pragma: no cover - compiled
+def _walk(
+    buf: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:  # pragma: no cover - compiled
     """Record boundaries of a record stream: (opcode, content start, content length), and end."""
     n = buf.shape[0]
     cap = 1024
@@ -118,7 +135,7 @@ def _walk(buf):  # pragma: no cover - compiled
     while pos + 9 <= n:
         ln = 0
         for b in range(8):
-            ln |= np.int64(buf[pos + 1 + b]) << (8 * b)
+            ln |= int(buf[pos + 1 + b]) << (8 * b)  # int64 when compiled
         if ln < 0 or pos + 9 + ln > n:
             break
         if k == cap:
@@ -139,7 +156,9 @@ def _walk(buf):  # pragma: no cover - compiled
 
 
 @numba.njit(cache=True)
-def gather_rows(buf, starts, width):  # pragma: no cover - compiled
+def gather_rows(
+    buf: np.ndarray, starts: np.ndarray, width: int
+) -> np.ndarray:  # pragma: no cover - compiled
     """(n, width) uint8 rows ``buf[starts[i] : starts[i] + width]``."""
     n = starts.shape[0]
     out = np.empty((n, width), np.uint8)
@@ -181,7 +200,9 @@ def _decompress_into(compression: str, src: memoryview, dest: np.ndarray) -> tup
 
         verified = zstandard.get_frame_parameters(src).has_checksum
         reader = zstandard.ZstdDecompressor().stream_reader(src)
-        view, n = memoryview(dest), 0
+        # ndarray.data is the array's memoryview: numpy's stubs give ndarray no __buffer__
+        # before Python 3.12, so memoryview(arr) would not type-check.
+        view, n = dest.data, 0
         while n < len(view):
             got = reader.readinto(view[n:])
             if got == 0:
@@ -246,9 +267,13 @@ def read_raw(path: Path) -> RawMessages:
     ambiguous: set[tuple[int, int]] = set()  # (opcode, id) declared twice, differently
     conflicts: list[str] = []
 
-    def handle_stream(buf: np.ndarray, offset: int, top: bool) -> tuple[int, int]:
+    def handle_stream(
+        buf: np.ndarray, offset: int, top: bool
+    ) -> tuple[int, tuple[bool, list[tuple[int, int]]]]:
+        """Walk one record stream (the file, or a chunk's records); returns where the walk
+        ended and, for the top level, (footer seen, the chunks' (content start, length))."""
         ops, starts, lens, end = _walk(buf)
-        mv = memoryview(buf)
+        mv = buf.data
         footer = False
         chunks: list[tuple[int, int]] = []
         # Messages are taken as columns below; a message record too short for its header is
@@ -271,9 +296,9 @@ def read_raw(path: Path) -> RawMessages:
                     first = declared.get(key, "?")
                     conflicts.append(f"byte {first}: {_OP_NAMES[op]} id {rec.id} declared "
                                      f"twice, differently (again at {here})")  # fmt: skip
-                    was = table[rec.id]
-                    if not (isinstance(rec, Schema) and (was.name, was.encoding) == (rec.name,
-                            rec.encoding)):  # fmt: skip
+                    was = table[rec.id]  # a Schema when rec is one (same table)
+                    if not (isinstance(rec, Schema) and isinstance(was, Schema)
+                            and (was.name, was.encoding) == (rec.name, rec.encoding)):  # fmt: skip
                         ambiguous.add(key)  # (a schema's text alone is never read: kept)
                     continue
                 if top:
@@ -287,10 +312,10 @@ def read_raw(path: Path) -> RawMessages:
                 out.schemas[rec.id] = rec
             elif isinstance(rec, Channel):
                 out.channels[rec.id] = rec
-            elif isinstance(rec, tuple) and op == OP_METADATA:
-                out.metadata[rec[0]] = rec[1]
-            elif isinstance(rec, tuple):  # statistics: (message count,)
-                stats.append(rec[0])
+            elif isinstance(rec, _Metadata):
+                out.metadata[rec.name] = rec.values
+            elif isinstance(rec, _Statistics):
+                stats.append(rec.message_count)
             elif op == OP_CHUNK and top:
                 chunks.append((s, ln))
             elif op == OP_FOOTER and top:
@@ -317,9 +342,11 @@ def read_raw(path: Path) -> RawMessages:
             )
         return end, (footer, chunks)
 
-    def _parse_record(op: int, mv: memoryview, top: bool):
-        """A Schema, Channel, (name, metadata) or (message count,) of statistics; None for a
-        record not needed; a string says why the record is damaged."""
+    def _parse_record(
+        op: int, mv: memoryview, top: bool
+    ) -> Schema | Channel | _Metadata | _Statistics | str | None:
+        """A Schema, Channel, Metadata or Statistics record; None for a record not needed; a
+        string says why the record is damaged."""
         if op == OP_SCHEMA:
             (sid,) = struct.unpack_from("<H", mv, 0)
             name, p = _str(mv, 2)
@@ -335,17 +362,18 @@ def read_raw(path: Path) -> RawMessages:
             return Channel(cid, sid, topic, enc)
         elif op == OP_METADATA and top:
             name, p = _str(mv, 0)
-            return name, _map(mv, p)[0]
+            return _Metadata(name, _map(mv, p)[0])
         elif op == OP_MESSAGE:
             return "bad message record (shorter than a message header)"
         elif op == OP_STATISTICS and top:
-            return struct.unpack_from("<Q", mv, 0)
+            (count,) = struct.unpack_from("<Q", mv, 0)
+            return _Statistics(count)
         elif op in _OP_NAMES:
             return None
         return f"unknown record opcode 0x{op:02x}"
 
     end, (footer, chunks) = handle_stream(data[8:], 8, top=True)
-    mv = memoryview(data)
+    mv = data.data
     heads = []
     for s, ln in chunks:
         s += 8  # offsets of the top-level walk are relative to data[8:]
@@ -372,7 +400,7 @@ def read_raw(path: Path) -> RawMessages:
         except Exception as exc:  # zstd/lz4 raise their own types on corrupt input
             out.damage = f"chunk at byte {s - 9}: cannot decompress ({exc})"
             break
-        if n != usize or (crc and not verified and zlib.crc32(dest) != crc):
+        if n != usize or (crc and not verified and zlib.crc32(dest.data) != crc):
             out.damage = f"chunk at byte {s - 9}: CRC or size mismatch"
             break
         parts, before = len(msg_parts), out.damage
@@ -406,15 +434,15 @@ def read_raw(path: Path) -> RawMessages:
             np.concatenate([m[i] for m in msg_parts]) for i in range(4)
         )
     if conflicts:
-        bad = {cid for op, cid in ambiguous if op == OP_CHANNEL}
-        bad |= {c.id for c in out.channels.values() if (OP_SCHEMA, c.schema_id) in ambiguous}
-        keep = ~np.isin(out.channel, list(bad))
+        dropped = {cid for op, cid in ambiguous if op == OP_CHANNEL}
+        dropped |= {c.id for c in out.channels.values() if (OP_SCHEMA, c.schema_id) in ambiguous}
+        keep = ~np.isin(out.channel, list(dropped))
         out.channel, out.log_time_ns, out.start, out.length = (
             a[keep] for a in (out.channel, out.log_time_ns, out.start, out.length)
         )
-        for cid in bad:
+        for cid in dropped:
             out.channels.pop(cid, None)
-        if bad:
+        if dropped:
             conflicts.append(f"{int((~keep).sum())} messages of those ids dropped")
         out.damage = "; ".join(filter(None, [out.damage, *conflicts]))
     out.complete = tail_ok and out.damage is None
@@ -452,7 +480,7 @@ def _read_summary(path: Path) -> tuple[dict[int, str], dict[int, int]] | None:
         f.seek(summary_start)
         buf = np.frombuffer(f.read(end - summary_start), dtype=np.uint8)
     ops, starts, lens, _ = _walk(buf)
-    mv = memoryview(buf)
+    mv = buf.data
     topics: dict[int, str] = {}
     counts: dict[int, int] | None = None
     for op, s, ln in zip(ops.tolist(), starts.tolist(), lens.tolist(), strict=True):
