@@ -3,10 +3,15 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from vopdata.errors import VopdataError
+
+if TYPE_CHECKING:
+    from vopdata.io.mcapraw import RawMessages
+    from vopdata.io.reader import ShardColumns
 
 __all__ = ["LABEL_TOLERANCE", "validate", "validate_shard"]
 
@@ -70,19 +75,19 @@ def validate_shard(path: Path) -> list[str]:
                        "or +inf for no return; NaN only outside scan_fov)")  # fmt: skip
     if a.get("obstacles") is not None and a["obstacles"].shape[1]:
         out.extend(_object_problems(name, np.asarray(a["obstacles"], np.float64)))
-    for cid, meta in cols.label_meta.items():
-        lab = a[f"label/{cid}"]
+    for set_id, meta in cols.label_meta.items():
+        lab = a[f"label/{set_id}"]
         if lab.shape[1] != meta.directions:
-            out.append(f"{name}: label {cid}: {lab.shape[1]} directions, config says "
+            out.append(f"{name}: label {set_id}: {lab.shape[1]} directions, config says "
                        f"{meta.directions}")  # fmt: skip
         missing = np.isnan(lab).any(axis=(1, 2))
         if missing.any():
-            out.append(f"{name}: label {cid}: {int(missing.sum())} samples have no label")
+            out.append(f"{name}: label {set_id}: {int(missing.sum())} samples have no label")
         lo, hi = lab[~missing, :, 0], lab[~missing, :, 1]
         tol = LABEL_TOLERANCE
         bad = (lo < -tol) | (lo > hi + tol) | (hi > meta.v_max + tol)
         if bad.any():
-            out.append(f"{name}: label {cid}: {int(bad.sum())} intervals outside "
+            out.append(f"{name}: label {set_id}: {int(bad.sum())} intervals outside "
                        f"0 <= v_lo <= v_hi <= v_max={meta.v_max}")  # fmt: skip
     out += _check_estimates(name, raw, cols)
     # Rows are sorted by (env, time): episode runs per env, without a loop over envs.
@@ -108,7 +113,7 @@ def validate_shard(path: Path) -> list[str]:
     return out
 
 
-def _check_estimates(name: str, raw, cols) -> list[str]:
+def _check_estimates(name: str, raw: RawMessages, cols: ShardColumns) -> list[str]:
     """Estimated obstacle states (``estimates/ID``, since 1.3.0): each set goes with its label
     set, every message is a sample's, every row a moving circle with finite state."""
     from vopdata.io.reader import decode_estimates
@@ -210,11 +215,12 @@ def validate(path: str) -> list[str]:
     url = remote.is_remote(path)
     root = path if url else Path(remote.localize(path))
     try:
-        files = list_shards(root)
-        folder = not str(path).endswith(".mcap") if url else root.is_dir()
+        found = list_shards(root)
+        folder = not str(path).endswith(".mcap") if url else Path(root).is_dir()
         manifest = read_manifest(root) if folder else None
-        if url:  # fetched one at a time through the capped cache; named as on the server
-            files = [_Fetched(u) for u in files]
+        # Remote shards (URL strings) are fetched one at a time through the capped cache and
+        # named as on the server; local ones are Paths already.
+        files = [_Fetched(str(u)) if url else Path(u) for u in found]
     except VopdataError as exc:
         return [str(exc)]
     out: list[str] = []
@@ -237,7 +243,7 @@ def validate(path: str) -> list[str]:
     return out
 
 
-def _against_manifest(name: str, path: Path, entry: dict) -> list[str]:
+def _against_manifest(name: str, path: Path, entry: dict[str, Any]) -> list[str]:
     """One line per way a shard differs from its manifest entry: sha256, sample count, label
     sets (the last two from the shard's MCAP summary; a shard without one, unfinalised or
     damaged, is reported by :func:`validate_shard` instead)."""
@@ -271,7 +277,7 @@ class _Fetched:
         self.path: Path | None = None
 
 
-def _local(f) -> Path:
+def _local(f: Path | _Fetched) -> Path:
     if isinstance(f, _Fetched):
         from vopdata.io.remote import fetch
 
