@@ -45,8 +45,10 @@ import time
 from collections.abc import Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any, Protocol
 
 import numpy as np
+import numpy.typing as npt
 
 from vopdata.io.outputs import write_bytes_atomic
 from vopdata.kinds import KINDS, KindInfo
@@ -102,6 +104,15 @@ COLORS = {
 }
 
 
+class _Archetype(Protocol):
+    """A rerun archetype class (``rr.Points2D``, ...) as a layer uses it: called on one row's
+    fields (the per-row baseline) or turned into columns; each has its own keywords."""
+
+    def __call__(self, *args: Any, **kwargs: Any) -> Any: ...
+
+    def columns(self, *args: Any, **kwargs: Any) -> Any: ...
+
+
 @dataclass
 class Layer:
     """One temporal entity: per-instance fields, ``lengths`` instances per row.
@@ -115,7 +126,7 @@ class Layer:
     """
 
     entity: str
-    archetype: type
+    archetype: _Archetype
     fields: dict[str, np.ndarray]
     lengths: np.ndarray | None = None
     rows: np.ndarray | None = None
@@ -131,8 +142,8 @@ class RecordResult:
     entities: tuple[str, ...] = field(default_factory=tuple)
 
 
-def _ones_where(ok: np.ndarray) -> np.ndarray:
-    return ok.astype(np.int64)
+def _ones_where(ok: npt.ArrayLike) -> np.ndarray:
+    return np.asarray(ok, np.int64)
 
 
 def _rgba(name: str) -> np.ndarray:
@@ -153,6 +164,7 @@ def step_metrics(ep: Episode) -> tuple[np.ndarray, dict[str, np.ndarray]]:
     names = ("iou", "fs", "fu", "mse")
     if not ep.metrics_ok:
         return np.zeros(0, np.int64), {k: np.zeros(0) for k in names}
+    assert ep.labels is not None and ep.pred is not None  # metrics_ok says both are there
     rows = np.flatnonzero(np.isfinite(ep.labels).all(axis=(1, 2)))
     return rows, per_sample_metrics(ep.pred[rows], ep.labels[rows])
 
@@ -160,20 +172,22 @@ def step_metrics(ep: Episode) -> tuple[np.ndarray, dict[str, np.ndarray]]:
 def _kind_layer(shapes: geo.KindShapes) -> Layer:
     """The world-view layer of one kind (``KindInfo.layer``), drawn as its ``draw`` says."""
     rr, info = _rr(), shapes.info
+    layer = info.layer
+    assert layer is not None  # a drawn kind has one (KindInfo.__post_init__)
     colors = np.where(shapes.dynamic[:, None], _rgba("dynamic"), _rgba("static")).astype(np.uint8)
     if info.draw == "disk":
         fields = {"centers": shapes.centers, "half_sizes": np.repeat(shapes.radii[:, None], 2, 1),
                   "colors": colors}  # fmt: skip
-        return Layer(info.layer, rr.Ellipses2D, fields, shapes.lengths)
+        return Layer(layer, rr.Ellipses2D, fields, shapes.lengths)
     if info.draw == "wall":  # one colour for all walls, set with the style
-        return Layer(info.layer, rr.LineStrips2D, {"strips": shapes.strips}, shapes.lengths)
+        return Layer(layer, rr.LineStrips2D, {"strips": shapes.strips}, shapes.lengths)
     fields = {"strips": shapes.strips, "colors": colors}
     if (shapes.labels != "").any():  # one label per object of several pieces (a mesh)
         fields["labels"] = shapes.labels
-    return Layer(info.layer, rr.LineStrips2D, fields, shapes.lengths)
+    return Layer(layer, rr.LineStrips2D, fields, shapes.lengths)
 
 
-def _kind_style(info: KindInfo):
+def _kind_style(info: KindInfo) -> object:
     """The static style of a kind's layer (a static component would shadow a temporal one,
     so none of these is also logged over time)."""
     rr = _rr()
@@ -314,7 +328,8 @@ def static_entities(ep: Episode, present: set[str]) -> list[tuple[str, object]]:
         ("world/robot/velocity", rr.Arrows2D.from_fields(colors=[COLORS["velocity"]], radii=[0.03], draw_order=[42.0])),
         ("world/goal", rr.Points2D.from_fields(colors=[COLORS["goal"]], radii=[0.15], draw_order=[30.0])),
         ("world/lidar", rr.Points2D.from_fields(colors=[COLORS["lidar"]], radii=[0.04], draw_order=[10.0])),
-        *((info.layer, _kind_style(info)) for info in KINDS.values() if info.draw),
+        # (a drawn kind always has a layer: KindInfo.__post_init__ checks it)
+        *((info.layer, _kind_style(info)) for info in KINDS.values() if info.draw and info.layer),
         ("world/obstacles/velocity", rr.Arrows2D.from_fields(colors=[COLORS["dynamic"]], radii=[0.025], draw_order=[21.0])),
         ("velocity/gt", rr.LineStrips2D.from_fields(colors=[COLORS["gt"]], draw_order=[10.0])),
         ("velocity/gt/boundary", rr.LineStrips2D.from_fields(colors=[COLORS["gt"]], radii=[-1.5], draw_order=[11.0])),
@@ -379,7 +394,7 @@ def build_blueprint(ep: Episode):
     overlay = rrb.Spatial2DView(
         name=title, origin="/", contents=["+ /velocity/**"], visual_bounds=bounds
     )
-    velocity: object = overlay
+    velocity: rrb.Container | rrb.View = overlay
     if has_gt and has_pred:
         gt = rrb.Spatial2DView(
             name="Ground truth", origin="/", contents=["+ /velocity/**", "- /velocity/pred/**"],
