@@ -11,13 +11,16 @@ import json
 import os
 import shutil
 import tempfile
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
 from vopdata import schema
 from vopdata.errors import (
+    CdrError,
     ConfigError,
     DamagedDataError,
     DamagedShardError,
@@ -58,6 +61,9 @@ __all__ = [
     "load_shard",
     "read_estimates",
 ]
+
+# load_samples' paths: one shard or folder, or several.
+_Paths = str | os.PathLike[str] | Iterable[str | os.PathLike[str]]
 
 CACHE_VERSION = 4  # 3: scan_fov and sample_period_ns (schema 1.2.0); 4: OBS_OBJECT (1.3.0)
 
@@ -102,7 +108,7 @@ def decode_messages(
         while todo.size:
             try:
                 layout = cdr.layout_of_message(msgtype, raw.payload(rows[todo[0]]), version)
-            except cdr.CdrError as exc:  # its chunk passed its CRC: damage outside chunks
+            except CdrError as exc:  # its chunk passed its CRC: damage outside chunks
                 raise ShardError(f"{raw.path}: a {msgtype} message is malformed ({exc}); the "
                                  "shard is damaged: re-collect it") from None  # fmt: skip
             cols, ok = cdr.decode_rows(layout, raw.buffer, raw.start[rows[todo]], gather_rows)
@@ -157,8 +163,8 @@ def decode_shard(path: str | os.PathLike[str], raw: RawMessages | None = None) -
     geometry = ScanGeometry(**json.loads(meta.get("geometry", "{}") or "{}"))
     try:
         scan_fov = schema.parse_scan_fov(meta)
-        period = meta.get(schema.SAMPLE_PERIOD_KEY)
-        period = int(period) if period else None
+        period_text = meta.get(schema.SAMPLE_PERIOD_KEY)
+        period = int(period_text) if period_text else None
     except (ValueError, KeyError, TypeError) as exc:
         raise ShardError(f"{path}: unreadable scan_fov or sample_period_ns metadata ({exc}); "
                          "re-collect this shard") from None  # fmt: skip
@@ -275,7 +281,7 @@ def decode_shard(path: str | os.PathLike[str], raw: RawMessages | None = None) -
     for kind in kinds:
         if not kind.startswith("label/"):
             continue
-        cid = kind.split("/", 1)[1]
+        set_id = kind.split("/", 1)[1]
         rows, at = match(kind)
         if len(rows) == 0:  # its messages were all in a lost chunk
             continue
@@ -287,9 +293,9 @@ def decode_shard(path: str | os.PathLike[str], raw: RawMessages | None = None) -
             lab = np.full((n, d, 2), np.nan, np.float32)
             lab[at, :, 0] = lc["v_lo"]
             lab[at, :, 1] = lc["v_hi"]
-        arrays[f"label/{cid}"] = lab
-        label_meta[cid] = LabelMeta(
-            config_id=cid,
+        arrays[f"label/{set_id}"] = lab
+        label_meta[set_id] = LabelMeta(
+            config_id=set_id,
             directions=int(d),
             v_max=float(lc["v_max"][0]),
             horizon=float(lc["horizon"][0]),
@@ -319,7 +325,13 @@ def _check_newer_minor(path: Path, raw: RawMessages, version: schema.Version) ->
                 )
 
 
-def _complete_samples(path, raw, by_kind, msg_env, scan_rows) -> tuple[np.ndarray, str]:
+def _complete_samples(
+    path: Path,
+    raw: RawMessages,
+    by_kind: dict[str, np.ndarray],
+    msg_env: np.ndarray,
+    scan_rows: np.ndarray,
+) -> tuple[np.ndarray, str | None]:
     """The scans of a damaged shard whose every per-sample message survived, and the damage.
 
     A chunk boundary may fall between one instant's scan and its robot, obstacle or episode
@@ -344,7 +356,13 @@ def _complete_samples(path, raw, by_kind, msg_env, scan_rows) -> tuple[np.ndarra
     return scan_rows, raw.damage
 
 
-def _decode_depth(path, raw, meta, matched, n) -> tuple[DepthGeometry, np.ndarray]:
+def _decode_depth(
+    path: Path,
+    raw: RawMessages,
+    meta: dict[str, str],
+    matched: tuple[np.ndarray, np.ndarray],
+    n: int,
+) -> tuple[DepthGeometry, np.ndarray]:
     """The depth camera and its images (n, rows, cols) float32, NaN for samples without one."""
     if not meta.get("depth_geometry"):
         raise ShardError(f"{path}: depth images without a depth_geometry in the vopdata "
@@ -370,7 +388,7 @@ def _covers_all(at: np.ndarray, n: int) -> bool:
     return len(at) == n and bool((at == np.arange(n)).all())
 
 
-def _s(v) -> str:
+def _s(v: object) -> str:
     return v.decode() if isinstance(v, bytes) else str(v)
 
 
@@ -384,7 +402,14 @@ def _rank_within(keys: np.ndarray) -> np.ndarray:
     return np.arange(n) - first
 
 
-def _join(path, env, t, env_k, t_k, rows_k) -> tuple[np.ndarray, np.ndarray]:
+def _join(
+    path: Path | None,  # for the message only (RawMessages.path)
+    env: np.ndarray,
+    t: np.ndarray,
+    env_k: np.ndarray,
+    t_k: np.ndarray,
+    rows_k: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray]:
     """Rows of kind k matching samples (env, t) exactly: (kind rows, sample positions)."""
     if len(rows_k) == 0:
         return rows_k, np.empty(0, np.int64)
@@ -503,10 +528,10 @@ def _write_cache(entry: Path, cols: ShardColumns) -> None:
 # --- samples -----------------------------------------------------------------------------------
 
 
-_MANIFEST_ENTRIES: dict[tuple, dict[str, dict]] = {}
+_MANIFEST_ENTRIES: dict[tuple[object, ...], dict[str, dict[str, Any]]] = {}
 
 
-def _manifest_entries(folder) -> dict[str, dict]:
+def _manifest_entries(folder: str | Path) -> dict[str, dict[str, Any]]:
     """Shard name -> manifest entry of a folder, parsed once per manifest version.
 
     The streaming loader calls :func:`load_samples` once per shard: without this, each call
@@ -515,7 +540,7 @@ def _manifest_entries(folder) -> dict[str, dict]:
     from vopdata.io import remote
 
     if remote.is_remote(folder):
-        key: tuple = (str(folder),)  # a remote manifest is read once per process
+        key: tuple[object, ...] = (str(folder),)  # a remote manifest is read once per process
     else:
         f = Path(folder) / MANIFEST
         st = f.stat() if f.is_file() else None
@@ -529,8 +554,8 @@ def _manifest_entries(folder) -> dict[str, dict]:
 
 
 def _load_checked(
-    files: list[Path], *, cache: bool, skip_damaged: bool = False
-) -> tuple[list, list[ShardDamage]]:
+    files: Sequence[Path | str], *, cache: bool, skip_damaged: bool = False
+) -> tuple[list[ShardColumns | None], list[ShardDamage]]:
     """Each shard decoded (None where nothing survives), and the damage found on the way.
 
     A damaged manifest is refused; with ``skip_damaged`` the shards are read without it (their
@@ -538,14 +563,16 @@ def _load_checked(
     """
     from vopdata.io import remote
 
-    manifests: dict = {}
-    parts, damage = [], []
-    for f in files:
-        src = str(f)  # as given: a path, or a URL whose local copy f becomes
-        if remote.is_remote(f):  # compared with its folder's manifest like a local shard
-            folder, name, f = remote.url_parent(f), remote.url_name(f), remote.fetch(f)
+    manifests: dict[str | Path, dict[str, dict[str, Any]]] = {}
+    parts: list[ShardColumns | None] = []
+    damage: list[ShardDamage] = []
+    for given in files:
+        src = str(given)  # as given: a path, or a URL whose local copy f becomes
+        folder: str | Path
+        if remote.is_remote(given):  # compared with its folder's manifest like a local shard
+            folder, name, f = remote.url_parent(src), remote.url_name(src), remote.fetch(src)
         else:
-            f = Path(remote.localize(f))
+            f = Path(remote.localize(given))
             folder, name = f.parent, f.name
         if folder not in manifests:
             try:
@@ -573,15 +600,15 @@ def _load_checked(
     return parts, damage
 
 
-def _names(paths) -> str:
+def _names(paths: _Paths) -> str:
     """Paths for a message: one path as it is, several joined (never a list repr)."""
     if isinstance(paths, (str, os.PathLike)):
         return str(paths)
-    paths = [str(p) for p in paths]
-    return ", ".join(paths[:3]) + (f" and {len(paths) - 3} more" if len(paths) > 3 else "")
+    names = [str(p) for p in paths]
+    return ", ".join(names[:3]) + (f" and {len(names) - 3} more" if len(names) > 3 else "")
 
 
-def damage_message(damage) -> str:
+def damage_message(damage: Sequence[ShardDamage]) -> str:
     """One line naming each damaged shard, and what to do."""
     names = "; ".join(f"{Path(d.path).name} ({d.reason})" for d in damage)
     folder = Path(damage[0].path).parent
@@ -590,7 +617,7 @@ def damage_message(damage) -> str:
             "or pass --skip-damaged to use only the readable part")  # fmt: skip
 
 
-def damage_summary(damage) -> str:
+def damage_summary(damage: Sequence[ShardDamage]) -> str:
     """What ``skip_damaged`` left out, for the verbs to print."""
     lost = [d.samples_lost for d in damage]
     known = sum(x for x in lost if x is not None)
@@ -601,7 +628,9 @@ def damage_summary(damage) -> str:
     return f"--skip-damaged: skipped {what} of {len(damage)} damaged shards ({names})"
 
 
-def history_indices(env: np.ndarray, episode: np.ndarray, step: np.ndarray, t: int):
+def history_indices(
+    env: np.ndarray, episode: np.ndarray, step: np.ndarray, t: int
+) -> tuple[np.ndarray, np.ndarray]:
     """History rows for samples sorted by (env, time).
 
     Returns:
@@ -624,7 +653,7 @@ def history_indices(env: np.ndarray, episode: np.ndarray, step: np.ndarray, t: i
 
 
 def load_samples(
-    paths,
+    paths: _Paths,
     *,
     history: int = 5,
     label_set: str | None = None,
@@ -656,14 +685,15 @@ def load_samples(
              for f in list_shards(p)]  # fmt: skip
     if not files:
         raise DatasetError(f"{_names(paths)}: no shards found")
-    parts, damage = _load_checked(files, cache=cache, skip_damaged=skip_damaged)
+    found, damage = _load_checked(files, cache=cache, skip_damaged=skip_damaged)
     if damage and not skip_damaged:
         raise DamagedDataError(damage_message(damage), damage)
     if damage:
-        keep = [i for i, p in enumerate(parts) if p is not None]  # None: nothing readable
-        files, parts = [files[i] for i in keep], [parts[i] for i in keep]
+        keep = [i for i, p in enumerate(found) if p is not None]  # None: nothing readable
+        files = [files[i] for i in keep]
         if not files:
             raise DamagedDataError(f"{damage_message(damage)}: nothing readable is left", damage)
+    parts = [p for p in found if p is not None]  # None only in damaged shards, left out above
     beams = {p.arrays["scans"].shape[1] for p in parts}
     if len(beams) > 1:
         raise DatasetError(f"{_names(paths)}: shards have different beam counts "
@@ -682,13 +712,14 @@ def load_samples(
             )
         label_ids = [label_set]
     meta = {k: next(p.label_meta[k] for p in parts if k in p.label_meta) for k in label_ids}
-    cat: dict[str, list] = {k: [] for k in ("time_ns", "env", "episode", "step", "scans", "robot",
+    cat: dict[str, list[np.ndarray]] = {k: [] for k in ("time_ns", "env", "episode", "step", "scans", "robot",
         "command", "goal", "collision", "termination", "curriculum_level", "scenario", "shard")}  # fmt: skip
-    obs_parts, lab_parts = [], {k: [] for k in label_ids}
+    obs_parts: list[np.ndarray] = []
+    lab_parts: dict[str, list[np.ndarray]] = {k: [] for k in label_ids}
     # Footprints: only when some shard has them, padded to the widest polygon.
     k_fp = max((p.arrays["footprints"].shape[2] for p in parts if "footprints" in p.arrays),
                default=0)  # fmt: skip
-    fp_parts = []
+    fp_parts: list[np.ndarray] = []
     for si, p in enumerate(parts):
         a = p.arrays
         n = a["scans"].shape[0]
@@ -749,7 +780,7 @@ def load_samples(
     )  # fmt: skip
 
 
-def _measured_period(a: dict) -> int | None:
+def _measured_period(a: dict[str, np.ndarray]) -> int | None:
     """The median log-time step (ns) between consecutive steps of an episode; None if none."""
     env, ep, step, t = (np.asarray(a[k]) for k in ("env", "episode", "step", "time_ns"))
     same = (env[1:] == env[:-1]) & (ep[1:] == ep[:-1]) & (step[1:] == step[:-1] + 1)
@@ -773,7 +804,7 @@ class ShardEstimates:
 
     label_set: str
     obstacles: np.ndarray
-    provenance: dict = field(default_factory=dict)
+    provenance: dict[str, Any] = field(default_factory=dict)
     unmatched: int = 0
 
 
