@@ -31,7 +31,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterator, Mapping, Sequence
 from typing import Any
 
 import numpy as np
@@ -467,10 +467,13 @@ class StreamBatches:
             persistent_workers=cfg.workers > 0,
             pin_memory=pin_memory,
         )
-        self._it = iter(loader)
+        # None once closed (close() ends the workers).
+        self._it: Iterator[dict[str, Any]] | None = iter(loader)
 
     def next(self) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]:
         """The next batch: scans (b, T, N), target (b, d, 2), odom (b, T, 3) or None."""
+        if self._it is None:
+            raise ConfigError("the stream was closed: build a new one to read on")
         item = next(self._it)
         if "error" in item:
             _reraise(item["error"])
