@@ -30,7 +30,7 @@ import numpy as np  # noqa: E402
 from vopdata.io import GeneratorInfo, ShardWriter, list_shards, load_samples, shard_name  # noqa: E402
 from vopdata.io.reader import decode_shard  # noqa: E402
 from vopdata.records import ScanGeometry, StepBatch
-from vopdata.schema import OBSTACLE_FIELDS
+from vopdata.schema import OBS_OBJECT, OBSTACLE_FIELDS
 
 
 def make_dataset(folder: Path, shards: int, envs: int, steps: int) -> None:
@@ -41,6 +41,7 @@ def make_dataset(folder: Path, shards: int, envs: int, steps: int) -> None:
             for t in range(steps):
                 obs = np.zeros((envs, 16, OBSTACLE_FIELDS), np.float32)
                 obs[..., 0] = np.arange(16)
+                obs[..., OBS_OBJECT] = np.nan  # each circle its own object (the writer's id)
                 obs[..., 2:4] = rng.uniform(-5, 5, (envs, 16, 2))
                 obs[..., 5:7] = 1.0
                 obs[..., 7:9] = rng.uniform(-1.5, 1.5, (envs, 16, 2))

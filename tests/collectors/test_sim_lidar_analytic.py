@@ -81,7 +81,9 @@ def test_analytic_lidar_agrees_with_mujoco_rays_on_every_scenario(path):
     # Something was compared: the replays' open plazas return ~10 beams a scan, the rest 30+.
     assert hits > E * steps * 5
     if has_mesh:
-        assert fallback > before  # mesh envs went to MuJoCo's rays
+        # Mesh envs went to MuJoCo's rays (office_mesh: all of them, so there this checks the
+        # routing, not the caster; test_mesh_envs_fall_back... mixes both).
+        assert fallback > before
     else:
         assert fallback == 0  # every env was cast analytically
 

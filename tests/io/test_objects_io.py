@@ -153,6 +153,22 @@ def test_labelling_a_1_2_0_shard_keeps_its_layout(tmp_path, monkeypatch):
             assert not hasattr(reader.deserialize(raw, conn.msgtype).obstacles[0], "object_id")
 
 
+def test_hindsight_on_a_1_2_0_shard_is_refused_in_one_line(tmp_path, monkeypatch, capsys):
+    """Estimates are a 1.3.0 topic: beside an old shard's own message texts rosbags would
+    misread them, so `vopdata label --hindsight` refuses the shard and leaves it as it was."""
+    from vopdata.cli import main
+
+    path = tmp_path / "old" / "shard-00000.mcap"
+    path.parent.mkdir()
+    _write_as_1_2_0(path, object_batches(BEAMS), monkeypatch)
+    before = path.read_bytes()
+    assert main(["label", str(path.parent), "--hindsight", "--directions", "36", "--quiet"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "schema 1.2.0 shard: hindsight estimates need schema 1.3.0" in err[0]
+    assert "re-collect or re-convert it" in err[0] and "shard-00000.mcap" in err[0]
+    assert path.read_bytes() == before
+
+
 def test_a_newer_minor_whose_obstacle_grew_is_refused_in_one_line(tmp_path, monkeypatch):
     real = schema.msg_text
     grown = real(OBSTACLE) + "float32 height  # since 1.4.0\n"

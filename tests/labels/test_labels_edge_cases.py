@@ -189,7 +189,7 @@ def _records_from_arena(sc):
         r[:, 6], r[:, 7:9] = 0.0, 0.0
         rows.append(r)
     rows.append(np.full((n, OBSTACLE_FIELDS), np.nan))  # an absent row
-    return robot, np.stack(rows, axis=1)  # (B, 6), (B, M, 11)
+    return robot, np.stack(rows, axis=1)  # (B, 6), (B, M, OBSTACLE_FIELDS)
 
 
 @pytest.mark.parametrize("model", ["exact", "corners"])

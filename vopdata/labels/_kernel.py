@@ -1025,7 +1025,7 @@ def kernel_arrays(
 
 @njit(cache=True, error_model="numpy")
 def kernel_records(robots, obstacles, footprints, corners, r_a, ux_t, uy_t, v_max, tau, out):
-    """Labels for stored rows: robots (B, >=3) x, y, yaw...; obstacles (B, M, 11) OBS_* rows.
+    """Labels for stored rows: robots (B, >=3) x, y, yaw...; obstacles (B, M, OBSTACLE_FIELDS) OBS_* rows.
 
     Kinds: 0 circle (size_x = diameter), 1 box (full sides), 2 segment (centre, yaw along the
     wall, size_x = length; never split into corners), 3 polygon (its world-frame ccw vertices

@@ -20,7 +20,8 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from vopdata.errors import ConfigError, ShardError
+from vopdata import schema
+from vopdata.errors import ConfigError, DatasetError, ShardError
 from vopdata.io import list_shards, open_raw, write_manifest
 from vopdata.io.dataset import update_manifest_entry
 from vopdata.io.outputs import check_output
@@ -31,6 +32,9 @@ from vopdata.schema import METADATA_NAME, clear_unseen, fov_beam_mask, parse_top
 if TYPE_CHECKING:
     from vopdata.labels.config import LabelConfig
     from vopdata.labels.hindsight import HindsightConfig
+
+# The first schema with the estimates topic (``/env_N/estimates/ID``).
+ESTIMATES_SINCE = schema.Version(1, 3, 0)
 
 __all__ = ["LabelReport", "ShardLabelResult", "label_dataset", "label_shard"]
 
@@ -87,6 +91,14 @@ def label_shard(
     if meta.config_id in present and not (replace and len(present) > 1):
         return ShardLabelResult(str(path), "skipped", 0)
     cols = decode_shard(path, raw)
+    if hindsight is not None and schema.Version.parse(cols.schema_version) < ESTIMATES_SINCE:
+        # The estimates topic is 1.3.0's; an older shard keeps its own message texts when
+        # copied, so 1.3.0 estimates beside them would be misread by rosbags.
+        raise DatasetError(
+            f"{path}: schema {cols.schema_version} shard: hindsight estimates need schema "
+            f"{ESTIMATES_SINCE} or later; re-collect or re-convert it with this vopdata, then "
+            "`vopdata label --hindsight` again"
+        )
     n = cols.arrays["scans"].shape[0]
     if not cols.has_obstacles and hindsight is None:
         return ShardLabelResult(str(path), "unlabelled", n)
