@@ -20,7 +20,7 @@ from vopdata.errors import ConfigError
 from vopdata.records import ScanGeometry
 from vopdata.schema import beam_angles
 
-__all__ = ["ClusterTrackConfig", "cluster_scan"]
+__all__ = ["ClusterTrackConfig", "cluster_frames", "cluster_scan"]
 
 
 @dataclass(frozen=True)
@@ -251,15 +251,39 @@ def cluster_scan(
     Returns:
         circles (nc, 3) robot-frame x, y, radius and walls (ns, 4) robot-frame x0, y0, x1, y1.
     """
-    params = params or ClusterTrackConfig()
-    ranges = np.ascontiguousarray(ranges, dtype=np.float64)
+    ranges = np.asarray(ranges, dtype=np.float64)
     geometry = geometry or ScanGeometry(beams=ranges.shape[0])
-    cos_b, sin_b = _beam_trig(ranges.shape[0])
-    circ = np.empty((1, params.max_circles, 3))
-    segs = np.empty((1, params.max_walls, 4))
-    nc = np.zeros(1, np.int64)
-    ns = np.zeros(1, np.int64)
-    _cluster_rows(ranges[None], cos_b, sin_b, np.zeros((1, 3)), float(geometry.range_max),
+    # The pose (0, 0, 0) keeps the detections in the robot frame.
+    circ, nc, segs, ns = cluster_frames(ranges[None], np.zeros((1, 3)), geometry.range_max, params)
+    return circ[0, : nc[0]].copy(), segs[0, : ns[0]].copy()
+
+
+def cluster_frames(
+    scans: np.ndarray,
+    poses: np.ndarray,
+    range_max: float,
+    params: ClusterTrackConfig | None = None,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Cluster many scans in one compiled call, each seen from its own pose.
+
+    Args:
+        scans: (U, N) ranges in metres, robot frame (beam layout :func:`~vopdata.schema.beam_angles`).
+        poses: (U, 3) each scan's world-frame robot pose x, y (m), yaw (rad).
+        range_max: metres; returns at or beyond it are no returns.
+        params: the :class:`ClusterTrackConfig`.
+
+    Returns:
+        ``(circles, n_circles, walls, n_walls)``: circles (U, K, 3) world x, y, radius and walls
+        (U, S, 4) world x0, y0, x1, y1, NaN-padded, with their counts (U,) per scan.
+    """
+    params = params or ClusterTrackConfig()
+    scans = np.ascontiguousarray(scans, np.float64)
+    u = scans.shape[0]
+    cos_b, sin_b = _beam_trig(scans.shape[1])
+    circ = np.full((u, params.max_circles, 3), np.nan)
+    segs = np.full((u, params.max_walls, 4), np.nan)
+    nc, ns = np.zeros(u, np.int64), np.zeros(u, np.int64)
+    _cluster_rows(scans, cos_b, sin_b, np.ascontiguousarray(poses, np.float64), float(range_max),
                   params.jump_abs, params.jump_rel, params.min_points, params.max_radius,
                   params.min_radius, params.wall_points, circ, nc, segs, ns)  # fmt: skip
-    return circ[0, : nc[0]].copy(), segs[0, : ns[0]].copy()
+    return circ, nc, segs, ns

@@ -67,6 +67,7 @@ __all__ = [
     "SAMPLE_PERIOD_KEY",
     "SCAN",
     "SCAN_FOV_KEY",
+    "ESTIMATES_SINCE",
     "SCHEMA_VERSION",
     "TOPIC_RE",
     "Termination",
@@ -318,6 +319,7 @@ class Version:
 SCHEMA_VERSION = Version.parse(
     resources.files("vopdata.schema_files").joinpath("VERSION").read_text(encoding="utf-8")
 )
+ESTIMATES_SINCE = Version(1, 3, 0)  # the first schema with the ``estimates/ID`` topic kind
 
 
 def _msg_path(msgtype: str) -> Traversable:

@@ -691,20 +691,14 @@ class _ClusterRegions:
         self.calls = 0
 
     def regions(self, obs: Observation, new: np.ndarray) -> np.ndarray:
-        from vopdata.evaluate.baselines import _beam_trig, _cluster_rows, _track_kernel
+        from vopdata.detect import cluster_frames
+        from vopdata.evaluate.baselines import _track_kernel
         from vopdata.labels import safe_velocity_regions
 
         p = self.params
         E, T = self.slots.shape
-        scans = np.ascontiguousarray(_scans(obs), np.float64)
         poses = np.ascontiguousarray(_poses(obs), np.float64)
-        cos_b, sin_b = _beam_trig(scans.shape[1])
-        circ = np.full((E, p.max_circles, 3), np.nan)
-        segs = np.full((E, p.max_walls, 4), np.nan)
-        nc, ns = np.zeros(E, np.int64), np.zeros(E, np.int64)
-        _cluster_rows(scans, cos_b, sin_b, poses, float(obs.range_max), p.jump_abs, p.jump_rel,
-                      p.min_points, p.max_radius, p.min_radius, p.wall_points, circ, nc, segs,
-                      ns)  # fmt: skip
+        circ, nc, segs, ns = cluster_frames(_scans(obs), poses, obs.range_max, p)
         # The newest frame takes the lowest slot the kept T - 1 frames do not use.
         used = np.zeros((E, T), bool)
         np.put_along_axis(used, self.slots[:, 1:], True, axis=1)

@@ -28,7 +28,7 @@ import math
 import numba
 import numpy as np
 
-from vopdata.detect import ClusterTrackConfig, _beam_trig, _cluster_rows, cluster_scan
+from vopdata.detect import ClusterTrackConfig, cluster_frames, cluster_scan
 from vopdata.errors import ConfigError
 from vopdata.records import LabelMeta, SampleArrays, ScanGeometry
 from vopdata.schema import ROBOT_X, ROBOT_Y, ROBOT_YAW, beam_angles
@@ -231,21 +231,13 @@ def estimate_scene(
     """
     params = params or ClusterTrackConfig()
     rows = np.asarray(rows, dtype=np.int64)
-    cos_b, sin_b = _beam_trig(arr.scans.shape[1])
-    k_max, s_max = params.max_circles, params.max_walls
+    k_max = params.max_circles
     hist = arr.history[rows]  # (n, T) rows, oldest first
     uniq, inv = np.unique(hist, return_inverse=True)
     hist_c = inv.reshape(hist.shape).astype(np.int64)  # (n, T) into uniq
     u = uniq.size
-    circ = np.full((u, k_max, 3), np.nan)
-    segs = np.full((u, s_max, 4), np.nan)
-    nc = np.zeros(u, np.int64)
-    ns = np.zeros(u, np.int64)
-    poses = np.ascontiguousarray(arr.robot[uniq][:, [ROBOT_X, ROBOT_Y, ROBOT_YAW]], np.float64)
-    _cluster_rows(np.ascontiguousarray(arr.scans[uniq], np.float64), cos_b, sin_b, poses,
-                  float(arr.geometry.range_max), params.jump_abs, params.jump_rel,
-                  params.min_points, params.max_radius, params.min_radius, params.wall_points,
-                  circ, nc, segs, ns)  # fmt: skip
+    poses = arr.robot[uniq][:, [ROBOT_X, ROBOT_Y, ROBOT_YAW]]
+    circ, nc, segs, ns = cluster_frames(arr.scans[uniq], poses, arr.geometry.range_max, params)
     times = arr.time_ns[uniq].astype(np.int64)
     t_s = (times - (times.min() if u else 0)).astype(np.float64) * 1e-9  # (U,) seconds
     vel = np.zeros((rows.size, k_max, 2))

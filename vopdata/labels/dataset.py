@@ -33,9 +33,6 @@ if TYPE_CHECKING:
     from vopdata.labels.config import LabelConfig
     from vopdata.labels.hindsight import HindsightConfig
 
-# The first schema with the estimates topic (``/env_N/estimates/ID``).
-ESTIMATES_SINCE = schema.Version(1, 3, 0)
-
 __all__ = ["LabelReport", "ShardLabelResult", "label_dataset", "label_shard"]
 
 
@@ -91,12 +88,12 @@ def label_shard(
     if meta.config_id in present and not (replace and len(present) > 1):
         return ShardLabelResult(str(path), "skipped", 0)
     cols = decode_shard(path, raw)
-    if hindsight is not None and schema.Version.parse(cols.schema_version) < ESTIMATES_SINCE:
+    if hindsight is not None and schema.Version.parse(cols.schema_version) < schema.ESTIMATES_SINCE:
         # The estimates topic is 1.3.0's; an older shard keeps its own message texts when
         # copied, so 1.3.0 estimates beside them would be misread by rosbags.
         raise DatasetError(
             f"{path}: schema {cols.schema_version} shard: hindsight estimates need schema "
-            f"{ESTIMATES_SINCE} or later; re-collect or re-convert it with this vopdata, then "
+            f"{schema.ESTIMATES_SINCE} or later; re-collect or re-convert it with this vopdata, then "
             "`vopdata label --hindsight` again"
         )
     n = cols.arrays["scans"].shape[0]

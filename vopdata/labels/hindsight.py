@@ -452,19 +452,10 @@ def _detect(
     scans: np.ndarray, poses: np.ndarray, range_max: float, cfg: HindsightConfig
 ) -> list[np.ndarray]:
     """Per frame (k, 3) world-frame circles (baseline 2's detection, batched)."""
-    from vopdata.detect import _beam_trig, _cluster_rows
+    from vopdata.detect import cluster_frames
 
-    c = cfg.cluster
-    u = len(scans)
-    cos_b, sin_b = _beam_trig(scans.shape[1])
-    circ = np.full((u, c.max_circles, 3), np.nan)
-    segs = np.full((u, c.max_walls, 4), np.nan)
-    nc, ns = np.zeros(u, np.int64), np.zeros(u, np.int64)
-    _cluster_rows(np.ascontiguousarray(scans, np.float64), cos_b, sin_b,
-                  np.ascontiguousarray(poses, np.float64), float(range_max), c.jump_abs,
-                  c.jump_rel, c.min_points, c.max_radius, c.min_radius, c.wall_points, circ, nc,
-                  segs, ns)  # fmt: skip
-    return [circ[i, : nc[i]] for i in range(u)]
+    circ, nc, _, _ = cluster_frames(scans, poses, range_max, cfg.cluster)
+    return [circ[i, : nc[i]] for i in range(len(scans))]
 
 
 def hindsight_obstacles(
