@@ -48,22 +48,26 @@ PAPER_NAV = {  # success / collision / timeout %, Basic then VOP-Nav
 }
 
 
-def _job(args: tuple) -> dict:
-    """Collect, label and evaluate one (scenario, driver); returns the row."""
-    scenario, name, source, scored, out, envs, shards, seed = args
+def run_row(scenario: str, name: str, folder: Path, envs: int, shards: int, seed: int, *,
+            driver: str, predictor: str | None, scored: str, online: bool = True) -> dict:  # fmt: skip
+    """Collect, label and evaluate one (scenario, driver) into ``folder``; returns the row.
+
+    Args:
+        driver: ``basic``, ``vo`` or a policy's TorchScript file (``--driver``).
+        predictor: its ``--predictor`` (the vo driver's region source, the policy's VOP-Net).
+        scored: the predictor whose online metrics are reported on the rollouts' states.
+        online: score only the windowed states of successful episodes (else every sample).
+    """
     from vopdata.collectors.sim.collect import CollectConfig, collect
     from vopdata.evaluate import evaluate
 
-    folder = Path(out) / scenario / name.replace(":", "_")
     t0 = time.perf_counter()
-    driver = "basic" if source == "basic" else "vo"
     cfg = CollectConfig(scenario=scenario, out=str(folder), shards=shards, envs=envs, steps=48,
                         seed=seed, chain_shards=shards, warmup_steps=0, driver=driver,
-                        predictor=None if source == "basic" else source,
-                        progress=False)  # fmt: skip
+                        predictor=predictor, progress=False)  # fmt: skip
     res = collect(cfg)
     t1 = time.perf_counter()
-    ev = evaluate(scored, [folder], online=True, device="cpu")
+    ev = evaluate(scored, [folder], online=online, device="cpu")
     t2 = time.perf_counter()
     return {
         "scenario": scenario,
@@ -75,6 +79,15 @@ def _job(args: tuple) -> dict:
         "collect_s": t1 - t0,
         "eval_s": t2 - t1,
     }
+
+
+def _job(args: tuple) -> dict:
+    """One (scenario, driver) of the study: ``basic`` or ``vo`` + a region source."""
+    scenario, name, source, scored, out, envs, shards, seed = args
+    folder = Path(out) / scenario / name.replace(":", "_")
+    basic = source == "basic"
+    return run_row(scenario, name, folder, envs, shards, seed, driver="basic" if basic else "vo",
+                   predictor=None if basic else source, scored=scored)  # fmt: skip
 
 
 def _fmt(x, p=2):
@@ -119,6 +132,8 @@ def main() -> None:
     ap.add_argument("--shards", type=int, default=60, help="48-step shards of one chain")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--parallel", type=int, default=1, help="jobs at a time (processes)")
+    ap.add_argument("--with", dest="earlier", action="append", default=[], metavar="STUDY.json",
+                    help="print an earlier run's rows in the table too (same sizes)")  # fmt: skip
     args = ap.parse_args()
     models = [tuple(m.split("=", 1)) for m in args.model]
     for m in models:
@@ -147,7 +162,8 @@ def main() -> None:
     meta = {"envs": args.envs, "shards": args.shards, "seed": args.seed, "wall_s": wall,
             "models": dict(models)}  # fmt: skip
     (Path(args.out) / "study.json").write_text(json.dumps({"meta": meta, "rows": rows}, indent=1))
-    print(table(rows))
+    earlier = [r for f in args.earlier for r in json.loads(Path(f).read_text())["rows"]]
+    print(table(earlier + rows))
     print(
         f"\n{len(rows)} runs in {wall:.0f} s wall; {args.envs} envs x {args.shards} x 48 steps each"
     )

@@ -5,19 +5,21 @@ pedestrian replays when their data is there) this
 
 1. **collects** a held-out set with the basic driver (``vopdata collect sim``, labelled), and
    reads the driver's success and collision rates from its ``sim_stats.json``;
-2. **evaluates** one checkpoint trained on the training arena (``--ckpt``) with
-   ``vopdata eval --baselines --json``: the model, baseline 2 (cluster-track-VO) and baseline 3
-   (the static world) on the same samples; with ``--ckpt-t1`` also the single-frame model;
-3. **prints** one table: IoU, MSE, FS and FU per environment and model, with the paper's
-   online numbers where this project has them (it has none: the column says so).
+2. **evaluates** each model trained on the training arena (``--model NAME=PATH[,PATH...]``,
+   one checkpoint per seed) with ``vopdata eval --json``, the first one with ``--baselines``:
+   baseline 2 (cluster-track-VO) and baseline 3 (the static world) on the same samples;
+3. **prints** one table: IoU, MSE, FS and FU per environment and model (mean over seeds, ±
+   half the spread), the IoU where the nearest obstacle moves and where it stands still, the
+   paper's online numbers beside the first model, and whether the first model meets issue 24's
+   targets (IoU at least the better baseline's, MSE below both).
 
 Not like for like with the paper: its online rows come from its own Stage-3 policy's
 trajectories, here from the basic driver; its crowds are its own ORCA set-up; and its VOP-Net
 saw 491M samples, this checkpoint far fewer. Collections and evaluations are reused when
 their outputs exist (``--reeval`` recomputes evaluations).
 
-    python bench/study_scenarios.py --ckpt runs/cpu/best.pt --ckpt-t1 runs/cpu_t1/best.pt \\
-        --out runs/scenarios
+    python bench/study_scenarios.py --model recommended=runs/rec_s0/best.pt,runs/rec_s1/best.pt \\
+        --model vopnet=runs/paper_s0/best.pt --out runs/scenarios
 """
 
 from __future__ import annotations
@@ -28,6 +30,9 @@ import subprocess
 import sys
 import time
 from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from study_online import PAPER_ONLINE  # noqa: E402
 
 REPO = Path(__file__).resolve().parent.parent
 SCENES = ("training", "forest", "office", "square", "slow")
@@ -73,10 +78,40 @@ def evaluate(ckpt: Path, data: Path, out: Path, args, baselines: bool) -> dict:
     return json.loads(out.read_text())
 
 
+def _models(specs: list[str]) -> list[tuple[str, list[Path]]]:
+    """``NAME=PATH[,PATH...]`` (one path per seed) -> [(name, paths)]."""
+    out = []
+    for spec in specs:
+        name, _, paths = spec.partition("=")
+        if not name or not paths:
+            raise SystemExit(f"--model {spec!r}: NAME=PATH[,PATH...] (one checkpoint per seed)")
+        out.append((name, [Path(p) for p in paths.split(",")]))
+    return out
+
+
+def _summary(runs: list[dict]) -> dict:
+    """Mean and spread (max - min over seeds) of IoU / MSE / FS / FU, and the moving split."""
+    out: dict = {"samples": runs[0]["samples"], "seeds": len(runs)}
+    for k in ("iou", "mse", "fs", "fu"):
+        vals = [r[k] for r in runs]
+        out[k], out[k + "_spread"] = sum(vals) / len(vals), max(vals) - min(vals)
+    for part in ("moving", "static"):
+        vals = [r["by_dominant"][part]["iou"] for r in runs if part in r.get("by_dominant", {})]
+        out[part + "_iou"] = sum(vals) / len(vals) if vals else None
+    return out
+
+
+def _cell(m: dict, k: str) -> str:
+    if m.get(k + "_spread") and m["seeds"] > 1:
+        return f"{m[k]:.3f} ± {m[k + '_spread'] / 2:.3f}"
+    return f"{m[k]:.3f}"
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--ckpt", type=Path, required=True, help="T = 5 model (training arena)")
-    ap.add_argument("--ckpt-t1", type=Path, default=None, help="the T = 1 model, same data")
+    ap.add_argument("--model", action="append", default=[], metavar="NAME=PATH[,PATH...]",
+                    help="a model trained on the training arena, one checkpoint per seed "
+                    "(repeatable; the first also gives the baselines)")  # fmt: skip
     ap.add_argument("--out", type=Path, default=Path("runs/scenarios"))
     ap.add_argument("--scenes", nargs="*", default=None, help=f"default: {' '.join(SCENES)} "
                     "and the replays whose data is present")  # fmt: skip
@@ -88,6 +123,9 @@ def main(argv=None) -> int:
     ap.add_argument("--max-samples", type=int, default=None)
     ap.add_argument("--reeval", action="store_true")
     args = ap.parse_args(argv)
+    models = _models(args.model)
+    if not models:
+        raise SystemExit("--model NAME=PATH[,PATH...]: at least one model")
     scenes = list(args.scenes or SCENES)
     if args.scenes is None:
         from vopdata.collectors.sim.scenario import load_scenario
@@ -102,36 +140,62 @@ def main(argv=None) -> int:
         drive[scene] = collect(scene, data, args)
         ev = args.out / "eval"
         ev.mkdir(parents=True, exist_ok=True)
-        res = evaluate(args.ckpt, data, ev / f"{scene}_t5.json", args, baselines=True)
-        rows.append((scene, "VOP-Net T=5", res))
-        if args.ckpt_t1 is not None:
-            rows.append((scene, "VOP-Net T=1",
-                         evaluate(args.ckpt_t1, data, ev / f"{scene}_t1.json", args, False)))  # fmt: skip
+        base = None
+        for i, (name, paths) in enumerate(models):
+            runs = []
+            for k, path in enumerate(paths):
+                first = i == 0 and k == 0
+                runs.append(evaluate(path, data, ev / f"{scene}_{name}_{k}.json", args, first))
+                base = runs[0]["baselines"] if first else base
+            rows.append((scene, name, _summary(runs)))
+        assert base is not None  # the first model's first run evaluated them
         for b, label in (("cluster", "baseline 2: cluster-track-VO"),
                          ("static", "baseline 3: static world")):  # fmt: skip
-            rows.append((scene, label, res["baselines"][b]))
+            rows.append((scene, label, _summary([base[b]])))
+    first = models[0][0]
     lines = [
-        f"checkpoint {args.ckpt} (T=1: {args.ckpt_t1}); held-out sets of {args.shards} shards x "
-        f"{args.envs} envs x {args.steps} steps per environment, seed {args.seed}, basic driver",
+        f"held-out sets of {args.shards} shards x {args.envs} envs x {args.steps} steps per "
+        f"environment, seed {args.seed}, basic driver; models: "
+        + "; ".join(f"{n} = {', '.join(map(str, p))}" for n, p in models),
+        "mean over seeds, ± half the spread (max - min); 'moving' / 'static': IoU where the "
+        "nearest obstacle moves / stands still",
         "",
-        f"{'environment':<12} {'model':<30} {'samples':>8} {'IoU':>6} {'MSE':>6} {'FS':>6} "
-        f"{'FU':>6}  paper (online)",
+        "| environment | model | samples | IoU | MSE | FS | FU | IoU moving | IoU static | "
+        "paper online (IoU / MSE / FS / FU) |",
+        "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |",
     ]
     for scene, label, m in rows:
-        lines.append(f"{scene:<12} {label:<30} {m['samples']:>8} {m['iou']:>6.3f} "
-                     f"{m['mse']:>6.3f} {m['fs']:>6.3f} {m['fu']:>6.3f}  n/a")  # fmt: skip
+        paper = PAPER_ONLINE.get(scene) if label == first else None
+        cells = " / ".join(f"{x:g}" for x in paper) if paper else ""
+        mv = "n/a" if m["moving_iou"] is None else f"{m['moving_iou']:.3f}"
+        st = "n/a" if m["static_iou"] is None else f"{m['static_iou']:.3f}"
+        lines.append(f"| {scene} | {label} | {m['samples']} | {_cell(m, 'iou')} | "
+                     f"{_cell(m, 'mse')} | {_cell(m, 'fs')} | {_cell(m, 'fu')} | {mv} | {st} | "
+                     f"{cells} |")  # fmt: skip
+    lines += ["", "targets for the first model (IoU >= the better baseline's, MSE below both):"]
+    for scene in scenes:
+        got = {label: m for sc, label, m in rows if sc == scene}
+        m, b2, b3 = got[first], got["baseline 2: cluster-track-VO"], got["baseline 3: static world"]
+        iou_ok = m["iou"] >= max(b2["iou"], b3["iou"])
+        mse_ok = m["mse"] < min(b2["mse"], b3["mse"])
+        lines.append(f"  {scene:<12} IoU {'met' if iou_ok else 'MISSED'} ({m['iou']:.3f} vs "
+                     f"{max(b2['iou'], b3['iou']):.3f}), MSE {'met' if mse_ok else 'MISSED'} "
+                     f"({m['mse']:.3f} vs {min(b2['mse'], b3['mse']):.3f})")  # fmt: skip
     lines += ["", "basic driver per environment (all episodes of the held-out collection):",
               f"{'environment':<12} {'episodes':>8} {'success':>8} {'collision':>9}"]  # fmt: skip
     for scene, d in drive.items():
         lines.append(f"{scene:<12} {d['episodes']:>8} {d['success']:>8.3f} {d['collision']:>9.3f}")
     lines += [
         "",
-        "paper (online): this project has no copy of the paper's per-environment online numbers, "
-        "so none are printed; they also come from the paper's own policy, not this driver.",
+        "paper online: its VOP-Net on its own Stage-3 policy's states (the issue's numbers); here "
+        "offline, on the basic driver's states: compare shapes, not digits.",
     ]
     text = "\n".join(lines)
     print(text)
     (args.out / "study.md").write_text(text + "\n")
+    (args.out / "study.json").write_text(json.dumps(
+        {"rows": [{"scene": sc, "model": lb, **m} for sc, lb, m in rows], "driver": drive},
+        indent=1))  # fmt: skip
     return 0
 
 

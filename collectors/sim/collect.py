@@ -245,8 +245,10 @@ def _driver_override(spec: str, sc: Scenario, predictor: str | None = None):
             raise ConfigError(
                 f"--predictor: needs --driver POLICY.pt (a TorchScript file), got {spec!r}"
             )
+        if predictor == "gt":  # the GT ablation's policy reads the exact region
+            return DriverConfig("policy", str(Path(spec).resolve()), {"predictor": "gt"})
         if not Path(predictor).is_file():
-            raise ConfigError(f"--predictor {predictor}: no such file")
+            raise ConfigError(f"--predictor {predictor}: no such file (or gt, the exact region)")
         return DriverConfig(
             "policy", str(Path(spec).resolve()), {"predictor": str(Path(predictor).resolve())}
         )

@@ -452,27 +452,34 @@ class PolicyDriver(Driver):
         envs: E.
     """
 
-    def __init__(self, path: str | Path, predictor: str | Path, envs: int) -> None:
+    def __init__(self, path: str | Path, predictor: str | Path, envs: int, *, dt: float = 0.02,
+                 radius: float = 0.35) -> None:  # fmt: skip
         self.policy = TorchScriptDriver(path)
-        self.source = _ModelRegions(str(predictor), envs)
-        self.predictor = self.source.predictor
-        self.predictor_path = str(predictor)
+        src = str(predictor)
+        if src.startswith("baseline:"):
+            raise ConfigError(
+                f"--predictor {src}: a policy reads a VOP-Net's region or the exact one (gt), "
+                "not a baseline's; pass a checkpoint, an export or gt"
+            )
+        self.source, self.wants_footprints = _region_source(src, envs, dt, radius)
+        self.region_kind = "gt" if src == "gt" else "vopnet"  # the layout's name for it
+        self.predictor_path = src
         self._new = np.ones(envs, dtype=bool)  # envs whose next frame starts an episode
 
     def reset(self, mask, rng) -> None:
         self._new |= np.asarray(mask, bool)
 
     def act(self, obs: Observation, rng) -> np.ndarray:
-        if self.policy._given is None:  # before the first step: the policy's recorded layout
-            from vopdata.policy.layout import ObservationLayout
-
-            d = self.predictor.directions
-            self.policy.expect(ObservationLayout(obs.beams, d, "vopnet"),
-                               f"base {obs.beams + 5}, then {2 * d} values of {d} directions "
-                               f"from --predictor {self.predictor_path}")  # fmt: skip
         # Scans as logged (+inf = no return), as training reads them.
         region = self.source.regions(obs, self._new)  # (E, d, 2) m/s
         self._new[:] = False
+        if self.policy._given is None:  # before the first step: the policy's recorded layout
+            from vopdata.policy.layout import ObservationLayout
+
+            d = region.shape[1]
+            self.policy.expect(ObservationLayout(obs.beams, d, self.region_kind),
+                               f"base {obs.beams + 5}, then {2 * d} values of {d} directions "
+                               f"from --predictor {self.predictor_path}")  # fmt: skip
         wrapped = np.concatenate([obs.vector, region.reshape(len(region), -1)], axis=1)
         return self.policy.act(Observation(wrapped.astype(np.float32), obs.range_max), rng)
 
@@ -745,6 +752,27 @@ def _poses(obs: Observation) -> np.ndarray:
     return obs.robot[:, [ROBOT_X, ROBOT_Y, ROBOT_YAW]]
 
 
+def _region_source(src: str, envs: int, dt: float, radius: float) -> tuple[_RegionSource, bool]:
+    """The region source named by ``src`` and whether it reads the mesh pieces' footprints.
+
+    Args:
+        src: a checkpoint or export path, ``gt``, ``baseline:static`` or ``baseline:cluster``.
+        envs: E.
+        dt: control period, s (the tracking baseline's frame period).
+        radius: the robot disk's radius (labels of ``gt`` and the baselines), m.
+    """
+    from vopdata.labels import LabelConfig
+
+    config = LabelConfig(robot_radius=float(radius))
+    if src == "gt":
+        return _GroundTruthRegions(config), True
+    if src == "baseline:static":
+        return _StaticRegions(config), False
+    if src == "baseline:cluster":
+        return _ClusterRegions(config, envs, dt), False
+    return _ModelRegions(src, envs), False
+
+
 class VODriver(Driver):
     """Drives each env at the safe velocity nearest the preferred one (``docs/closed_loop.md``).
 
@@ -764,21 +792,8 @@ class VODriver(Driver):
     """
 
     def __init__(self, params: VODriverParams, envs: int, dt: float, radius: float) -> None:
-        from vopdata.labels import LabelConfig
-
         self.p = params
-        src = params.predictor
-        config = LabelConfig(robot_radius=float(radius))
-        self.source: _RegionSource
-        if src == "gt":
-            self.source = _GroundTruthRegions(config)
-            self.wants_footprints = True
-        elif src == "baseline:static":
-            self.source = _StaticRegions(config)
-        elif src == "baseline:cluster":
-            self.source = _ClusterRegions(config, envs, dt)
-        else:
-            self.source = _ModelRegions(src, envs)
+        self.source, self.wants_footprints = _region_source(params.predictor, envs, dt, radius)
         self._new = np.ones(envs, dtype=bool)  # envs whose next frame starts an episode
         self.region: np.ndarray | None = None  # (E, d, 2) of the last step, for inspection
 
@@ -826,7 +841,7 @@ def make_driver(kind: str, path: str | None, params: dict, *, envs: int, dt: flo
             return TorchScriptDriver(path)
         if kind == "callable":
             return CallableDriver(load_callable(path), name=path)
-        return PolicyDriver(path, params["predictor"], envs)
+        return PolicyDriver(path, params["predictor"], envs, dt=dt, radius=radius)
     if kind == "vo":
         try:
             vp = VODriverParams(**params)

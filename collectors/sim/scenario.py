@@ -286,7 +286,7 @@ class DepthConfig:
 class DriverConfig:
     """Who drives: ``basic``, a TorchScript file (``torchscript`` + path), ``module:function``
     (``callable`` + path), a policy that reads VOP-Net's prediction (``policy`` + path, with
-    ``params: {predictor: FILE}``), or the nearest safe velocity of a predicted region (``vo``,
+    ``params: {predictor: FILE | gt}``), or the nearest safe velocity of a predicted region (``vo``,
     no path, ``params: {predictor: FILE | gt | baseline:static | baseline:cluster, speed,
     yaw_gain, margin_deg}``; see ``docs/closed_loop.md``). ``params`` go to the basic driver otherwise."""
 
@@ -815,9 +815,11 @@ def _driver(ctx, raw, base_dir: Path) -> DriverConfig:
             raise ctx.fail(f"driver.params.{unknown[0]}", "unknown field (allowed: predictor)")
         pred = params.get("predictor")
         if not isinstance(pred, str) or not pred:
-            raise ctx.fail("driver.params.predictor", "a policy driver needs its VOP-Net export")
+            raise ctx.fail("driver.params.predictor", "a policy driver needs its VOP-Net export "
+                           "(or gt, the exact region)")  # fmt: skip
         p = Path(pred)
-        params = {"predictor": str((p if p.is_absolute() else base_dir / p).resolve())}
+        params = {"predictor": pred if pred == "gt" else
+                  str((p if p.is_absolute() else base_dir / p).resolve())}  # fmt: skip
     if kind == "vo":
         params = _vo_params(ctx, params, base_dir)
     if kind == "basic":

@@ -202,3 +202,27 @@ def test_the_baselines_flag_takes_no_value_and_baseline_picks_one(trained, capsy
     argv = ["eval", str(ckpt), str(ds), "--baseline", "static", "--json", "--max-samples", "40"]
     assert main(argv) == 0
     assert set(json.loads(capsys.readouterr().out)["baselines"]) == {"static"}
+
+
+def test_predictions_file_holds_what_the_metrics_were_computed_on(trained, tmp_path, capsys):
+    from vopdata.cli import main
+
+    ds, ckpt = trained
+    out = tmp_path / "sub" / "preds.npz"
+    assert main(["eval", str(ckpt), str(ds), "--json", "--baseline", "static",
+                 "--predictions", str(out)]) == 0  # fmt: skip
+    res = json.loads(capsys.readouterr().out)
+    with np.load(out) as z:
+        assert set(z.files) == {"rows", "labels", "model", "static"}
+        assert z["model"].shape == z["labels"].shape == (res["samples"], 24, 2)
+        assert region_metrics(z["model"], z["labels"])["iou"] == pytest.approx(res["iou"])
+        st = region_metrics(z["static"], z["labels"])["mse"]
+        assert st == pytest.approx(res["baselines"]["static"]["mse"])
+        arr = load_samples(expand_paths([ds]), history=5)
+        assert np.array_equal(arr.labels[res["label_set"]][z["rows"]], z["labels"])
+    assert not [p for p in out.parent.iterdir() if p != out]  # no temp file left beside it
+    # A path that cannot be written is refused in one line before any work.
+    (tmp_path / "afile").write_text("x")
+    rc = main(["eval", str(ckpt), str(ds), "--predictions", str(tmp_path / "afile" / "p.npz")])
+    (line,) = capsys.readouterr().err.strip().splitlines()
+    assert rc != 0 and "--predictions" in line

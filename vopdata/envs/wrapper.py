@@ -45,6 +45,7 @@ class _VOPCore:
         ground_truth: bool,
         k: int,
         label_config: LabelConfig | None,
+        observe: bool = True,
     ) -> None:
         base = env.unwrapped
         if not isinstance(base, (NavEnv, NavVectorEnv)):
@@ -57,6 +58,7 @@ class _VOPCore:
         self.reward_weight = float(reward_weight)
         self.ground_truth = bool(ground_truth)
         self.k = int(k)
+        self.observe = bool(observe)
         sc = base.scenario
         if self.ground_truth:
             if label_config is None and predictor is not None and predictor.label_config:
@@ -79,9 +81,12 @@ class _VOPCore:
         # A NavEnv is one env (E = 1), a NavVectorEnv has its single-env space.
         base_space = base.observation_space if isinstance(base, NavEnv) else (
             base.single_observation_space)  # fmt: skip
-        low = np.concatenate([base_space.low, np.zeros(2 * d, np.float32)])
-        high = np.concatenate([base_space.high, np.full(2 * d, v_max, np.float32)])
-        self._single_space = spaces.Box(low, high, dtype=np.float32)
+        if self.observe:
+            low = np.concatenate([base_space.low, np.zeros(2 * d, np.float32)])
+            high = np.concatenate([base_space.high, np.full(2 * d, v_max, np.float32)])
+            self._single_space = spaces.Box(low, high, dtype=np.float32)
+        else:  # the only-reward ablation: r_VO shapes the reward, the agent never sees the region
+            self._single_space = spaces.Box(base_space.low, base_space.high, dtype=np.float32)
 
     def _regions(self, inst: Instant, mask: np.ndarray | None = None) -> np.ndarray:
         """(n, d, 2) float32 regions of the masked envs (all when None) at ``inst``."""
@@ -95,7 +100,9 @@ class _VOPCore:
         return self.predictor.predict(h.scans[m], poses).astype(np.float32, copy=False)
 
     def _augment(self, vector: np.ndarray, region: np.ndarray) -> np.ndarray:
-        """(n, N + 5), (n, d, 2) -> (n, N + 5 + 2d) float32."""
+        """(n, N + 5), (n, d, 2) -> (n, N + 5 + 2d) float32 ((n, N + 5) when not observed)."""
+        if not self.observe:
+            return vector.astype(np.float32, copy=False)
         flat = region.reshape(region.shape[0], -1)  # row-major: v_lo_0, v_hi_0, v_lo_1, ...
         return np.concatenate([vector, flat], axis=1).astype(np.float32, copy=False)
 
@@ -146,6 +153,8 @@ class VOPNetWrapper(_VOPCore, gymnasium.Wrapper):
         k: nearest directions ``vo_reward`` interpolates over.
         label_config: the labels' :class:`LabelConfig` with ``ground_truth`` (default: the
             predictor's ``label_config`` if it has one, else ``LabelConfig()``).
+        observe: append the region to the observation; False keeps the env's own observation
+            and only adds r_VO to the reward (the paper's "only reward" ablation).
     """
 
     def __new__(cls, env, *args, **kwargs):
@@ -155,9 +164,9 @@ class VOPNetWrapper(_VOPCore, gymnasium.Wrapper):
 
     def __init__(self, env, predictor=None, reward_weight: float = 1.0,
                  ground_truth: bool = False, k: int = 5,
-                 label_config: LabelConfig | None = None) -> None:  # fmt: skip
+                 label_config: LabelConfig | None = None, observe: bool = True) -> None:  # fmt: skip
         gymnasium.Wrapper.__init__(self, env)
-        self._init_vop(env, predictor, reward_weight, ground_truth, k, label_config)
+        self._init_vop(env, predictor, reward_weight, ground_truth, k, label_config, observe)
         self.observation_space = self._single_space
 
     def reset(self, *, seed=None, options=None):
@@ -176,9 +185,9 @@ class VOPNetVectorWrapper(_VOPCore, VectorWrapper):
 
     def __init__(self, env, predictor=None, reward_weight: float = 1.0,
                  ground_truth: bool = False, k: int = 5,
-                 label_config: LabelConfig | None = None) -> None:  # fmt: skip
+                 label_config: LabelConfig | None = None, observe: bool = True) -> None:  # fmt: skip
         VectorWrapper.__init__(self, env)
-        self._init_vop(env, predictor, reward_weight, ground_truth, k, label_config)
+        self._init_vop(env, predictor, reward_weight, ground_truth, k, label_config, observe)
         self.single_observation_space = self._single_space
         self.observation_space = batch_space(self._single_space, self._E)
 

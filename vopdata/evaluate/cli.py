@@ -60,6 +60,13 @@ def register(subparsers) -> argparse.ArgumentParser:
         "5%% and 95%% of their start-to-goal progress (docs/closed_loop.md)",
     )
     p.add_argument(
+        "--predictions",
+        default=None,
+        metavar="FILE.npz",
+        help="also write the scored samples' predictions, labels and rows (NumPy .npz: rows, "
+        "labels, model or the baseline, and each --baseline), for analyses of your own",
+    )
+    p.add_argument(
         "--skip-damaged",
         action="store_true",
         help="evaluate the readable part of shards that fail their checks, instead of refusing "
@@ -84,6 +91,10 @@ def run(args: argparse.Namespace) -> int:
                 f"--baseline: unknown baseline {name!r}; known: {', '.join(BASELINES)}"
             )
     baselines = BASELINES if args.baselines else picked
+    if args.predictions is not None:
+        from vopdata.io.outputs import check_output
+
+        check_output(args.predictions, flag="--predictions")  # before the work, not after
     result = evaluate(
         args.ckpt,
         args.data,
@@ -94,7 +105,19 @@ def run(args: argparse.Namespace) -> int:
         max_samples=args.max_samples,
         skip_damaged=args.skip_damaged,
         online=args.online,
+        keep_predictions=args.predictions is not None,
     )
+    preds = result.pop("predictions", None)
+    if preds is not None:
+        import io
+
+        import numpy as np
+
+        from vopdata.io.outputs import write_bytes_atomic
+
+        buf = io.BytesIO()
+        np.savez(buf, **preds)
+        write_bytes_atomic(args.predictions, buf.getvalue())
     if result.get("damage_note"):
         print(result["damage_note"], file=sys.stderr)
     if args.json:

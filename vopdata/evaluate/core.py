@@ -175,6 +175,7 @@ def evaluate(
     max_samples: int | None = None,
     skip_damaged: bool = False,
     online: bool = False,
+    keep_predictions: bool = False,
 ) -> dict[str, Any]:
     """Evaluate a model, or a baseline (``"baseline:static"``, ``"baseline:cluster"``).
 
@@ -195,6 +196,10 @@ def evaluate(
         online: score only the paper's online states: those of successful whole episodes
             between 5 % and 95 % of their start-to-goal progress
             (:mod:`vopdata.evaluate.navigation`).
+        keep_predictions: also return the scored samples' arrays under ``predictions``:
+            ``rows`` (n,) into DATA's samples (as ``load_samples`` orders them), ``labels`` and
+            one (n, d, 2) m/s array per predictor (``model`` or the baseline's name, and each
+            baseline's). Not JSON-able: take it out before ``json.dumps``.
 
     Returns:
         A JSON-able dict with ``iou``, ``mse``, ``fs``, ``fu``, ``samples`` and the breakdowns
@@ -306,14 +311,16 @@ def evaluate(
     result["navigation"] = navigation
     if online_info is not None:
         result["online"] = online_info
-    result.update(evaluate_predictions(run_seen(main_name), gt, arr, rows, meta.robot_radius))
+    preds = {main_name: run_seen(main_name)} | {b: run_seen(b) for b in baselines}
+    result.update(evaluate_predictions(preds[main_name], gt, arr, rows, meta.robot_radius))
     if predictor is not None and predictor.step is not None:
         result["checkpoint_step"] = predictor.step
     if baselines:
         result["baselines"] = {
-            b: evaluate_predictions(run_seen(b), gt, arr, rows, meta.robot_radius)
-            for b in baselines
+            b: evaluate_predictions(preds[b], gt, arr, rows, meta.robot_radius) for b in baselines
         }
+    if keep_predictions:  # arrays, not JSON: the CLI's --predictions writes them as .npz
+        result["predictions"] = {"rows": rows, "labels": gt} | preds
     return result
 
 
