@@ -446,10 +446,16 @@ class PolicyDriver(Driver):
     world-frame poses for an ego-motion predictor) and runs the predictor batched over the envs
     every step. Its history is part of its state, so collection resumes exactly.
 
+    With ``predictor="gt"`` the region is the exact label of the sim's state (the paper's
+    GT-VOP-Nav ablation, ``VOPNetWrapper(ground_truth=True)``); a baseline's region is refused.
+
     Args:
         path: the policy's TorchScript file.
-        predictor: a VOP-Net export or checkpoint (:func:`vopdata.policy.load_predictor`).
+        predictor: a VOP-Net export or checkpoint (:func:`vopdata.policy.load_predictor`), or
+            ``gt``.
         envs: E.
+        dt: control period, s.
+        radius: the robot disk's radius (the ``gt`` labels), m.
     """
 
     def __init__(self, path: str | Path, predictor: str | Path, envs: int, *, dt: float = 0.02,
