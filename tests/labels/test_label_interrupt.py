@@ -3,8 +3,8 @@ interrupt is in the manifest with its new sha256, ``validate`` finds nothing wro
 shows the partial coverage, and the rerun finishes the rest.
 
 The labelling runs in a real process that receives a real SIGINT. To make the moment of the
-interrupt land between shards, the child wraps ``label_shard`` with a short sleep (from the test's
-own launcher script, not from the package).
+interrupt land between shards, the child wraps ``label_shard`` with a wait before its third shard
+(from the test's own launcher script, not from the package).
 """
 
 from __future__ import annotations
@@ -20,14 +20,21 @@ from train.vopsynth import write_dataset
 from vopdata.io import read_manifest
 from vopdata.io.validate import validate
 
+# Before its third shard (the first two are in the manifest by then) the child waits, up to a
+# minute, for the interrupt, so the signal lands between shards however busy the machine is. It
+# restores Python's SIGINT handler first: a test run started in the background by a
+# non-interactive shell passes SIGINT on as ignored, and the child then labelled all six shards.
 LAUNCHER = """
-import sys, time
+import signal, sys, time
+signal.signal(signal.SIGINT, signal.default_int_handler)
 import vopdata.labels.dataset as d
 real = d.label_shard
+calls = [0]
 def slow(*a, **k):
-    r = real(*a, **k)
-    time.sleep(0.4)
-    return r
+    calls[0] += 1
+    if calls[0] == 3:
+        time.sleep(60)
+    return real(*a, **k)
 d.label_shard = slow
 from vopdata.cli import main
 sys.exit(main(sys.argv[1:]))
