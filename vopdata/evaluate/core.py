@@ -311,16 +311,21 @@ def evaluate(
     result["navigation"] = navigation
     if online_info is not None:
         result["online"] = online_info
-    preds = {main_name: run_seen(main_name)} | {b: run_seen(b) for b in baselines}
-    result.update(evaluate_predictions(preds[main_name], gt, arr, rows, meta.robot_radius))
+    kept: dict[str, np.ndarray] = {}  # filled only when asked: (n, d, 2) each, a lot of memory
+
+    def scored(name: str) -> dict[str, Any]:
+        pred = run_seen(name)
+        if keep_predictions:
+            kept[name] = pred
+        return evaluate_predictions(pred, gt, arr, rows, meta.robot_radius)
+
+    result.update(scored(main_name))
     if predictor is not None and predictor.step is not None:
         result["checkpoint_step"] = predictor.step
     if baselines:
-        result["baselines"] = {
-            b: evaluate_predictions(preds[b], gt, arr, rows, meta.robot_radius) for b in baselines
-        }
+        result["baselines"] = {b: scored(b) for b in baselines}
     if keep_predictions:  # arrays, not JSON: the CLI's --predictions writes them as .npz
-        result["predictions"] = {"rows": rows, "labels": gt} | preds
+        result["predictions"] = {"rows": rows, "labels": gt} | kept
     return result
 
 
