@@ -41,41 +41,25 @@ def _bin(x: np.ndarray, edges, names) -> np.ndarray:
 
 
 def context(arr, rows: np.ndarray, radius: float, history: int) -> dict[str, np.ndarray]:
-    """Per-sample facts: clearance, nearest speed, density, beam arc and history displacement."""
-    from vopdata.kinds import object_clearance
-    from vopdata.schema import OBS_VX, OBS_VY, ROBOT_X, ROBOT_Y
+    """``vopdata eval``'s per-sample facts plus the history shift and the beam arc."""
+    from vopdata.evaluate import sample_context
 
-    ob = arr.obstacles[rows]  # (n, M, F) world frame
-    fp = None if arr.footprints is None else arr.footprints[rows]
-    dist = object_clearance(arr.robot[rows][:, [ROBOT_X, ROBOT_Y]], ob, fp)  # (n, M) m
-    speed = np.hypot(ob[..., OBS_VX], ob[..., OBS_VY])  # (n, M) m/s
-    safe = np.where(np.isnan(dist), np.inf, dist)
-    has = np.isfinite(safe).any(axis=1)
-    near = np.argmin(safe, axis=1)
-    n = np.arange(len(rows))
-    clear = np.where(has, safe[n, near] - radius, np.nan)
-    near_speed = np.where(has, speed[n, near], np.nan)
-    moving = np.isfinite(safe) & (speed > SPEED_BINS[0])
-    density = (moving & (safe < DENSITY_NEAR)).sum(axis=1)
+    ctx = sample_context(arr, rows, radius, crowd_radius=DENSITY_NEAR)
     period_s = (arr.sample_period_ns or 20_000_000) * 1e-9
-    beams = arr.scans.shape[1]
-    return {
-        "clearance": clear,
-        "speed": near_speed,
-        "density": density,
-        "moving": has & (near_speed > SPEED_BINS[0]),
-        "static": has & ~(near_speed > SPEED_BINS[0]),
-        "shift_m": near_speed * (history - 1) * period_s,  # over the history span
-        "arc_m": (np.where(has, safe[n, near], np.nan) + radius) * 2 * np.pi / beams,
+    return ctx | {
+        "moving": ctx["dominant_moving"],
+        "static": ctx["has_obstacles"] & ~ctx["dominant_moving"],
+        "shift_m": ctx["speed"] * (history - 1) * period_s,  # over the history span
+        # The spacing of two beams at the nearest surface (clearance + r_A from the LiDAR).
+        "arc_m": (ctx["clearance"] + radius) * 2 * np.pi / arr.scans.shape[1],
     }
 
 
 def _per_sample(pred: np.ndarray, gt: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    from vopdata.labels.metrics import interval_iou
+    from vopdata.labels.metrics import per_sample_metrics
 
-    iou = interval_iou(pred, gt).mean(axis=1)  # (n,)
-    mse = ((pred.astype(np.float64) - gt) ** 2).mean(axis=(1, 2))  # (n,)
-    return iou, mse
+    m = per_sample_metrics(pred, gt)
+    return m["iou"], m["mse"]  # (n,) each
 
 
 def analyse(ckpt: str, data: Path, max_samples: int | None) -> dict:
@@ -99,7 +83,7 @@ def analyse(ckpt: str, data: Path, max_samples: int | None) -> dict:
         ),
         "speed": _bin(ctx["speed"], SPEED_BINS, ["static", "0.05-0.7", "0.7-1.4", ">=1.4"]),
         "density": np.asarray(["0", "1", "2-3", ">=4"], dtype=object)[
-            np.searchsorted([1, 2, 4], ctx["density"], side="right")
+            np.searchsorted([1, 2, 4], ctx["crowd"], side="right")
         ],
     }
     out: dict = {"samples": len(rows), "overall": {k: float(v[0].mean()) for k, v in per.items()}}

@@ -27,7 +27,7 @@ import json
 import subprocess
 import sys
 import time
-from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures import ProcessPoolExecutor, ThreadPoolExecutor
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
@@ -117,7 +117,7 @@ def main() -> None:
            str(args.batch_size), "--epochs", str(args.epochs), "--seed", str(args.seed)]  # fmt: skip
     t0 = time.perf_counter()
     jobs = [(v, args.out, pred, args.minutes, ppo) for v in variants]
-    with ProcessPoolExecutor(args.parallel) as pool:
+    with ThreadPoolExecutor(args.parallel) as pool:  # each training is its own process already
         trained = dict(zip(variants, pool.map(_train, jobs), strict=True))
     t1 = time.perf_counter()
     scenarios = [s for s in args.scenarios.split(",") if s]

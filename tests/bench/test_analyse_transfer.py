@@ -59,3 +59,9 @@ def test_the_history_shift_is_the_nearest_obstacles_speed_times_the_span(study):
     assert ctx["speed"][i] in speeds
     period = arr.sample_period_ns * 1e-9
     assert ctx["shift_m"][i] == pytest.approx(ctx["speed"][i] * 4 * period)
+    # The crowd: moving obstacles within 3 m (each synthetic row is its own object).
+    from vopdata.kinds import clearance
+
+    rob = arr.robot[rows[i]][None, :2]
+    near = clearance(rob, ob[None])[0] < at.DENSITY_NEAR
+    assert ctx["crowd"][i] == int((near & (speeds > 0.05)).sum())

@@ -66,14 +66,16 @@ BASELINES = ("static", "cluster")
 
 
 def sample_context(
-    arr: SampleArrays, rows: np.ndarray, robot_radius: float
+    arr: SampleArrays, rows: np.ndarray, robot_radius: float, crowd_radius: float = 3.0
 ) -> dict[str, np.ndarray]:
     """Per-sample facts the breakdowns group by.
 
     Returns:
         ``clearance`` (n,) float64 m to the nearest obstacle surface minus ``robot_radius``
-        (NaN: no obstacle, or no obstacle states) and ``dominant_moving`` (n,) bool (False
-        where there is no obstacle) plus ``has_obstacles`` (n,) bool.
+        (NaN: no obstacle, or no obstacle states), ``dominant_moving`` (n,) bool (False
+        where there is no obstacle), ``has_obstacles`` (n,) bool, ``speed`` (n,) float64 m/s
+        of the nearest obstacle (NaN without one) and ``crowd`` (n,) int64: the moving
+        obstacles whose surface is within ``crowd_radius`` m of the robot's centre.
     """
     n = len(rows)
     if arr.obstacles is None:
@@ -82,6 +84,8 @@ def sample_context(
             "clearance": nan,
             "dominant_moving": np.zeros(n, bool),
             "has_obstacles": np.zeros(n, bool),
+            "speed": nan,
+            "crowd": np.zeros(n, np.int64),
         }
     ob = arr.obstacles[rows]  # (n, M, F)
     robot = arr.robot[rows]  # (n, 6)
@@ -92,10 +96,12 @@ def sample_context(
     safe = np.where(np.isnan(dist), np.inf, dist)
     nearest = np.argmin(safe, axis=1)  # (n,)
     clearance = np.where(has, safe[np.arange(n), nearest] - robot_radius, np.nan)
-    near = ob[np.arange(n), nearest]  # (n, F)
-    speed = np.hypot(near[:, OBS_VX], near[:, OBS_VY])
+    speeds = np.hypot(ob[..., OBS_VX], ob[..., OBS_VY])  # (n, M) m/s
+    speed = np.where(has, speeds[np.arange(n), nearest], np.nan)
     moving = has & np.nan_to_num(speed > MOVING_SPEED, nan=False)
-    return {"clearance": clearance, "dominant_moving": moving, "has_obstacles": has}
+    crowd = ((safe < crowd_radius) & (speeds > MOVING_SPEED)).sum(axis=1)
+    return {"clearance": clearance, "dominant_moving": moving, "has_obstacles": has,
+            "speed": speed, "crowd": crowd.astype(np.int64)}  # fmt: skip
 
 
 def _distance_keys(clearance: np.ndarray) -> np.ndarray:
