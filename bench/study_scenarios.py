@@ -11,7 +11,11 @@ pedestrian replays when their data is there) this
 3. **prints** one table: IoU, MSE, FS and FU per environment and model (mean over seeds, ±
    half the spread), the IoU where the nearest obstacle moves and where it stands still, the
    paper's online numbers beside the first model, and whether the first model meets issue 24's
-   targets (IoU at least the better baseline's, MSE below both).
+   targets (IoU at least the better baseline's, MSE below both); then, with several models,
+   the lever table: IoU / MSE of every model in every environment and the targets each meets.
+
+``--extra NAME=DIR`` adds an environment whose labelled set exists already (no collection),
+such as the CPU recipe's test set: ``--extra cpu_test=data/cpu/test``.
 
 Not like for like with the paper: its online rows come from its own Stage-3 policy's
 trajectories, here from the basic driver; its crowds are its own ORCA set-up; and its VOP-Net
@@ -49,7 +53,9 @@ def _vopdata(*args: str) -> str:
 
 def collect(scene: str, out: Path, args) -> dict:
     """Collect (or reuse) the held-out set of ``scene``; returns the driver's episode rates."""
-    if not (out / "manifest.json").is_file():
+    if scene in args.extra_dirs:
+        out = args.extra_dirs[scene]
+    elif not (out / "manifest.json").is_file():
         extra = (
             ["--initial-level", "uniform", "--warmup-steps", "250"] if scene == "training" else []
         )
@@ -107,6 +113,31 @@ def _cell(m: dict, k: str) -> str:
     return f"{m[k]:.3f}"
 
 
+def _lever_table(rows: list, scenes: list[str], names: list[str]) -> list[str]:
+    """IoU / MSE of every model in every environment, the better baseline's beneath, and the
+    environments where each model meets the targets (IoU >= the better baseline's, MSE below
+    both)."""
+    got = {(sc, lb): m for sc, lb, m in rows}
+    b2, b3 = "baseline 2: cluster-track-VO", "baseline 3: static world"
+    out = ["", "lever table: IoU / MSE per environment (mean over seeds); **bold** where the "
+           "targets are met", "",
+           "| model | " + " | ".join(scenes) + " | targets met |",
+           "| --- | " + " | ".join("---" for _ in scenes) + " | --- |"]  # fmt: skip
+    for name in names:
+        cells, met = [], 0
+        for sc in scenes:
+            m, x2, x3 = got[(sc, name)], got[(sc, b2)], got[(sc, b3)]
+            ok = m["iou"] >= max(x2["iou"], x3["iou"]) and m["mse"] < min(x2["mse"], x3["mse"])
+            met += ok
+            cell = f"{m['iou']:.3f} / {m['mse']:.3f}"
+            cells.append(f"**{cell}**" if ok else cell)
+        out.append(f"| {name} | " + " | ".join(cells) + f" | {met} of {len(scenes)} |")
+    best = [max((got[(sc, b2)], got[(sc, b3)]), key=lambda m: m["iou"]) for sc in scenes]
+    out.append("| better baseline (IoU) | " + " | ".join(
+        f"{m['iou']:.3f} / {m['mse']:.3f}" for m in best) + " | |")  # fmt: skip
+    return out
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--model", action="append", default=[], metavar="NAME=PATH[,PATH...]",
@@ -122,7 +153,15 @@ def main(argv=None) -> int:
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--max-samples", type=int, default=None)
     ap.add_argument("--reeval", action="store_true")
+    ap.add_argument("--extra", action="append", default=[], metavar="NAME=DIR",
+                    help="an environment whose labelled set exists (repeatable; not collected)")
     args = ap.parse_args(argv)
+    args.extra_dirs = {}
+    for spec in args.extra:
+        name, _, folder = spec.partition("=")
+        if not name or not folder or not (Path(folder) / "manifest.json").is_file():
+            raise SystemExit(f"--extra {spec!r}: NAME=DIR, DIR a labelled dataset folder")
+        args.extra_dirs[name] = Path(folder)
     models = _models(args.model)
     if not models:
         raise SystemExit("--model NAME=PATH[,PATH...]: at least one model")
@@ -133,10 +172,11 @@ def main(argv=None) -> int:
         for name in REPLAYS:
             if Path(load_scenario(name).motion.replay.data).is_file():
                 scenes.append(name)
+    scenes += [name for name in args.extra_dirs if name not in scenes]
     rows, drive = [], {}
     for scene in scenes:
         print(f"[{time.strftime('%H:%M:%S')}] {scene}", flush=True)
-        data = args.out / "data" / scene
+        data = args.extra_dirs.get(scene, args.out / "data" / scene)
         drive[scene] = collect(scene, data, args)
         ev = args.out / "eval"
         ev.mkdir(parents=True, exist_ok=True)
@@ -181,6 +221,8 @@ def main(argv=None) -> int:
         lines.append(f"  {scene:<12} IoU {'met' if iou_ok else 'MISSED'} ({m['iou']:.3f} vs "
                      f"{max(b2['iou'], b3['iou']):.3f}), MSE {'met' if mse_ok else 'MISSED'} "
                      f"({m['mse']:.3f} vs {min(b2['mse'], b3['mse']):.3f})")  # fmt: skip
+    if len(models) > 1:
+        lines += _lever_table(rows, scenes, [n for n, _ in models])
     lines += ["", "basic driver per environment (all episodes of the held-out collection):",
               f"{'environment':<12} {'episodes':>8} {'success':>8} {'collision':>9}"]  # fmt: skip
     for scene, d in drive.items():

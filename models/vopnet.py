@@ -7,7 +7,9 @@ keyword-only builder (:func:`vopnet`).
 Input and output::
 
     scans (B, T, N) float32 ranges in metres, oldest frame first, current frame last;
-        +inf / NaN / values >= range_max mean "no return".
+        +inf / NaN / values >= range_max mean "no return". With a history stride K > 1 the
+        input is (B, (T - 1) * K + 1, N), consecutive samples, and the network takes every
+        K-th (``model.history`` is that input length, ``model.frames`` is T).
     odom  (B, T, 3) world-frame robot poses (x, y, yaw) per frame; only with ego_motion=True.
     ->    (B, d, 2) float32 (v_lo, v_hi) per direction, 0 <= v_lo <= v_hi <= v_max exactly.
 
@@ -95,7 +97,11 @@ class VOPNetConfig:
 
     Attributes:
         beams: N, beams per scan (input width).
-        history: T, frames per sample including the current one.
+        history: T, frames the network sees, the current one included.
+        history_stride: K, samples between the frames it sees. The input then holds
+            ``span = (T - 1) * K + 1`` consecutive samples and the network takes every K-th,
+            ending at the current one: T = 5, K = 4 at 50 Hz spans 320 ms instead of 80 ms,
+            so a walker's motion shows (1.3 m/s moves 42 cm, not 10 cm).
         directions: d, directions of the output.
         v_max: upper bound of every output speed, m/s.
         range_max: LiDAR range in metres; ranges are clipped to it and divided by it.
@@ -121,6 +127,7 @@ class VOPNetConfig:
     v_max: float = 4.5
     range_max: float = 10.0
     ego_motion: bool = False
+    history_stride: int = 1
     width: float = 1.0
     stem_channels: int = 16
     stem_stride: int = 4
@@ -143,7 +150,8 @@ class VOPNetConfig:
 
     def validate(self) -> None:
         """Raises :class:`ConfigError` naming the first invalid field."""
-        for name in ("beams", "history", "directions", "stem_channels", "head_channels", "hidden"):
+        for name in ("beams", "history", "history_stride", "directions", "stem_channels",
+                     "head_channels", "hidden"):  # fmt: skip
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < 1:
                 raise ConfigError(f"{name}: must be a positive integer, got {value!r}")
@@ -173,6 +181,11 @@ class VOPNetConfig:
                 raise ConfigError(
                     f"arch: row {row} needs expand >= 1, out >= 1, repeats >= 1, stride 1 or 2"
                 )
+
+    @property
+    def span(self) -> int:
+        """Consecutive samples per input: ``(history - 1) * history_stride + 1``."""
+        return (self.history - 1) * self.history_stride + 1
 
     def to_dict(self) -> dict[str, Any]:
         """A JSON-ready dict (the table as lists)."""
@@ -420,7 +433,10 @@ class VOPNet(nn.Module):
         self.config = config  # validated when it was built
         # Plain attributes the scripted forward reads (TorchScript cannot read a dataclass).
         self.beams = config.beams
-        self.history = config.history
+        # history: samples per input (what callers pass); frames: the T of them it looks at.
+        self.history = config.span
+        self.frames = config.history
+        self.history_stride = config.history_stride
         self.directions = config.directions
         self.v_max = float(config.v_max)
         self.range_max = float(config.range_max)
@@ -471,8 +487,9 @@ class VOPNet(nn.Module):
         """Predicts safe-speed intervals.
 
         Args:
-            scans: (B, T, N) ranges in metres, oldest frame first.
-            odom: (B, T, 3) world-frame poses, required iff the model has ``ego_motion``.
+            scans: (B, span, N) ranges in metres, oldest frame first (span = T when the
+                history stride is 1; :attr:`history` is span).
+            odom: (B, span, 3) world-frame poses, required iff the model has ``ego_motion``.
 
         Returns:
             (B, d, 2) float32 (v_lo, v_hi) with 0 <= v_lo <= v_hi <= v_max.
@@ -486,8 +503,9 @@ class VOPNet(nn.Module):
         """The decoder's raw (a, b) per direction, before the bounded output (shared by variants).
 
         Args:
-            scans: (B, T, N) ranges in metres, oldest frame first.
-            odom: (B, T, 3) world-frame poses, required iff the model has ``ego_motion``.
+            scans: (B, span, N) ranges in metres, oldest frame first (span = T when the
+                history stride is 1).
+            odom: (B, span, 3) world-frame poses, required iff the model has ``ego_motion``.
 
         Returns:
             (B, d, 2) logits in the weights' dtype.
@@ -508,10 +526,15 @@ class VOPNet(nn.Module):
                 raise ValueError(
                     f"odom: expected shape (B, {self.history}, 3), got {list(odom.shape)}"
                 )
+            if self.history_stride > 1:  # every K-th sample, ending at the current one
+                odom = odom[:, :: self.history_stride]  # (B, T, 3)
+                scans = scans[:, :: self.history_stride]  # (B, T, N)
             x = preprocess_scans(scans, self.range_max, odom, self.temporal_gain)
         else:
             if odom is not None:
                 raise ValueError("odom: this model was built with ego_motion=False; pass no odom")
+            if self.history_stride > 1:
+                scans = scans[:, :: self.history_stride]  # (B, T, N)
             x = preprocess_scans(scans, self.range_max, None, self.temporal_gain)
         # Weights may be fp16 (exported with --half); preprocessing stays fp32.
         # decoder[0] is the nn.Linear, but nn.Sequential's indexing is typed Module; TorchScript

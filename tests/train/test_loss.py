@@ -38,3 +38,19 @@ def test_alpha_out_of_range() -> None:
     x = torch.zeros(1, 2, 2)
     with pytest.raises(ConfigError, match="alpha"):
         vop_loss(x, x, alpha=1.5)
+
+
+def test_sample_weights_count_a_sample_as_often_as_its_weight() -> None:
+    """Weight 2 on a sample gives the unweighted terms of a batch holding it twice."""
+    gen = torch.Generator().manual_seed(0)
+    hi = torch.rand(3, 5, generator=gen) * 4.0
+    pred = torch.stack([hi * torch.rand(3, 5, generator=gen), hi], dim=-1)  # (3, d=5, 2)
+    hi = torch.rand(3, 5, generator=gen) * 4.0
+    target = torch.stack([hi * torch.rand(3, 5, generator=gen), hi], dim=-1)
+    got = vop_loss_terms(pred, target, torch.tensor([2.0, 1.0, 1.0]))
+    twice = vop_loss_terms(pred[[0, 0, 1, 2]], target[[0, 0, 1, 2]])
+    for a, b in zip(got, twice, strict=True):
+        assert float(a) == pytest.approx(float(b), rel=1e-6)
+    even = vop_loss_terms(pred, target, torch.full((3,), 0.5))
+    for a, b in zip(even, vop_loss_terms(pred, target), strict=True):
+        assert float(a) == pytest.approx(float(b), rel=1e-6)

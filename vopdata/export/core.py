@@ -101,7 +101,7 @@ def build_metadata(model: nn.Module, checkpoint: dict[str, Any] | None = None) -
     ckpt = checkpoint or {}
     inputs: dict[str, Any] = {
         "scans": {
-            "shape": ["B", cfg.history, cfg.beams],
+            "shape": ["B", cfg.span, cfg.beams],
             "dtype": "float32",
             "unit": "m",
             "order": "oldest frame first, current frame last",
@@ -111,13 +111,15 @@ def build_metadata(model: nn.Module, checkpoint: dict[str, Any] | None = None) -
     }
     if cfg.ego_motion:
         inputs["odom"] = {
-            "shape": ["B", cfg.history, 3],
+            "shape": ["B", cfg.span, 3],
             "dtype": "float32",
             "meaning": "world-frame robot pose (x m, y m, yaw rad) at each frame",
         }
     return {
         "export_schema": EXPORT_SCHEMA,
-        "T": cfg.history,
+        # T: samples per input, consecutive; the network looks at every history_stride-th.
+        "T": cfg.span,
+        "history_stride": cfg.history_stride,
         "beams": cfg.beams,
         "directions": cfg.directions,
         "v_max": cfg.v_max,
@@ -153,9 +155,9 @@ def build_metadata(model: nn.Module, checkpoint: dict[str, Any] | None = None) -
 def _example_inputs(model: nn.Module, batch: int = 2) -> tuple[torch.Tensor, ...]:
     cfg = cast("VOPNetConfig", model.config)
     gen = torch.Generator().manual_seed(0)
-    scans = torch.rand(batch, cfg.history, cfg.beams, generator=gen) * cfg.range_max
+    scans = torch.rand(batch, cfg.span, cfg.beams, generator=gen) * cfg.range_max
     if cfg.ego_motion:
-        return scans, torch.zeros(batch, cfg.history, 3)
+        return scans, torch.zeros(batch, cfg.span, 3)
     return (scans,)
 
 

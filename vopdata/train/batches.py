@@ -260,7 +260,7 @@ class StreamLoader:
         if note:
             args.say(f"resume: {note}")
         stream = ShardStream(
-            args.split.train, label_set=args.label_set, history=cfg.history,
+            args.split.train, label_set=args.label_set, history=cfg.span,
             ego_motion=cfg.ego_motion, batch=batch, seed=cfg.seed,
             rank=dist.rank, world=dist.world, config=self.config, start=start, offset=offset,
             skip_damaged=args.skip_damaged,

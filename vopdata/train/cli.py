@@ -80,6 +80,14 @@ def _data_flags(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--history", type=int, default=None, metavar="T", help="frames per sample (1 = baseline 1)"
     )
+    p.add_argument(
+        "--history-stride",
+        type=int,
+        default=None,
+        metavar="K",
+        help="samples between those frames, so T frames span (T-1)*K sample periods: motion "
+        "shows over a longer stretch (TrainConfig.history_stride: 1, consecutive)",
+    )
 
 
 def _model_flags(p: argparse.ArgumentParser) -> None:
@@ -108,6 +116,22 @@ def _model_flags(p: argparse.ArgumentParser) -> None:
     p.add_argument("--steps", type=int, default=None, help="optimiser steps (max_steps)")
     p.add_argument("--batch-size", type=int, default=None, help="global batch size")
     p.add_argument("--lr", type=float, default=None, help="peak learning rate")
+    p.add_argument(
+        "--moving-weight",
+        type=float,
+        default=None,
+        metavar="W",
+        help="loss weight of samples whose nearest obstacle moves, against 1 for the rest "
+        "(TrainConfig.moving_weight: 1, the paper's loss)",
+    )
+    p.add_argument(
+        "--prior-penalty",
+        type=float,
+        default=None,
+        metavar="L",
+        help="vopnet-static: add L * mean |v_hi - prior| (m/s) to the loss, so the correction "
+        "stays quiet unless it pays (TrainConfig.prior_penalty: 0)",
+    )
     p.add_argument(
         "--ego-motion",
         action=argparse.BooleanOptionalAction,
@@ -201,12 +225,15 @@ def config_from_args(args: argparse.Namespace):
         args.config,
         label_set=args.label_set,
         history=args.history,
+        history_stride=args.history_stride,
         model_name=args.model,
         augment=args.augment,
         compile=args.compile,
         max_steps=args.steps,
         batch_size=args.batch_size,
         lr=args.lr,
+        moving_weight=args.moving_weight,
+        prior_penalty=args.prior_penalty,
         ego_motion=args.ego_motion,
         fraction=args.fraction,
         seed=args.seed,

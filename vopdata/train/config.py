@@ -40,6 +40,8 @@ class TrainConfig:
 
     Attributes:
         history: T, frames per sample (current + T-1 previous). 1 gives baseline 1.
+        history_stride: K, samples between those frames (1: consecutive, the paper's). The
+            loaders read ``span`` consecutive samples and the model takes every K-th.
         label_set: label-set id to train on; None picks the only one present.
         ego_motion: feed odometry so the model warps previous scans into the current frame.
         model_name: which network to build, a name of ``vopdata.models.MODELS`` (``vopnet``,
@@ -60,6 +62,11 @@ class TrainConfig:
         weight_decay: AdamW decoupled weight decay, on weight matrices/kernels only.
         grad_clip: max global gradient norm (<= 0 disables clipping).
         alpha: loss weight, L = alpha * L_IoU + (1 - alpha) * L_MSE (paper: 0.2).
+        moving_weight: loss weight of a sample whose nearest obstacle moves, against 1 for
+            the others (1: the paper's unweighted loss). Needs obstacle states and the
+            in-memory loader.
+        prior_penalty: ``vopnet-static`` only: adds ``prior_penalty * mean |v_hi - prior|``
+            (m/s) to the loss, so the correction stays quiet unless it pays (0: none).
         amp: "auto" (bf16 autocast on a CUDA device that supports it, fp32 elsewhere),
             "bf16" (require it) or "off".
         seed: seeds the shard split, the shard fraction, weight init and the batch order.
@@ -76,6 +83,7 @@ class TrainConfig:
     """
 
     history: int = 5
+    history_stride: int = 1
     label_set: str | None = None
     ego_motion: bool = False
     model: Mapping[str, Any] = field(default_factory=dict)
@@ -92,6 +100,8 @@ class TrainConfig:
     weight_decay: float = 1e-4
     grad_clip: float = 1.0
     alpha: float = 0.2
+    moving_weight: float = 1.0
+    prior_penalty: float = 0.0
     amp: str = "auto"
     seed: int = 0
     time_budget_min: float | None = None
@@ -119,6 +129,8 @@ class TrainConfig:
                 raise ConfigError(f"train config: {name}={getattr(self, name)!r} {what}")
 
         need(isinstance(self.history, int) and 1 <= self.history <= 64, "history", "must be 1..64")
+        need(_pos_int(self.history_stride) and self.history_stride <= 16, "history_stride",
+             "must be an int in 1..16")  # fmt: skip
         need(self.label_set is None or isinstance(self.label_set, str), "label_set", "must be str")
         need(isinstance(self.model, dict), "model", "must be a mapping of vopnet kwargs")
         from dataclasses import fields as _fields
@@ -131,7 +143,8 @@ class TrainConfig:
         unknown = sorted(set(self.model) - known) if isinstance(self.model, dict) else []
         need(not unknown, "model", f"unknown vopnet arguments {', '.join(unknown)}; known: "
              f"{', '.join(sorted(known))}")  # fmt: skip
-        for key in ("beams", "history", "directions", "v_max", "range_max", "ego_motion"):
+        for key in ("beams", "history", "history_stride", "directions", "v_max", "range_max",
+                    "ego_motion"):  # fmt: skip
             need(key not in self.model, "model", f"must not set {key!r}: it comes from the data")
         need(isinstance(self.compile, bool), "compile", "must be true or false")
         need(0.0 < self.val_fraction < 1.0, "val_fraction", "must be in (0, 1)")
@@ -144,6 +157,11 @@ class TrainConfig:
         need(_finite(self.weight_decay) and self.weight_decay >= 0, "weight_decay", "must be >= 0")
         need(_finite(self.grad_clip), "grad_clip", "must be a finite number (<= 0 disables)")
         need(_finite(self.alpha) and 0.0 <= self.alpha <= 1.0, "alpha", "must be in [0, 1]")
+        need(_finite(self.moving_weight) and self.moving_weight > 0, "moving_weight", "must be > 0")
+        need(_finite(self.prior_penalty) and self.prior_penalty >= 0, "prior_penalty",
+             "must be >= 0")  # fmt: skip
+        need(self.prior_penalty == 0 or self.model_name == "vopnet-static", "prior_penalty",
+             "needs model_name 'vopnet-static' (the only model with a prior)")  # fmt: skip
         need(self.amp in ("auto", "bf16", "off"), "amp", "must be 'auto', 'bf16' or 'off'")
         need(isinstance(self.seed, int) and self.seed >= 0, "seed", "must be an int >= 0")
         need(
@@ -165,6 +183,11 @@ class TrainConfig:
             "must be 'auto', 'cpu', 'cuda' or 'cuda:K'",
         )
         need(self.num_threads is None or _pos_int(self.num_threads), "num_threads", "must be >= 1")
+
+    @property
+    def span(self) -> int:
+        """Consecutive samples the loaders read per history: ``(T - 1) * K + 1``."""
+        return (self.history - 1) * self.history_stride + 1
 
     def to_dict(self) -> dict[str, Any]:
         """A JSON-able dict (stored in checkpoints and the log)."""

@@ -39,7 +39,7 @@ from collections.abc import Callable
 from contextlib import nullcontext
 from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, cast
 
 import numpy as np
 import torch
@@ -69,7 +69,9 @@ from vopdata.train.loss import vop_loss_terms
 from vopdata.train.stream import check_resume as check_loader
 
 if TYPE_CHECKING:
+    from vopdata.models.static_prior import StaticPriorVOPNet
     from vopdata.models.vopnet import VOPNet
+    from vopdata.train.batches import MemoryBatches
 
 __all__ = [
     "TrainResult",
@@ -140,6 +142,7 @@ def build_model(config: TrainConfig, arrays: TrainArrays, geometry: ScanGeometry
         label_meta=arrays.meta,
         beams=int(arrays.scans.shape[1]),
         history=config.history,
+        history_stride=config.history_stride,
         directions=int(arrays.meta.directions),
         v_max=float(arrays.meta.v_max),
         range_max=float(geometry.range_max),
@@ -235,6 +238,8 @@ class Inputs:
         label_set: the label set trained on.
         geometry: the scans' geometry (beams, range).
         sample_period_ns: the data's sample period, recorded so eval/viz can warn on others.
+        weights: (S,) float32 loss weight of each training sample (``moving_weight`` where
+            its nearest obstacle moves, else 1), or None: the unweighted loss.
     """
 
     train: TrainArrays
@@ -242,6 +247,24 @@ class Inputs:
     label_set: str
     geometry: ScanGeometry
     sample_period_ns: int | None
+    weights: torch.Tensor | None = None
+
+
+def moving_weights(arr, data: TrainArrays, weight: float, what: str = "DATA") -> torch.Tensor:
+    """(S,) float32: ``weight`` for the kept samples whose nearest obstacle moves, else 1.
+
+    Raises:
+        ConfigError: the samples carry no obstacle states (a converted bag), so which obstacle
+            moves is unknown.
+    """
+    from vopdata.evaluate.core import sample_context
+
+    if arr.obstacles is None:
+        raise ConfigError(f"moving_weight={weight:g}: {what} has no obstacle states to tell "
+                          "moving samples apart; train on simulated data or drop the flag")  # fmt: skip
+    ctx = sample_context(arr, data.rows.numpy(), data.meta.robot_radius)
+    w = np.where(ctx["dominant_moving"], np.float32(weight), np.float32(1.0))
+    return torch.from_numpy(w.astype(np.float32))
 
 
 def _load_side(files: list[str], config: TrainConfig):
@@ -250,7 +273,7 @@ def _load_side(files: list[str], config: TrainConfig):
 
     try:
         arr = load_samples(
-            files, history=config.history, label_set=config.label_set, skip_damaged=True
+            files, history=config.span, label_set=config.label_set, skip_damaged=True
         )
     except DamagedDataError as exc:  # nothing readable is left on this side
         return None, exc.damage
@@ -310,12 +333,20 @@ def load_inputs(
         say(damage_summary(damage))
     label_set = choose_label_set(train_arr, config.label_set, "DATA")
     _check_val(train_arr, val_arr, label_set, split)
+    train_t = make_train_arrays(train_arr, label_set, ego_motion=config.ego_motion, what="DATA")
+    weights = None
+    if config.moving_weight != 1.0:
+        if loader.kind != "in-memory":
+            raise ConfigError(f"moving_weight={config.moving_weight:g}: needs the in-memory "
+                              "loader (its weights are per sample); pass --no-stream")  # fmt: skip
+        weights = moving_weights(train_arr, train_t, config.moving_weight)
     return Inputs(
-        train=make_train_arrays(train_arr, label_set, ego_motion=config.ego_motion, what="DATA"),
+        train=train_t,
         val=make_train_arrays(val_arr, label_set, ego_motion=config.ego_motion, what="--val"),
         label_set=label_set,
         geometry=train_arr.geometry,
         sample_period_ns=train_arr.sample_period_ns,
+        weights=weights,
     )
 
 
@@ -377,6 +408,7 @@ class Run:
         self.metrics: dict[str, Any] = {}
         self.header: dict[str, Any] = {}
         self.common: dict[str, Any] = {}
+        self.weights: torch.Tensor | None = None  # per-sample loss weights (moving_weight)
 
     # ---- setup
 
@@ -394,6 +426,7 @@ class Run:
         run.make_folder(restart)  # only now: a refused run leaves nothing behind
         run.train_data, run.val_data = loader.place(inputs.train, inputs.val, device)
         run.build_model(inputs.geometry, ckpt)
+        run.weights = inputs.weights
         # After the model and the restored RNG states: the stream's DataLoader draws its seed.
         run.batches = loader.open(OpenArgs(data=run.train_data, split=split,
                                            label_set=inputs.label_set, config=config, dist=dist,
@@ -609,8 +642,16 @@ class Run:
             odom = odom.to(device, non_blocking=True)
         with self.autocast():
             pred = self.net(scans, odom) if odom is not None else self.net(scans)
-        l_iou, l_mse = vop_loss_terms(pred.float(), target)
+        weight = None
+        if self.weights is not None:  # the in-memory plan's rows of this step (a pure function)
+            plan = cast("MemoryBatches", self.batches).plan  # load_inputs refused a stream
+            weight = self.weights[plan.rows(self.step)].to(device)  # (b,)
+        l_iou, l_mse = vop_loss_terms(pred.float(), target, weight)
         loss = cfg.alpha * l_iou + (1.0 - cfg.alpha) * l_mse  # = vop_loss(); terms are logged
+        if cfg.prior_penalty > 0:
+            with torch.no_grad():  # the prior has no weights: only v_hi carries the gradient
+                prior = cast("StaticPriorVOPNet", self.model).prior(scans)  # (b, d) m/s
+            loss = loss + cfg.prior_penalty * (pred[..., 1].float() - prior).abs().mean()
         self.optimizer.zero_grad(set_to_none=True)
         loss.backward()
         if cfg.grad_clip > 0:

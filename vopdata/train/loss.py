@@ -15,18 +15,27 @@ from vopdata.labels.metrics import interval_iou_torch, mse_torch
 __all__ = ["vop_loss", "vop_loss_terms"]
 
 
-def vop_loss_terms(pred: torch.Tensor, target: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+def vop_loss_terms(
+    pred: torch.Tensor, target: torch.Tensor, weight: torch.Tensor | None = None
+) -> tuple[torch.Tensor, torch.Tensor]:
     """The two loss terms, before weighting.
 
     Args:
         pred: (B, d, 2) predicted (v_lo, v_hi).
         target: (B, d, 2) label intervals, same shape.
+        weight: (B,) sample weights > 0, or None: every sample alike (the paper's loss).
+            Each term is then the weighted mean of the samples' own terms.
 
     Returns:
         ``(l_iou, l_mse)``: 0-d tensors, ``1 - mean IoU`` and the MSE.
     """
-    l_iou = 1.0 - interval_iou_torch(pred, target).mean()
-    return l_iou, mse_torch(pred, target)
+    if weight is None:
+        l_iou = 1.0 - interval_iou_torch(pred, target).mean()
+        return l_iou, mse_torch(pred, target)
+    w = weight.to(pred.dtype) / weight.sum()  # (B,) summing to 1
+    iou = interval_iou_torch(pred, target).mean(dim=-1)  # (B,) per sample
+    se = ((pred - target) ** 2).mean(dim=(-2, -1))  # (B,) per sample, (m/s)^2
+    return 1.0 - (w * iou).sum(), (w * se).sum()
 
 
 def vop_loss(pred: torch.Tensor, target: torch.Tensor, alpha: float = 0.2) -> torch.Tensor:
