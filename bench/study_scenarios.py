@@ -186,9 +186,11 @@ def main(argv=None) -> int:
             for k, path in enumerate(paths):
                 first = i == 0 and k == 0
                 runs.append(evaluate(path, data, ev / f"{scene}_{name}_{k}.json", args, first))
-                base = runs[0]["baselines"] if first else base
+                # The first evaluation with baselines gives them (a reused file may lack them).
+                base = base or runs[-1].get("baselines")
             rows.append((scene, name, _summary(runs)))
-        assert base is not None  # the first model's first run evaluated them
+        if base is None:
+            raise SystemExit(f"{scene}: no evaluation with --baselines; pass --reeval")
         for b, label in (("cluster", "baseline 2: cluster-track-VO"),
                          ("static", "baseline 3: static world")):  # fmt: skip
             rows.append((scene, label, _summary([base[b]])))
