@@ -153,8 +153,13 @@ def main(argv=None) -> int:
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--max-samples", type=int, default=None)
     ap.add_argument("--reeval", action="store_true")
-    ap.add_argument("--extra", action="append", default=[], metavar="NAME=DIR",
-                    help="an environment whose labelled set exists (repeatable; not collected)")
+    ap.add_argument(
+        "--extra",
+        action="append",
+        default=[],
+        metavar="NAME=DIR",
+        help="an environment whose labelled set exists (repeatable; not collected)",
+    )
     args = ap.parse_args(argv)
     args.extra_dirs = {}
     for spec in args.extra:

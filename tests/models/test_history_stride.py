@@ -8,8 +8,8 @@ from train.vopsynth import tiny_config, write_dataset
 
 from vopdata.errors import ConfigError
 from vopdata.export import export_model
-from vopdata.models.runtime import load_exported, load_predictor
 from vopdata.models import vopnet
+from vopdata.models.runtime import load_exported, load_predictor
 from vopdata.train import expand_paths, split_shards, train
 from vopdata.train.config import TrainConfig
 

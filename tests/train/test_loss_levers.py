@@ -11,8 +11,8 @@ from vopdata.evaluate.core import sample_context
 from vopdata.io import load_samples
 from vopdata.models.inputs import make_train_arrays
 from vopdata.train import expand_paths, split_shards, train
-from vopdata.train.loop import moving_weights
 from vopdata.train.config import StreamConfig
+from vopdata.train.loop import moving_weights
 
 LABEL = "d24_v4.5_h1.0_r0.35_exact"
 
@@ -43,4 +43,10 @@ def test_weighted_and_penalised_runs_train_and_their_limits_are_named(tiny_datas
         tiny_config(moving_weight=0.0)
     cfg = tiny_config(max_steps=1, moving_weight=2.0)
     with pytest.raises(ConfigError, match="moving_weight=2: needs the in-memory loader"):
-        train(cfg, split, tmp_path / "s", verbose=False, stream=StreamConfig(shuffle_buffer=64, workers=0))
+        train(
+            cfg,
+            split,
+            tmp_path / "s",
+            verbose=False,
+            stream=StreamConfig(shuffle_buffer=64, workers=0),
+        )
