@@ -78,8 +78,9 @@ def test_analytic_lidar_agrees_with_mujoco_rays_on_every_scenario(path):
     has_mesh = any(g.shape == "mesh" for g in sc.obstacles)
     before = env.lidar.fallback_envs
     hits, fallback = _compare(env, steps)
-    # Something was compared: the replays' open plazas return ~10 beams a scan, the rest 30+.
-    assert hits > E * steps * 5
+    # Something was compared: the replays' open plazas return 4-10 beams a scan (mix_hotel,
+    # a quiet window of the hotel scene with 3 posts: 4.3), the rest 30+.
+    assert hits > E * steps * 3
     if has_mesh:
         # Mesh envs went to MuJoCo's rays (office_mesh: all of them, so there this checks the
         # routing, not the caster; test_mesh_envs_fall_back... mixes both).
