@@ -53,9 +53,7 @@ def _vopdata(*args: str) -> str:
 
 def collect(scene: str, out: Path, args) -> dict:
     """Collect (or reuse) the held-out set of ``scene``; returns the driver's episode rates."""
-    if scene in args.extra_dirs:
-        out = args.extra_dirs[scene]
-    elif not (out / "manifest.json").is_file():
+    if not (out / "manifest.json").is_file():  # an --extra folder always has one
         extra = (
             ["--initial-level", "uniform", "--warmup-steps", "250"] if scene == "training" else []
         )
@@ -113,6 +111,11 @@ def _cell(m: dict, k: str) -> str:
     return f"{m[k]:.3f}"
 
 
+def _meets(m: dict, b2: dict, b3: dict) -> tuple[bool, bool]:
+    """Issue 24's two targets: IoU at least the better baseline's, and MSE below both."""
+    return m["iou"] >= max(b2["iou"], b3["iou"]), m["mse"] < min(b2["mse"], b3["mse"])
+
+
 def _lever_table(rows: list, scenes: list[str], names: list[str]) -> list[str]:
     """IoU / MSE of every model in every environment, the better baseline's beneath, and the
     environments where each model meets the targets (IoU >= the better baseline's, MSE below
@@ -126,8 +129,8 @@ def _lever_table(rows: list, scenes: list[str], names: list[str]) -> list[str]:
     for name in names:
         cells, met = [], 0
         for sc in scenes:
-            m, x2, x3 = got[(sc, name)], got[(sc, b2)], got[(sc, b3)]
-            ok = m["iou"] >= max(x2["iou"], x3["iou"]) and m["mse"] < min(x2["mse"], x3["mse"])
+            m = got[(sc, name)]
+            ok = all(_meets(m, got[(sc, b2)], got[(sc, b3)]))
             met += ok
             cell = f"{m['iou']:.3f} / {m['mse']:.3f}"
             cells.append(f"**{cell}**" if ok else cell)
@@ -223,8 +226,7 @@ def main(argv=None) -> int:
     for scene in scenes:
         got = {label: m for sc, label, m in rows if sc == scene}
         m, b2, b3 = got[first], got["baseline 2: cluster-track-VO"], got["baseline 3: static world"]
-        iou_ok = m["iou"] >= max(b2["iou"], b3["iou"])
-        mse_ok = m["mse"] < min(b2["mse"], b3["mse"])
+        iou_ok, mse_ok = _meets(m, b2, b3)
         lines.append(f"  {scene:<12} IoU {'met' if iou_ok else 'MISSED'} ({m['iou']:.3f} vs "
                      f"{max(b2['iou'], b3['iou']):.3f}), MSE {'met' if mse_ok else 'MISSED'} "
                      f"({m['mse']:.3f} vs {min(b2['mse'], b3['mse']):.3f})")  # fmt: skip

@@ -526,16 +526,13 @@ class VOPNet(nn.Module):
                 raise ValueError(
                     f"odom: expected shape (B, {self.history}, 3), got {list(odom.shape)}"
                 )
-            if self.history_stride > 1:  # every K-th sample, ending at the current one
-                odom = odom[:, :: self.history_stride]  # (B, T, 3)
-                scans = scans[:, :: self.history_stride]  # (B, T, N)
-            x = preprocess_scans(scans, self.range_max, odom, self.temporal_gain)
-        else:
+        elif odom is not None:
+            raise ValueError("odom: this model was built with ego_motion=False; pass no odom")
+        if self.history_stride > 1:  # every K-th sample, ending at the current one
+            scans = scans[:, :: self.history_stride]  # (B, T, N)
             if odom is not None:
-                raise ValueError("odom: this model was built with ego_motion=False; pass no odom")
-            if self.history_stride > 1:
-                scans = scans[:, :: self.history_stride]  # (B, T, N)
-            x = preprocess_scans(scans, self.range_max, None, self.temporal_gain)
+                odom = odom[:, :: self.history_stride]  # (B, T, 3)
+        x = preprocess_scans(scans, self.range_max, odom, self.temporal_gain)  # (B, 3, T, N)
         # Weights may be fp16 (exported with --half); preprocessing stays fp32.
         # decoder[0] is the nn.Linear, but nn.Sequential's indexing is typed Module; TorchScript
         # scripts this line (no cast), and reads an ignore comment only at the end of the line.

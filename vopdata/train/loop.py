@@ -649,7 +649,9 @@ class Run:
         l_iou, l_mse = vop_loss_terms(pred.float(), target, weight)
         loss = cfg.alpha * l_iou + (1.0 - cfg.alpha) * l_mse  # = vop_loss(); terms are logged
         if cfg.prior_penalty > 0:
-            with torch.no_grad():  # the prior has no weights: only v_hi carries the gradient
+            # Computed again (the wrapped net, DDP or compiled, returns only the region); the
+            # prior has no weights, so only v_hi carries the gradient.
+            with torch.no_grad():
                 prior = cast("StaticPriorVOPNet", self.model).prior(scans)  # (b, d) m/s
             loss = loss + cfg.prior_penalty * (pred[..., 1].float() - prior).abs().mean()
         self.optimizer.zero_grad(set_to_none=True)
